@@ -1,0 +1,3 @@
+from ego_sim.cli import main
+
+raise SystemExit(main())
