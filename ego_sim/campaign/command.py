@@ -1,0 +1,72 @@
+"""``ego-sim campaign [SPEC] [--workers N] [--out DIR] [--resume] [--executor local|dask] [--scheduler ADDRESS]``."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import sys
+from pathlib import Path
+from types import FrameType
+
+from ego_sim.paths import CAMPAIGNS_DIR, REPORTS_DIR
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "spec",
+        nargs="?",
+        type=Path,
+        default=CAMPAIGNS_DIR / "paper.toml",
+        help="campaign spec (TOML); default campaigns/paper.toml",
+    )
+    parser.add_argument("--workers", type=int, default=None, help="worker processes (default: number of cores)")
+    parser.add_argument("--out", type=Path, default=None, help="output folder (default: reports/<spec name>/)")
+    parser.add_argument("--resume", action="store_true", help="run only the episodes missing from DIR/episodes.csv")
+    parser.add_argument("--retry-failed", action="store_true", help="with --resume, also rerun failed episodes")
+    parser.add_argument("--overwrite", action="store_true", help="start DIR/episodes.csv afresh")
+    parser.add_argument("--executor", choices=("local", "dask"), default="local", help="where episodes run")
+    parser.add_argument("--scheduler", default=None, help="Dask scheduler address (default: a local cluster)")
+
+
+def _terminate(signum: int, frame: FrameType | None) -> None:
+    raise KeyboardInterrupt
+
+
+def main(args: argparse.Namespace) -> int:
+    from ego_sim.campaign.executors import make_executor
+    from ego_sim.campaign.runner import run_campaign
+    from ego_sim.campaign.spec import load_spec
+    from ego_sim.errors import UserError
+
+    if args.retry_failed and not args.resume:
+        raise UserError("--retry-failed needs --resume", where="--retry-failed")
+    spec = load_spec(args.spec)
+    out = args.out if args.out is not None else REPORTS_DIR / spec.name
+    workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
+    executor = make_executor(
+        args.executor, workers=workers, scheduler=args.scheduler, episode_timeout_s=spec.episode_timeout_s
+    )
+    # A plain `kill` stops the campaign like Ctrl-C: workers are ended, finished rows stay on disk.
+    previous = signal.signal(signal.SIGTERM, _terminate)
+    try:
+        outcome = run_campaign(
+            spec, out, executor, resume=args.resume, retry_failed=args.retry_failed, overwrite=args.overwrite
+        )
+    except KeyboardInterrupt:
+        print(
+            f"ego-sim campaign: interrupted; finished episodes are in {out / 'episodes.csv'} "
+            f"(continue with: ego-sim campaign {args.spec} --out {out} --resume)",
+            file=sys.stderr,
+        )
+        return 130
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    print(outcome.summary)
+    stats = outcome.stats
+    print(
+        f"{stats.ran} episodes run ({stats.failed} failed), {stats.skipped} already done, "
+        f"in {stats.wall_time_s:.1f} s on {workers} {executor.name} workers"
+    )
+    print(f"report: {outcome.report}")
+    return 0

@@ -1,0 +1,321 @@
+"""Where episodes run: local worker processes, or a Dask distributed cluster.
+
+An executor takes the episodes to run and yields ``(index, row)`` pairs as episodes
+finish, in completion order. Whatever happens to an episode (it raises, it runs past its
+timeout, its worker process dies) it comes back as a row, with ``status = failed`` and
+the reason in ``error``; the campaign goes on.
+
+libsumo allows one simulation per process, so every worker process runs its episodes
+one after another. Local workers are started with the ``spawn`` method: forking a
+process that has already imported libsumo or MuJoCo's GL context is unsafe.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing
+import multiprocessing.connection
+import os
+import signal
+import time
+from collections import deque
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+from ego_sim.campaign.worker import Row, failed_row, run_one
+from ego_sim.errors import UserError
+from ego_sim.spec import EpisodeSpec
+
+
+class Executor(Protocol):
+    """Runs episodes and yields ``(index into episodes, row)`` as each one finishes."""
+
+    name: str
+
+    def run(self, episodes: Sequence[EpisodeSpec]) -> Iterator[tuple[int, Row]]: ...
+
+
+# ----------------------------------------------------------------------------- local processes
+
+
+def _worker_main(conn: multiprocessing.connection.Connection) -> None:
+    """A worker process: receive ``(index, spec)``, send back ``(index, row)``, until told to stop."""
+    # Ctrl-C reaches the whole process group; the parent decides what stops, not each worker.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    while True:
+        try:
+            message = conn.recv()
+        except (EOFError, OSError):  # the parent went away
+            return
+        if message is None:
+            return
+        index, spec = message
+        row = run_one(spec)
+        try:
+            conn.send((index, row))
+        except (BrokenPipeError, OSError):
+            return
+
+
+@dataclass(slots=True)
+class _Slot:
+    process: Any  # multiprocessing.context.SpawnProcess
+    conn: multiprocessing.connection.Connection
+    task: tuple[int, EpisodeSpec] | None = None
+    started_s: float = 0.0
+    done: int = 0
+
+
+@dataclass(slots=True)
+class LocalExecutor:
+    """A pool of ``workers`` spawned processes, each running one episode at a time.
+
+    Args:
+        workers: number of worker processes.
+        episode_timeout_s: an episode still running after this wall time is killed and
+            recorded as failed [s].
+        max_episodes_per_worker: replace a worker after this many episodes (0 = never); bounds
+            whatever a long-lived process accumulates.
+    """
+
+    workers: int
+    episode_timeout_s: float = 900.0
+    max_episodes_per_worker: int = 0
+    name: str = "local"
+    worker_pids: list[int] = field(default_factory=list)
+
+    def run(self, episodes: Sequence[EpisodeSpec]) -> Iterator[tuple[int, Row]]:
+        if not episodes:
+            return
+        ctx = multiprocessing.get_context("spawn")
+        pending: deque[tuple[int, EpisodeSpec]] = deque(enumerate(episodes))
+        slots: list[_Slot] = []
+
+        def start() -> _Slot:
+            parent, child = ctx.Pipe(duplex=True)
+            process = ctx.Process(target=_worker_main, args=(child,), name="ego-sim-worker", daemon=True)
+            process.start()
+            child.close()
+            self.worker_pids.append(process.pid or 0)
+            return _Slot(process=process, conn=parent)
+
+        def assign(slot: _Slot) -> None:
+            if pending:
+                slot.task = pending.popleft()
+                slot.started_s = time.monotonic()
+                slot.conn.send(slot.task)
+
+        def retire(slot: _Slot) -> None:
+            slots.remove(slot)
+            _stop(slot)
+
+        try:
+            for _ in range(min(self.workers, len(episodes))):
+                slot = start()
+                slots.append(slot)
+                assign(slot)
+            while any(s.task is not None for s in slots):
+                busy = [s for s in slots if s.task is not None]
+                waitables: list[Any] = [s.conn for s in busy] + [s.process.sentinel for s in busy]
+                ready = set(multiprocessing.connection.wait(waitables, timeout=_poll_s(busy, self.episode_timeout_s)))
+                now = time.monotonic()
+                for slot in busy:
+                    if slot.task is None:
+                        continue
+                    index, spec = slot.task
+                    row: Row | None = None
+                    replace = False
+                    if slot.conn in ready or slot.process.sentinel in ready:
+                        try:
+                            if slot.conn.poll():
+                                _, row = slot.conn.recv()
+                        except (EOFError, OSError):
+                            row = None
+                        if row is None:
+                            slot.process.join(timeout=5)
+                            row = failed_row(
+                                spec, f"worker process died ({_exit_text(slot.process.exitcode)})", now - slot.started_s
+                            )
+                            replace = True
+                    elif now - slot.started_s > self.episode_timeout_s:
+                        row = failed_row(
+                            spec, f"timed out after {self.episode_timeout_s:g} s wall time", now - slot.started_s
+                        )
+                        replace = True
+                    if row is None:
+                        continue
+                    slot.task = None
+                    slot.done += 1
+                    if self.max_episodes_per_worker and slot.done >= self.max_episodes_per_worker:
+                        replace = True
+                    if replace:
+                        retire(slot)
+                        if pending:
+                            slot = start()
+                            slots.append(slot)
+                    # The next episode is handed out before the row is yielded (and written), so
+                    # a worker that dies after the row is on disk dies holding its next episode.
+                    assign(slot)
+                    yield index, row
+        finally:
+            for slot in list(slots):
+                _stop(slot)
+
+
+def _poll_s(busy: list[_Slot], timeout_s: float) -> float:
+    oldest = min(s.started_s for s in busy)
+    return max(0.05, min(5.0, oldest + timeout_s - time.monotonic() + 0.01))
+
+
+def _stop(slot: _Slot) -> None:
+    process = slot.process
+    if process.is_alive():
+        if slot.task is None:
+            with contextlib.suppress(BrokenPipeError, OSError):
+                slot.conn.send(None)
+            process.join(timeout=2)
+        if process.is_alive():
+            process.kill()
+        process.join(timeout=5)
+    slot.conn.close()
+
+
+def _exit_text(code: int | None) -> str:
+    if code is None:
+        return "exit status unknown"
+    if code < 0:
+        try:
+            return f"killed by {signal.Signals(-code).name}"
+        except ValueError:
+            return f"killed by signal {-code}"
+    return f"exit status {code}"
+
+
+# ----------------------------------------------------------------------------- dask
+
+
+@dataclass(slots=True)
+class DaskExecutor:
+    """Runs episodes on a Dask distributed cluster.
+
+    Args:
+        scheduler: the scheduler's address (``tcp://host:8786``); None starts a
+            ``distributed.LocalCluster`` with ``workers`` single-threaded process workers.
+        workers: process workers of the local cluster.
+        connect_timeout_s: how long to wait for the scheduler [s].
+
+    Start remote workers with ``--nthreads 1`` (one simulation per process); a worker
+    with more threads still runs one episode at a time, so its other threads idle.
+    """
+
+    scheduler: str | None
+    workers: int
+    connect_timeout_s: float = 30.0
+    name: str = "dask"
+
+    def run(self, episodes: Sequence[EpisodeSpec]) -> Iterator[tuple[int, Row]]:
+        if not episodes:
+            return
+        distributed = _import_distributed()
+        cluster = None
+        try:
+            if self.scheduler is None:
+                cluster = distributed.LocalCluster(
+                    n_workers=self.workers,
+                    threads_per_worker=1,
+                    processes=True,
+                    dashboard_address=None,
+                    silence_logs=40,  # logging.ERROR
+                )
+                client = distributed.Client(cluster, timeout=self.connect_timeout_s)
+            else:
+                try:
+                    client = distributed.Client(self.scheduler, timeout=self.connect_timeout_s)
+                except (OSError, TimeoutError) as exc:
+                    raise UserError(
+                        f"cannot reach the Dask scheduler: {exc}",
+                        where=f"--scheduler {self.scheduler}",
+                        hint="start one with 'dask scheduler' and workers with 'dask worker ADDRESS --nthreads 1'",
+                    ) from None
+            yield from _run_on(client, distributed, episodes)
+        finally:
+            if cluster is not None:
+                try:
+                    client.close()
+                finally:
+                    cluster.close()
+            elif self.scheduler is not None and "client" in locals():
+                client.close()
+
+
+def _run_on(client: Any, distributed: Any, episodes: Sequence[EpisodeSpec]) -> Iterator[tuple[int, Row]]:
+    futures = {}
+    for index, spec in enumerate(episodes):
+        episode = dict(spec.labels).get("episode_id", str(index))
+        future = client.submit(
+            run_one, spec, key=f"ego-sim-{index}-{episode}-{os.getpid()}-{time.time_ns()}", pure=False
+        )
+        futures[future] = index
+    try:
+        for future in distributed.as_completed(list(futures)):
+            index = futures[future]
+            try:
+                row = future.result()
+            except Exception as exc:  # KilledWorker when its worker died, too often
+                row = failed_row(episodes[index], f"{type(exc).__name__}: {exc}")
+            future.release()
+            yield index, row
+    finally:
+        client.cancel(list(futures))
+
+
+def _import_distributed() -> Any:
+    try:
+        import distributed
+    except ImportError:
+        raise UserError(
+            "--executor dask needs the 'dask' and 'distributed' packages",
+            hint="pip install 'ego-sim[dask]' (or: pip install dask distributed)",
+        ) from None
+    return distributed
+
+
+# ----------------------------------------------------------------------------- registry
+
+ExecutorFactory = Callable[[int, str | None, float], Executor]
+
+EXECUTORS: dict[str, ExecutorFactory] = {}
+
+
+def register_executor(name: str, factory: ExecutorFactory) -> None:
+    """Add an executor under ``name``; a name can be registered once."""
+    if name in EXECUTORS:
+        raise ValueError(f"executor {name!r} is already registered")
+    EXECUTORS[name] = factory
+
+
+def _local(workers: int, scheduler: str | None, timeout_s: float) -> Executor:
+    if scheduler is not None:
+        raise UserError("--scheduler only applies to --executor dask", where="--scheduler")
+    return LocalExecutor(workers=workers, episode_timeout_s=timeout_s)
+
+
+def _dask(workers: int, scheduler: str | None, timeout_s: float) -> Executor:
+    _import_distributed()
+    return DaskExecutor(scheduler=scheduler, workers=workers)
+
+
+register_executor("local", _local)
+register_executor("dask", _dask)
+
+
+def make_executor(
+    name: str, *, workers: int, scheduler: str | None = None, episode_timeout_s: float = 900.0
+) -> Executor:
+    """The executor called ``name`` (``local`` or ``dask``)."""
+    if name not in EXECUTORS:
+        raise UserError(f"unknown executor {name!r}", where="--executor", hint=f"use one of: {', '.join(EXECUTORS)}")
+    if workers < 1:
+        raise UserError(f"must be >= 1, got {workers}", where="--workers")
+    return EXECUTORS[name](workers, scheduler, episode_timeout_s)

@@ -1,0 +1,275 @@
+"""Run a campaign: expand the spec, run the episodes on an executor, write the CSVs and the report.
+
+Files in the output folder::
+
+    spec.toml          the spec as given (a copy, for the record)
+    campaign.json      the resolved spec (name, kind, perception, ...) for the report
+    policy.json        the policy solved once from the spec's rules file, with its Q-values
+    episodes.csv       one row per episode (see ego_sim.campaign.log)
+    confusion_<band>.csv, bands.csv, crashes.csv      paper campaigns
+    density_summary.csv                               density campaigns
+    report.html        the self-contained report
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TextIO
+
+from ego_sim.campaign.executors import Executor
+from ego_sim.campaign.log import EPISODES_CSV, EpisodeLog
+from ego_sim.campaign.spec import CampaignSpec, expand, label
+from ego_sim.campaign.worker import columns
+from ego_sim.spec import EpisodeSpec
+
+
+@dataclass(frozen=True, slots=True)
+class RunStats:
+    """What one run of the runner did.
+
+    Attributes:
+        total: episodes in the campaign.
+        skipped: episodes already in ``episodes.csv`` (``--resume``).
+        ran: episodes run now.
+        failed: of those, how many failed.
+        wall_time_s: wall time of this run [s].
+    """
+
+    total: int
+    skipped: int
+    ran: int
+    failed: int
+    wall_time_s: float
+
+
+class Progress:
+    """One line on a stream: episodes done, failed, elapsed and estimated time left.
+
+    On a terminal the line is rewritten in place (``\\r``); otherwise a line is printed at
+    most every ``every_s`` seconds and at the end.
+    """
+
+    def __init__(self, total: int, stream: TextIO | None, *, title: str, every_s: float = 10.0):
+        self.total = total
+        self.stream = stream
+        self.title = title
+        self.done = 0
+        self.failed = 0
+        self.start = time.monotonic()
+        self.every_s = every_s
+        self._last = -1e9
+        self._tty = bool(stream is not None and hasattr(stream, "isatty") and stream.isatty())
+
+    def update(self, ok: bool) -> None:
+        self.done += 1
+        self.failed += 0 if ok else 1
+        self._show(final=self.done == self.total)
+
+    def _show(self, final: bool = False) -> None:
+        if self.stream is None:
+            return
+        now = time.monotonic()
+        if not self._tty and not final and now - self._last < self.every_s:
+            return
+        self._last = now
+        elapsed = now - self.start
+        eta = elapsed / self.done * (self.total - self.done) if self.done else float("nan")
+        width = 24
+        filled = int(width * self.done / self.total) if self.total else width
+        bar = "#" * filled + "." * (width - filled)
+        text = (
+            f"{self.title} [{bar}] {self.done}/{self.total} done, {self.failed} failed, "
+            f"elapsed {_clock(elapsed)}, ETA {_clock(eta) if self.done else '?'}"
+        )
+        end = "\n" if final or not self._tty else ""
+        self.stream.write(("\r" if self._tty else "") + text + end)
+        self.stream.flush()
+
+    def start_line(self) -> None:
+        if self.stream is not None and self._tty and self.total:
+            self._show()
+
+    def close(self) -> None:
+        if self.stream is not None and self._tty and 0 < self.done < self.total:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def _clock(seconds: float) -> str:
+    if seconds != seconds:  # NaN
+        return "?"
+    s = round(seconds)
+    return f"{s // 3600}:{s // 60 % 60:02d}:{s % 60:02d}" if s >= 3600 else f"{s // 60}:{s % 60:02d}"
+
+
+def run_episodes(
+    episodes: Sequence[EpisodeSpec],
+    out_dir: Path,
+    executor: Executor,
+    *,
+    resume: bool = False,
+    retry_failed: bool = False,
+    overwrite: bool = False,
+    progress: TextIO | None = None,
+    title: str = "campaign",
+) -> RunStats:
+    """Run ``episodes`` (each labelled with an ``episode_id``) into ``out_dir/episodes.csv``.
+
+    With ``resume`` only episodes missing from the CSV run (and, with ``retry_failed``,
+    those recorded as failed). The file ends sorted in the order of ``episodes``.
+    """
+    start = time.monotonic()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    log = EpisodeLog(out_dir / EPISODES_CSV, columns(), resume=resume, overwrite=overwrite)
+    order = [label(e, "episode_id") for e in episodes]
+    _check_same_campaign(log, episodes)
+    if retry_failed:
+        log.drop(log.ids() - log.ids(ok_only=True))
+    have = log.ids()
+    todo = [e for e in episodes if label(e, "episode_id") not in have]
+    bar = Progress(len(todo), progress, title=title)
+    failed = 0
+    interrupted = True
+    try:
+        bar.start_line()
+        for index, row in executor.run(todo):
+            row.setdefault("episode_id", label(todo[index], "episode_id"))
+            log.append(row)
+            ok = row.get("status") == "ok"
+            failed += 0 if ok else 1
+            bar.update(ok)
+        interrupted = False
+    finally:
+        bar.close()
+        if interrupted:
+            log.close()
+        else:
+            log.finish(order)
+    return RunStats(
+        total=len(episodes),
+        skipped=len(episodes) - len(todo),
+        ran=len(todo),
+        failed=failed,
+        wall_time_s=time.monotonic() - start,
+    )
+
+
+def _check_same_campaign(log: EpisodeLog, episodes: Sequence[EpisodeSpec]) -> None:
+    """Refuse to resume into a CSV written for another spec (an id with another seed, or another campaign)."""
+    from ego_sim.errors import UserError
+
+    seeds = {label(e, "episode_id"): str(e.seed) for e in episodes}
+    names = {label(e, "campaign") for e in episodes}
+    for row in log.rows:
+        episode = row.get("episode_id", "")
+        if row.get("campaign", "") not in names:
+            raise UserError(
+                f"holds episodes of campaign {row.get('campaign')!r}, not {', '.join(sorted(names))!r}",
+                where=log.path,
+                hint="use another --out, or --overwrite",
+            )
+        if episode in seeds and row.get("seed") != seeds[episode]:
+            raise UserError(
+                f"episode {episode} has seed {row.get('seed')} there but {seeds[episode]} in the spec; "
+                "the spec changed since it was written",
+                where=log.path,
+                hint="use another --out, or --overwrite",
+            )
+
+
+def spec_record(spec: CampaignSpec) -> dict[str, object]:
+    """The resolved spec as plain JSON values (``campaign.json``)."""
+    return {
+        "name": spec.name,
+        "description": spec.description,
+        "kind": spec.kind,
+        "spec_file": str(spec.path),
+        "rules": str(spec.rules),
+        "perception": spec.perception,
+        "duration_s": spec.duration_s,
+        "seed": spec.seed,
+        "repetitions": spec.repetitions,
+        "seeds": list(spec.seeds),
+        "configs": list(spec.configs),
+        "bands": list(spec.bands),
+        "densities_veh_per_km_per_lane": list(spec.densities_veh_per_km_per_lane),
+        "step_length_s": spec.step_length_s,
+        "decision_hz": spec.decision_hz,
+        "episodes": spec.n_episodes,
+    }
+
+
+def write_policy(rules: Path, out_dir: Path) -> Path:
+    """Solve the policy once from ``rules`` and write ``out_dir/policy.json`` (the report's policy table)."""
+    from ego_sim.policy import solve
+
+    policy = solve(rules)
+    record = {
+        "rules": str(rules),
+        "fluents": list(policy.fluents),
+        "actions": list(policy.actions),
+        "rows": policy.rows(),
+    }
+    path = out_dir / "policy.json"
+    _write_text(path, json.dumps(record, indent=1, sort_keys=True, default=str) + "\n")
+    return path
+
+
+def _write_text(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
+
+
+@dataclass(frozen=True, slots=True)
+class CampaignOutcome:
+    """A finished campaign: its folder, what ran, and the report."""
+
+    out_dir: Path
+    stats: RunStats
+    report: Path
+    summary: str
+
+
+def run_campaign(
+    spec: CampaignSpec,
+    out_dir: Path,
+    executor: Executor,
+    *,
+    resume: bool = False,
+    retry_failed: bool = False,
+    overwrite: bool = False,
+    progress: TextIO | None = sys.stderr,
+) -> CampaignOutcome:
+    """The whole campaign: files, policy, episodes, tables, report; returns the printed summary too."""
+    from ego_sim.report.build import build_report
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    episodes = expand(spec)
+    # Solve first: a rules file the solver rejects stops the campaign before any episode runs.
+    if not (resume and (out_dir / "policy.json").exists()):
+        write_policy(spec.rules, out_dir)
+    try:
+        source = spec.path.read_text(encoding="utf-8")
+    except OSError:
+        source = ""
+    _write_text(out_dir / "spec.toml", source)
+    _write_text(out_dir / "campaign.json", json.dumps(spec_record(spec), indent=1) + "\n")
+    stats = run_episodes(
+        episodes,
+        out_dir,
+        executor,
+        resume=resume,
+        retry_failed=retry_failed,
+        overwrite=overwrite,
+        progress=progress,
+        title=f"{spec.name} ({executor.name})",
+    )
+    built = build_report(out_dir)
+    return CampaignOutcome(out_dir=out_dir, stats=stats, report=built.report, summary=built.summary)

@@ -1,0 +1,1 @@
+"""Campaign reports: CSV tables (confusion matrices, bands, crashes, density sweep) and report.html."""
