@@ -238,8 +238,11 @@ def _policy(policy: dict[str, Any] | None) -> str:
         return '<h2>Policy</h2><p class="muted">No policy.json in this folder.</p>'
     fluents = [str(f) for f in policy.get("fluents") or sorted(policy["rows"][0].get("state", {}))]
     actions = [str(a) for a in policy.get("actions") or sorted(policy["rows"][0].get("q", {}))]
+    code = [f"free_{r}" for r in ("N", "NW", "SW", "W")]
+    has_code = all(c in fluents for c in code)
     head = (
         "<tr>"
+        + ("<th class=l>config</th>" if has_code else "")
         + "".join(f"<th>{_e(f)}</th>" for f in fluents)
         + "<th class=l>action</th><th>value</th>"
         + "".join(f"<th>Q({_e(action_title(a))})</th>" for a in actions)
@@ -251,13 +254,16 @@ def _policy(policy: dict[str, Any] | None) -> str:
         q = row.get("q", {})
         best = str(row.get("action", ""))
         cells = "".join(f"<td>{'T' if state.get(f) else 'F'}</td>" for f in fluents)
+        if has_code:
+            cells = f"<td class=l>{''.join('T' if state.get(c) else 'F' for c in code)}</td>" + cells
         qs = "".join(f'<td class="{"best" if a == best else ""}">{_num(q.get(a))}</td>' for a in actions)
         lines.append(
             f"<tr>{cells}<td class=l><b>{_e(action_title(best))}</b></td><td>{_num(row.get('value'))}</td>{qs}</tr>"
         )
     return (
         f'<h2>Policy</h2><p class="muted">Solved once from {_e(policy.get("rules", ""))}; '
-        "T = free, F = occupied; the highlighted Q-value is the chosen action.</p>"
+        "T = free, F = occupied; config is the paper's code (N, NW, SW, W); "
+        "the highlighted Q-value is the chosen action.</p>"
         f'<table id="policy" class="sortable"><thead>{head}</thead><tbody>{"".join(lines)}</tbody></table>'
     )
 
@@ -270,7 +276,15 @@ def _num(value: Any) -> str:
 
 
 def _episodes(rows: Sequence[Row]) -> str:
-    present = [c for c in EPISODE_COLUMNS if any(r.get(c) for r in rows)] or ["episode_id"]
+    kinds = {r.get("kind") for r in rows}
+    only_paper = {"config", "ideal_action", "chosen_action", "correct"}
+    present = [
+        c
+        for c in EPISODE_COLUMNS
+        if any(r.get(c) for r in rows)
+        and (c not in only_paper or "paper" in kinds)
+        and (c != "density_veh_per_km_per_lane" or "density" in kinds)
+    ] or ["episode_id"]
     head = "".join(
         f"<th class=l>{_e(c)}</th>" if c in ("episode_id", "error", "end_reason") else f"<th>{_e(c)}</th>"
         for c in present
