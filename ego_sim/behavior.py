@@ -1,0 +1,211 @@
+"""The behavior finite-state machine and the longitudinal controller.
+
+The policy picks one of the paper's three behaviors; this module carries it
+out. Behaviors and their manoeuvre phases:
+
+* ``steady_motion``: follow the current lane at the cruise speed.
+* ``keep_distance``: follow the current lane behind the car ahead at a safe
+  gap (constant time-gap law), whatever its speed.
+* ``overtaking``: a committed manoeuvre in three phases, ``change_left`` to
+  the left lane, ``pass`` the slower car, ``change_right`` back to the right
+  lane once it is clear behind. It aborts back to the right lane if the left
+  lane fills up beside the ego while it is still changing lanes.
+
+The policy is consulted only while lane-following in the right lane; during an
+overtaking manoeuvre the decision is already made (the paper's policy has no
+state for "in the left lane").
+
+Perceived cars arrive as :class:`~ego_sim.types.Track` records in the ego
+frame (x forward, y left; velocities relative to the ego) whether they come
+from the lidar tracker or from ground truth, so this module never knows which.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+
+from ego_sim.types import Occupancy, Track
+
+STEADY = "steady_motion"
+KEEP = "keep_distance"
+OVERTAKE = "overtaking"
+BEHAVIORS = (STEADY, KEEP, OVERTAKE)
+
+PolicyLookup = Callable[[Mapping[str, bool]], str]
+
+
+@dataclass(frozen=True, slots=True)
+class DriverConfig:
+    """Parameters of the behaviors.
+
+    Attributes:
+        cruise_mps: steady-motion and overtaking speed [m/s].
+        time_gap_s: keep-distance time gap [s] (desired gap = standstill_gap_m + time_gap_s * v).
+        standstill_gap_m: bumper-to-bumper gap at standstill [m].
+        k_gap_per_s: gain from gap error to speed [1/s].
+        accel_max_mps2: largest speed-command increase rate [m/s^2].
+        decel_max_mps2: largest speed-command decrease rate [m/s^2].
+        other_length_m: assumed length of a perceived car (centre to bumper is half of it) [m].
+        ego_length_m: the ego's length [m].
+        return_behind_m: the overtaken lane counts as clear behind once no car's centre
+            is within this distance behind the ego's centre in it [m].
+        return_ahead_m: ... and none within this distance ahead [m].
+        settle_offset_m: a lane change is complete when the ego's lateral offset from the
+            target lane's centre is below this [m].
+    """
+
+    cruise_mps: float
+    time_gap_s: float = 1.0
+    standstill_gap_m: float = 4.0
+    k_gap_per_s: float = 0.6
+    accel_max_mps2: float = 2.5
+    decel_max_mps2: float = 7.0
+    other_length_m: float = 4.5
+    ego_length_m: float = 4.5
+    return_behind_m: float = 9.0
+    return_ahead_m: float = 12.0
+    settle_offset_m: float = 0.35
+
+
+@dataclass(frozen=True, slots=True)
+class Surroundings:
+    """What perception tells the driver at one instant.
+
+    Attributes:
+        occupancy: the regions around the ego (from the same tracks).
+        tracks: perceived cars in the ego frame.
+        ego_speed_mps: the ego's own speed (odometry) [m/s].
+        lane: the lane the ego believes it is in (0 = right).
+        offset_in_lane_m: the ego's lateral offset from that lane's centre, positive left [m].
+        lane_width_m: [m].
+    """
+
+    occupancy: Occupancy
+    tracks: Sequence[Track]
+    ego_speed_mps: float
+    lane: int
+    offset_in_lane_m: float
+    lane_width_m: float
+
+
+@dataclass(slots=True)
+class Counters:
+    decisions: int = 0
+    overtakes_started: int = 0
+    overtakes_completed: int = 0
+    overtakes_aborted: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class Command:
+    """What the driver asks of the controllers for the next step."""
+
+    behavior: str
+    phase: str
+    target_lane: int
+    speed_mps: float
+
+
+@dataclass(slots=True)
+class Driver:
+    """The behavior FSM. Call :meth:`step` every co-simulation step.
+
+    Args:
+        policy: maps the four fluents to an action name (``Policy.action``).
+        config: behavior parameters.
+        n_lanes: lanes on the road.
+    """
+
+    policy: PolicyLookup
+    config: DriverConfig
+    n_lanes: int = 2
+    behavior: str = STEADY
+    phase: str = "lane_follow"
+    target_lane: int = 0
+    counters: Counters = field(default_factory=Counters)
+    last_decision: str | None = None
+    _speed_cmd_mps: float | None = None
+
+    def decide(self, s: Surroundings) -> str | None:
+        """Consult the policy if the FSM is lane-following in the right lane; return the action or None."""
+        if self.phase != "lane_follow" or s.lane != 0:
+            return None
+        action = self.policy(s.occupancy.fluents())
+        self.counters.decisions += 1
+        self.last_decision = action
+        if action == OVERTAKE and self.n_lanes > 1:
+            self.behavior, self.phase, self.target_lane = OVERTAKE, "change_left", 1
+            self.counters.overtakes_started += 1
+        elif action == KEEP:
+            self.behavior = KEEP
+        elif action == STEADY:
+            self.behavior = STEADY
+        else:  # an action the FSM has no behavior for: keep a safe gap
+            self.behavior = KEEP
+        return action
+
+    def step(self, s: Surroundings, dt_s: float) -> Command:
+        """Advance the manoeuvre phases and compute the speed command for the next ``dt_s`` [s]."""
+        self._advance_phase(s)
+        return Command(self.behavior, self.phase, self.target_lane, self._speed(s, dt_s))
+
+    def _advance_phase(self, s: Surroundings) -> None:
+        settled = s.lane == self.target_lane and abs(s.offset_in_lane_m) < self.config.settle_offset_m
+        if self.phase == "change_left":
+            if s.lane == self.target_lane:
+                if settled:
+                    self.phase = "pass"
+            elif not s.occupancy.free_W or not _closing_ok(s):
+                # The target lane filled up beside or just behind us before we crossed: go back.
+                self.phase, self.target_lane = "change_right", s.lane
+                self.counters.overtakes_aborted += 1
+        elif self.phase == "pass":
+            if self._right_lane_clear(s):
+                self.phase, self.target_lane = "change_right", s.lane - 1
+        elif self.phase == "change_right" and settled:
+            if self.counters.overtakes_aborted + self.counters.overtakes_completed < self.counters.overtakes_started:
+                self.counters.overtakes_completed += 1
+            self.phase, self.behavior = "lane_follow", KEEP if not s.occupancy.free_N else STEADY
+
+    def _right_lane_clear(self, s: Surroundings) -> bool:
+        if s.lane == 0:
+            return True
+        half = s.lane_width_m / 2
+        for t in s.tracks:
+            y_rel = t.y_m + s.offset_in_lane_m  # relative to our lane's centre
+            if -3 * half < y_rel <= -half and -self.config.return_behind_m <= t.x_m <= self.config.return_ahead_m:
+                return False
+        return True
+
+    def _speed(self, s: Surroundings, dt_s: float) -> float:
+        cfg = self.config
+        target = cfg.cruise_mps
+        leader = _leader(s)
+        if leader is not None and (self.behavior in (KEEP, OVERTAKE) or self.phase != "lane_follow"):
+            gap_m = leader.x_m - (cfg.other_length_m + cfg.ego_length_m) / 2
+            v_lead = max(0.0, s.ego_speed_mps + leader.vx_mps)
+            desired_gap_m = cfg.standstill_gap_m + cfg.time_gap_s * s.ego_speed_mps
+            target = min(target, max(0.0, v_lead + cfg.k_gap_per_s * (gap_m - desired_gap_m)))
+        prev = s.ego_speed_mps if self._speed_cmd_mps is None else self._speed_cmd_mps
+        cmd = min(prev + cfg.accel_max_mps2 * dt_s, max(prev - cfg.decel_max_mps2 * dt_s, target))
+        self._speed_cmd_mps = cmd
+        return cmd
+
+
+def _leader(s: Surroundings) -> Track | None:
+    """The nearest perceived car ahead in the ego's current lane."""
+    half = s.lane_width_m / 2
+    ahead = [t for t in s.tracks if t.x_m > 0.0 and abs(t.y_m + s.offset_in_lane_m) < half]
+    return min(ahead, key=lambda t: t.x_m, default=None)
+
+
+def _closing_ok(s: Surroundings, horizon_s: float = 3.0) -> bool:
+    """No car behind in the lane to the left would reach the ego within ``horizon_s`` [s]."""
+    half = s.lane_width_m / 2
+    for t in s.tracks:
+        if t.x_m < 0.0 and half <= t.y_m + s.offset_in_lane_m < 3 * half and t.vx_mps > 0.0:
+            gap_m = -t.x_m - 4.5
+            if gap_m < t.vx_mps * horizon_s:
+                return False
+    return True

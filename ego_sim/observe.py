@@ -1,0 +1,147 @@
+"""What the ego car knows: ground truth, or its own sensors and perception.
+
+An observer turns the world at one instant into what the driver needs: the
+lane estimate for steering (:class:`~ego_sim.types.LaneEstimate`) and the
+:class:`~ego_sim.behavior.Surroundings` (tracks, occupancy, believed lane).
+Both kinds run at the sensors' rates (camera for lanes, lidar for cars) and
+hold their last output in between, so the two modes differ only in where the
+numbers come from.
+
+* :class:`GroundTruthObserver` projects the true lane borders through the
+  ideal camera model and reads the other cars' true poses.
+* ``SensorObserver`` (``ego_sim.observe_sensors``) renders the camera,
+  ray-casts the lidar and runs the paper's perception.
+"""
+
+from __future__ import annotations
+
+import math
+import zlib
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from ego_sim.behavior import Surroundings
+from ego_sim.perception import lanes
+from ego_sim.regions import RegionGeometry, occupancy
+from ego_sim.types import CameraSpec, EgoPose, LaneEstimate, RoadGeometry, Track, VehicleState
+
+
+@dataclass(frozen=True, slots=True)
+class Observation:
+    """What the sensors' perception reports at one step.
+
+    ``lanes_new`` / ``cars_new`` say whether the lane lines or the tracks were
+    refreshed at this step (a sensor fired); otherwise they are the last ones held.
+    """
+
+    lane_estimate: LaneEstimate
+    tracks: tuple[Track, ...]
+    lanes_new: bool
+    cars_new: bool
+
+
+def surroundings(
+    tracks: Sequence[Track],
+    *,
+    lane: int,
+    offset_in_lane_m: float,
+    ego_speed_mps: float,
+    road: RoadGeometry,
+    geometry: RegionGeometry,
+) -> Surroundings:
+    """The driver's view: tracks plus the occupancy of the regions around the believed lane."""
+    lane = min(max(lane, 0), road.n_lanes - 1)
+    # Regions are laid out around the ego's lane, not its exact lateral position.
+    xy = np.array([[t.x_m, t.y_m + offset_in_lane_m] for t in tracks]).reshape(-1, 2)
+    occ = occupancy(
+        xy,
+        road.lane_width_m,
+        geometry,
+        left_lane_exists=lane < road.n_lanes - 1,
+        right_lane_exists=lane > 0,
+    )
+    return Surroundings(
+        occupancy=occ,
+        tracks=tuple(tracks),
+        ego_speed_mps=ego_speed_mps,
+        lane=lane,
+        offset_in_lane_m=offset_in_lane_m,
+        lane_width_m=road.lane_width_m,
+    )
+
+
+def to_ego_frame(pose: EgoPose, vehicles: Sequence[VehicleState]) -> list[Track]:
+    """The other cars as exact tracks in the ego frame (centre; velocity relative to the ego, ego axes)."""
+    c, s = math.cos(pose.heading_rad), math.sin(pose.heading_rad)
+    out = []
+    for v in vehicles:
+        dx, dy = v.x_m - pose.x_m, v.y_m - pose.y_m
+        vx = v.speed_mps * math.cos(v.heading_rad) - pose.speed_mps * c
+        vy = v.speed_mps * math.sin(v.heading_rad) - pose.speed_mps * s
+        # Relative velocity in rotating ego axes: minus the ego's yaw rate cross the position.
+        rx, ry = c * dx + s * dy, -s * dx + c * dy
+        rvx = c * vx + s * vy + pose.yaw_rate_radps * ry
+        rvy = -s * vx + c * vy - pose.yaw_rate_radps * rx
+        out.append(Track(id=zlib.crc32(v.id.encode()), x_m=rx, y_m=ry, vx_mps=rvx, vy_mps=rvy, age_s=0.0))
+    return out
+
+
+def true_lane_estimate(pose: EgoPose, road: RoadGeometry, spec: CameraSpec, time_s: float) -> LaneEstimate:
+    """The borders of the ego's current lane as the ideal camera would see them."""
+    lane = road.lane_of(pose.y_m)
+    if lane < 0:
+        return LaneEstimate(time_s, None, None)
+    right_y, left_y = road.lane_borders_y_m(lane)
+    cos_h = math.cos(pose.heading_rad)
+    return LaneEstimate(
+        time_s,
+        lanes.image_line_of_ground_line((left_y - pose.y_m) / cos_h, spec, heading_rad=pose.heading_rad),
+        lanes.image_line_of_ground_line((right_y - pose.y_m) / cos_h, spec, heading_rad=pose.heading_rad),
+    )
+
+
+def true_surroundings(
+    pose: EgoPose, vehicles: Sequence[VehicleState], road: RoadGeometry, geometry: RegionGeometry
+) -> Surroundings:
+    """Ground truth: the true lane, offset and cars (for validation and the trace)."""
+    lane = max(road.lane_of(pose.y_m), 0)
+    return surroundings(
+        to_ego_frame(pose, vehicles),
+        lane=lane,
+        offset_in_lane_m=pose.y_m - road.lane_center_y_m[lane],
+        ego_speed_mps=pose.speed_mps,
+        road=road,
+        geometry=geometry,
+    )
+
+
+@dataclass(slots=True)
+class GroundTruthObserver:
+    """Perfect perception at the sensors' rates.
+
+    Args:
+        road, camera: the road and the (ideal) camera whose lane lines are computed.
+        lane_rate_hz, cars_rate_hz: how often lanes and cars are refreshed [Hz].
+    """
+
+    road: RoadGeometry
+    camera: CameraSpec
+    lane_rate_hz: float = 10.0
+    cars_rate_hz: float = 10.0
+    _next_lanes_s: float = 0.0
+    _next_cars_s: float = 0.0
+    _estimate: LaneEstimate | None = None
+    _tracks: tuple[Track, ...] = ()
+
+    def observe(self, time_s: float, pose: EgoPose, vehicles: Sequence[VehicleState]) -> Observation:
+        lanes_due = time_s + 1e-9 >= self._next_lanes_s
+        cars_due = time_s + 1e-9 >= self._next_cars_s
+        if lanes_due or self._estimate is None:
+            self._estimate = true_lane_estimate(pose, self.road, self.camera, time_s)
+            self._next_lanes_s += 1.0 / self.lane_rate_hz
+        if cars_due:
+            self._tracks = tuple(to_ego_frame(pose, vehicles))
+            self._next_cars_s += 1.0 / self.cars_rate_hz
+        return Observation(self._estimate, self._tracks, lanes_due, cars_due)
