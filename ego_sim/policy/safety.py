@@ -1,0 +1,239 @@
+"""A rules file is a program: keep it from reaching the operating system.
+
+ProbLog can do more than logic. ``:- use_module('x.py')`` imports and runs a
+Python file, ``consult/1`` (and the list form ``:- ['x.pl']``) reads other
+files, ``library(db)`` opens CSV and SQLite files, and ``write/N``,
+``cmd_args/1`` and friends talk to the process's terminal and argv. A rules
+file loaded by ego-sim gets none of that unless the user passes
+``allow_unsafe=True`` (``--allow-unsafe-rules``). Two layers do the refusing:
+
+* :func:`vet_clauses` reads the parsed program before anything runs and names
+  the file and line of the first offending term, and
+* :class:`GuardedEngine` replaces the dangerous built-ins of ProbLog's
+  grounding engine, so a call assembled at run time (``G =.. [consult, F],
+  call(G)``) is refused too.
+
+The ProbLog libraries that only compute (lists, apply, string, ...) stay
+available through ``:- use_module(library(NAME))``.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Iterable, Iterator
+from pathlib import Path
+from typing import Any
+
+import problog
+from problog.engine import DefaultEngine
+from problog.logic import AnnotatedDisjunction, Clause, Term
+
+from ego_sim.errors import UserError
+
+UNSAFE_HINT = "pass --allow-unsafe-rules (allow_unsafe=True) only for a rules file you trust"
+
+# ProbLog's own libraries (problog/library/) that compute only: no files, no OS.
+# ``lists`` and ``string`` load their ``.py`` halves (lists.py, string.py) themselves.
+SAFE_LIBRARIES = frozenset(
+    {"lists", "apply", "aggregate", "string", "cut", "assert", "record", "scope", "collect", "control", "builtin"}
+)
+
+# name -> why a rules file may not use it. ProbLog 2.3's engine has the first
+# group as built-ins; the second group are Prolog built-ins ProbLog lacks, named
+# here so a rules file that tries them gets this message rather than "unknown clause".
+_REFUSED: dict[str, str] = {
+    "consult": "it reads another file",
+    "_consult": "it reads another file",
+    "load_external": "it runs Python code",
+    "call_external": "it runs Python code",
+    "write": "it writes to the terminal",
+    "writenl": "it writes to the terminal",
+    "writeln": "it writes to the terminal",
+    "debugprint": "it writes to the terminal",
+    "dbg_printdb": "it writes to the terminal",
+    "print_state": "it writes to the terminal",
+    "cmd_args": "it reads the process's command line",
+    "open": "it opens a file",
+    "see": "it opens a file",
+    "tell": "it opens a file",
+    "shell": "it runs a shell command",
+    "system": "it runs a shell command",
+    "exec": "it runs a shell command",
+    "process_create": "it runs a program",
+}
+_MODULE_LOADERS = frozenset({"use_module", "_use_module"})
+# Refused even as plain data: these names exist only to load files or code.
+_CODE_LOADERS = frozenset({"consult", "_consult", "load_external", "call_external"})
+
+# Built-in signatures the guarded engine replaces (the ones ProbLog 2.3 really has).
+_GUARDED_BUILTINS: tuple[tuple[str, int], ...] = (
+    ("consult", 1),
+    ("_consult", 2),
+    (".", 2),
+    ("cmd_args", 1),
+    ("nl", 0),
+    ("dbg_printdb", 0),
+    ("print_state", 0),
+    ("trace", 0),
+    ("notrace", 0),
+    *((name, arity) for name in ("write", "writenl", "writeln", "debugprint") for arity in range(1, 10)),
+)
+
+
+def _unquote(name: str) -> str:
+    return name[1:-1] if len(name) >= 2 and name[0] == name[-1] == "'" else name
+
+
+def _library_name(spec: Term) -> str | None:
+    """``lists`` for ``library(lists)`` or ``library('lists.py')``; None for anything else."""
+    if not (isinstance(spec, Term) and spec.functor == "library" and spec.arity == 1):
+        return None
+    arg = spec.args[0]
+    if not isinstance(arg, Term) or arg.arity != 0:
+        return None
+    name = _unquote(str(arg.functor))
+    stem, ext = os.path.splitext(name)
+    return stem if ext in ("", ".pl", ".py") and "/" not in name and "\\" not in name else None
+
+
+def is_safe_library(spec: Term) -> bool:
+    """True for ``library(NAME)`` naming one of ProbLog's compute-only libraries."""
+    name = _library_name(spec)
+    return name is not None and name in SAFE_LIBRARIES
+
+
+def _subterms(terms: Iterable[Any]) -> Iterator[Term]:
+    stack = list(terms)
+    while stack:
+        t = stack.pop()
+        if isinstance(t, Term):
+            yield t
+            stack.extend(t.args)
+            probability = getattr(t, "probability", None)
+            if probability is not None:
+                stack.append(probability)
+
+
+def body_goals(body: Any) -> Iterator[Term]:
+    """The goals of a clause body, looking through ``,``, ``;``, ``->``, negation and ``call``."""
+    stack = [body]
+    while stack:
+        t = stack.pop()
+        if not isinstance(t, Term):
+            continue
+        if t.functor in (",", ";", "->", "*->") and t.arity == 2:
+            stack.extend(t.args)
+        elif t.functor in ("\\+", "not", "call", "once", "try_call", "call_nc") and t.arity >= 1:
+            stack.append(t.args[0])
+        else:
+            yield t
+
+
+def clause_parts(clause: Term) -> tuple[list[Term], Term | None]:
+    """(heads, body) of a parsed statement; a directive has no heads, a fact no body."""
+    if isinstance(clause, AnnotatedDisjunction):
+        return list(clause.heads), clause.body
+    if isinstance(clause, Clause):
+        if isinstance(clause.head, Term) and clause.head.functor == "_directive":
+            return [], clause.body
+        return [clause.head], clause.body
+    return [clause], None
+
+
+def is_directive(clause: Term) -> bool:
+    return isinstance(clause, Clause) and isinstance(clause.head, Term) and clause.head.functor == "_directive"
+
+
+def vet_clauses(clauses: Iterable[Term], where: Callable[[Term | None, Term], str]) -> None:
+    """Refuse, with file and line, the first term of the program that reaches the OS.
+
+    Goals (directives and the goals of clause bodies) are checked against every
+    refused built-in; any other term only against the names that load code or
+    files (``consult``, ``use_module``, ...), which a program could pass to
+    ``=..`` and ``call/N`` to build a refused goal.
+
+    Args:
+        clauses: the parsed statements of the rules file.
+        where: maps (term, its statement) to ``"file:line"`` for messages.
+
+    Raises:
+        UserError: naming the refused built-in and why.
+    """
+    for clause in clauses:
+        heads, body = clause_parts(clause)
+        goals: list[Term] = []
+        if body is not None:
+            goals = [body] if is_directive(clause) else list(body_goals(body))
+        for goal in goals:
+            if goal.functor == "." and goal.arity == 2:
+                raise UserError(
+                    f"the directive ':- [{goal.args[0]}]' is refused: it reads another file",
+                    where=where(goal, clause),
+                    hint=UNSAFE_HINT,
+                )
+            _check_term(goal, clause, where, as_goal=True)
+        for term in _subterms([*heads, body]):
+            _check_term(term, clause, where, as_goal=False)
+
+
+def _check_term(term: Term, clause: Term, where: Callable[[Term | None, Term], str], *, as_goal: bool) -> None:
+    name = _unquote(str(term.functor))
+    if name in _MODULE_LOADERS:
+        spec = term.args[-1] if name == "_use_module" and term.args else (term.args[0] if term.args else None)
+        if name == "use_module" and term.arity in (1, 2) and isinstance(spec, Term) and is_safe_library(spec):
+            return
+        if spec is not None and ".py" in str(spec):
+            why = "it would import and run a Python file"
+        else:
+            allowed = ", ".join(f"library({n})" for n in sorted(SAFE_LIBRARIES))
+            why = f"a rules file may load only ProbLog's own compute-only libraries ({allowed})"
+        raise UserError(f"{term} is refused: {why}", where=where(term, clause), hint=UNSAFE_HINT)
+    reason = _REFUSED.get(name)
+    if reason is not None and (as_goal or name in _CODE_LOADERS):
+        raise UserError(f"{name}/{term.arity} is refused: {reason}", where=where(term, clause), hint=UNSAFE_HINT)
+
+
+def _refusing(name: str, arity: int) -> Callable[..., bool]:
+    def refuse(*args: Any, **kwargs: Any) -> bool:
+        raise UserError(f"{name}/{arity} is refused: a rules file may not reach the operating system", hint=UNSAFE_HINT)
+
+    return refuse
+
+
+def _resolved_safe(spec: Term, database: Any) -> bool:
+    """True when ``spec`` is a safe library that resolves inside ProbLog's own library folder."""
+    if not is_safe_library(spec):
+        return False
+    resolved = Path(str(database.resolve_filename(spec))).resolve()
+    return resolved.parent == (Path(problog.__file__).resolve().parent / "library")
+
+
+class GuardedEngine(DefaultEngine):  # type: ignore[misc]
+    """ProbLog's grounding engine without the built-ins that reach the OS.
+
+    ``use_module`` stays, for ProbLog's compute-only libraries; every other
+    module load, ``consult`` and terminal I/O raises :class:`UserError`.
+    """
+
+    def load_builtins(self) -> None:
+        super().load_builtins()
+        from problog.engine_stack import BooleanBuiltIn
+
+        for name, arity in _GUARDED_BUILTINS:
+            self.add_builtin(name, arity, BooleanBuiltIn(_refusing(name, arity)))
+
+        def use_module_in_scope(scope: Term, spec: Term, *rest: Term, database: Any = None, **kwargs: Any) -> bool:
+            if not _resolved_safe(spec, database):
+                raise UserError(f"use_module({spec}) is refused: only ProbLog's own libraries", hint=UNSAFE_HINT)
+            predicates = rest[0] if rest else None
+            my_scope = None if str(scope) == "None" else str(scope)
+            database.use_module(spec, predicates, my_scope=my_scope, location=kwargs.get("location"))
+            return True
+
+        def use_module(spec: Term, *rest: Term, database: Any = None, **kwargs: Any) -> bool:
+            return use_module_in_scope(Term("None"), spec, *rest, database=database, **kwargs)
+
+        self.add_builtin("_use_module", 2, BooleanBuiltIn(use_module_in_scope))
+        self.add_builtin("_use_module", 3, BooleanBuiltIn(use_module_in_scope))
+        self.add_builtin("use_module", 1, BooleanBuiltIn(use_module))
+        self.add_builtin("use_module", 2, BooleanBuiltIn(use_module))

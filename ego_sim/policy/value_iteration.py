@@ -1,0 +1,184 @@
+"""Vectorised value iteration over a tabulated factored MDP (numpy only).
+
+The transition is factored as in MDP-ProbLog: given state s and action a the
+next-state fluents are independent, so
+
+    P(s' | s, a) = prod_i  p_i(s, a)^{s'_i} (1 - p_i(s, a))^{1 - s'_i},
+
+with p_i(s, a) = ``next_true[s, a, i]``. A Bellman backup needs, for every
+(s, a), the expectation of V under that product, which is a tensor
+contraction: V (one axis per next-state fluent) times one factor per fluent.
+A factor depends only on the current fluents p_i really varies with (its
+*parents*, read off the table), so for the sparse dependencies of a typical
+factored program ``numpy.einsum`` contracts it in about n * 2^(n + parents)
+operations instead of 4^n. A program where every fluent depends on all
+others, whose contraction would need a large intermediate, is contracted
+chunk by chunk instead (:func:`_expect_dense`).
+
+Stopping rule: starting from V_0 = 0, iterate V_{k+1} = max_a Q_k with
+Q_k = R + gamma * E[V_k]. Stop at the first k with
+max_s |V_{k+1}(s) - V_k(s)| < epsilon * (1 - gamma) / (2 * gamma). Then
+||V_{k+1} - V*|| < epsilon / 2 and the greedy policy of Q_k is
+epsilon-optimal (Puterman 1994, Thm. 6.3.1). The returned V is V_{k+1}, so
+``V[s] == Q[s, policy[s]]`` exactly.
+
+Tie-break: in each state, the first action in declaration order whose
+Q-value is within ``TIE_TOLERANCE`` of the best one.
+"""
+
+from __future__ import annotations
+
+import math
+import string
+from dataclasses import dataclass
+
+import numpy as np
+
+from ego_sim.errors import UserError
+from ego_sim.types import FloatArray
+
+TIE_TOLERANCE = 1e-9
+"""Q-values closer than this [reward units] count as tied; the action declared first wins."""
+
+DEPENDENCY_TOLERANCE = 1e-12
+"""A marginal that changes by no more than this when a current fluent flips does not depend on it."""
+
+MAX_INTERMEDIATE = 2**24
+"""Largest array (elements) a contraction may build before the solver switches to chunks."""
+
+_LETTERS = string.ascii_letters  # 52 einsum subscripts: up to 26 fluents (the loader allows 16)
+
+
+@dataclass(frozen=True)
+class Solution:
+    """Result of value iteration.
+
+    Attributes:
+        values: (2^n,) V.
+        q: (2^n, m) Q-table.
+        choice: (2^n,) index of the chosen action (tie-break applied).
+        iterations: Bellman backups performed.
+    """
+
+    values: FloatArray
+    q: FloatArray
+    choice: np.ndarray
+    iterations: int
+
+
+def greedy(q: FloatArray) -> np.ndarray:
+    """Per state, the first action whose Q-value is within TIE_TOLERANCE of the best."""
+    best = q.max(axis=1, keepdims=True)
+    return np.argmax(q >= best - TIE_TOLERANCE, axis=1)
+
+
+class _Expectation:
+    """E[V(s') | s, a] for all states s and one action a, V given per next state."""
+
+    def __init__(self, next_true: FloatArray):
+        # next_true: (2^n, n) marginals of one action
+        self.n = n = next_true.shape[1]
+        self.p = next_true
+        tensors = next_true.T.reshape((n,) + (2,) * n)  # axis j of a state tensor is bit n - 1 - j
+        operands: list[np.ndarray] = []
+        subscripts: list[str] = []
+        kept_bits: set[int] = set()
+        for i in range(n):
+            table = tensors[i]
+            parents = [j for j in range(n - 1, -1, -1) if _varies(table, n - 1 - j)]
+            index = tuple(slice(None) if (n - 1 - axis) in parents else 0 for axis in range(n))
+            reduced = table[index]  # axes: parents, most significant first
+            operands.append(np.stack([1.0 - reduced, reduced]))
+            subscripts.append(_LETTERS[i] + "".join(_LETTERS[n + j] for j in parents))
+            kept_bits.update(parents)
+        self.kept = sorted(kept_bits, reverse=True)
+        value_subscript = "".join(_LETTERS[i] for i in range(n - 1, -1, -1))
+        output = "".join(_LETTERS[n + j] for j in self.kept)
+        self.expression = ",".join([value_subscript, *subscripts]) + "->" + output
+        self.factors = operands
+        dummy = np.zeros((2,) * n)
+        self.path, _ = np.einsum_path(self.expression, dummy, *operands, optimize="greedy")
+        self.dense = _largest_intermediate(self.expression, self.path) > MAX_INTERMEDIATE
+        shape = [1] * n
+        for j in self.kept:
+            shape[n - 1 - j] = 2
+        self.shape = tuple(shape)
+
+    def __call__(self, values: FloatArray) -> FloatArray:
+        n = self.n
+        if self.dense:
+            return _expect_dense(self.p, values)
+        contracted = np.einsum(self.expression, values.reshape((2,) * n), *self.factors, optimize=self.path)
+        return np.broadcast_to(np.reshape(contracted, self.shape), (2,) * n).reshape(-1)
+
+
+def _varies(table: FloatArray, axis: int) -> bool:
+    flipped = np.flip(table, axis=axis)
+    return bool(np.max(np.abs(table - flipped)) > DEPENDENCY_TOLERANCE)
+
+
+def _largest_intermediate(expression: str, path: list[object]) -> int:
+    """Elements of the largest array the einsum ``path`` builds (all dimensions are 2)."""
+    inputs, output = expression.split("->")
+    operands = [set(s) for s in inputs.split(",")]
+    largest = max(2 ** len(s) for s in operands)
+    for entry in path[1:]:
+        step = tuple(entry)  # type: ignore[call-overload]
+        picked = [operands[i] for i in step]
+        for i in sorted(step, reverse=True):
+            del operands[i]
+        rest = set(output).union(*operands) if operands else set(output)
+        merged = set().union(*picked)
+        largest = max(largest, 2 ** len(merged))  # the product before summing out
+        operands.append(merged & rest)
+    return largest
+
+
+def _expect_dense(p: FloatArray, values: FloatArray) -> FloatArray:
+    """E[V(s')] for all states by successive halving, in chunks of states (any dependency)."""
+    n_states, n = p.shape
+    chunk = max(1, MAX_INTERMEDIATE // max(1, n_states))
+    out = np.empty(n_states)
+    for start in range(0, n_states, chunk):
+        stop = min(n_states, start + chunk)
+        x = np.broadcast_to(values, (stop - start, n_states))
+        for bit in range(n - 1, -1, -1):
+            half = x.shape[1] // 2
+            on = p[start:stop, bit, None]
+            x = x[:, :half] * (1.0 - on) + x[:, half:] * on
+        out[start:stop] = x[:, 0]
+    return out
+
+
+def solve_tabulated(next_true: FloatArray, reward: FloatArray, *, gamma: float, epsilon: float) -> Solution:
+    """Value iteration on a tabulated factored MDP; see the module docstring for the stopping rule.
+
+    Args:
+        next_true: (2^n, m, n) P(fluent i true next | state, action).
+        reward: (2^n, m) expected immediate reward.
+        gamma: discount factor in [0, 1).
+        epsilon: the greedy policy's optimality gap [reward units], > 0.
+    """
+    n_states, m = reward.shape
+    expectations = [_Expectation(next_true[:, a, :]) for a in range(m)]
+    threshold = math.inf if gamma == 0.0 else epsilon * (1.0 - gamma) / (2.0 * gamma)
+    span = float(np.max(np.abs(reward))) if reward.size else 0.0
+    # |V_{k+1} - V_k| <= gamma^k * max|R|: the rule stops by this many backups, barring rounding.
+    bound = 1 if span <= threshold or gamma == 0.0 else math.ceil(math.log(threshold / span) / math.log(gamma)) + 2
+    limit = bound + 1000
+    values = np.zeros(n_states)
+    q = np.empty((n_states, m))
+    for iteration in range(1, limit + 1):
+        for a, expect in enumerate(expectations):
+            q[:, a] = reward[:, a] + gamma * expect(values) if gamma else reward[:, a]
+        updated = q.max(axis=1)
+        residual = float(np.max(np.abs(updated - values)))
+        values = updated
+        if residual < threshold:
+            return Solution(values=values, q=q.copy(), choice=greedy(q), iterations=iteration)
+    raise UserError(
+        f"value iteration did not reach epsilon = {epsilon:g} in {limit} iterations"
+        " (the tolerance is below the floating-point resolution of the values)",
+        where="--epsilon",
+        hint="use a larger epsilon",
+    )
