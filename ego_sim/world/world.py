@@ -1,0 +1,404 @@
+"""The MuJoCo world: the ego car as a physical multibody, and SUMO's cars mirrored as a pool of boxes.
+
+Only this module and the two sensor modules touch ``mujoco``; everything that
+leaves :class:`World` is a plain record from :mod:`ego_sim.types`.
+
+The ego car (see :class:`~ego_sim.world.scene.CarParams`) is a chassis on a
+free joint, two steered front wheels (steering hinge + spin hinge, position
+servos) and two driven rear wheels (spin hinge, speed servos). The tyres are
+spheres on the road plane with Coulomb friction; nothing kinematic moves it.
+The paper's controls (v, delta) become:
+
+* steering: Ackermann angles for the left and right front wheel from the
+  bicycle angle delta, ``tan(delta_l,r) = L tan(delta) / (L -+ (t/2) tan(delta))``;
+* speed: each rear wheel's servo tracks the wheel speed that rolls the rear
+  axle's centre at v on the kinematic turn of radius ``L / tan(delta)``
+  (an electronic differential). The rear axle's forward speed is the
+  chassis' forward speed (a rigid body's velocity along its own axis is the
+  same at every point of the axis).
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from ego_sim.errors import EpisodeError, UserError
+from ego_sim.types import CameraSpec, Contact, Controls, EgoPose, LidarSpec, RoadGeometry, VehicleState
+from ego_sim.world import scene
+from ego_sim.world.scene import CarParams
+
+_MIN_DT_S = 1e-4
+_MAX_DT_S = 0.01  # MuJoCo's default contact time constant is 0.02 s; stability needs dt <= half of it
+
+
+@dataclass(frozen=True, slots=True)
+class MjHandles:
+    """The MuJoCo objects behind a :class:`World`, for the sensor modules only.
+
+    ``generation`` changes whenever the world recompiles its model (the pool grew);
+    anything built on ``model`` (a render context) must then be rebuilt.
+    """
+
+    model: mujoco.MjModel
+    data: mujoco.MjData
+    generation: int
+    ego_body_id: int
+    ego_camera_id: int
+    topdown_camera_id: int
+    lidar_site_id: int
+
+
+class World:
+    """The MuJoCo scene of one episode.
+
+    Args:
+        road: the straight road from the SUMO net.
+        ego_start: the ego's initial pose (x_m, y_m, heading_rad and speed_mps are used).
+        pool_size: traffic bodies compiled into the scene. When more cars are mirrored at
+            once the pool doubles (the model is recompiled and the ego's state carried over).
+        physics_dt_s: MuJoCo's physics step [s]; every :meth:`step` runs several of them.
+            0.005 s is stable for this car (see ``tests/test_world.py``) and costs about
+            a tenth of a millisecond per 0.05 s of simulated time.
+        camera: mounts the ego camera ``ego_cam`` with this spec (a :class:`~ego_sim.sensors.camera.Camera`
+            re-mounts it from its own spec anyway).
+        lidar: mounts the lidar site at ``lidar.z_m``.
+        car: the ego car's physical parameters.
+    """
+
+    def __init__(
+        self,
+        road: RoadGeometry,
+        *,
+        ego_start: EgoPose,
+        pool_size: int = 24,
+        physics_dt_s: float = 0.005,
+        camera: CameraSpec | None = None,
+        lidar: LidarSpec | None = None,
+        car: CarParams | None = None,
+    ) -> None:
+        if not _MIN_DT_S <= physics_dt_s <= _MAX_DT_S:
+            raise UserError(
+                f"physics step {physics_dt_s} s is out of range",
+                where="World(physics_dt_s=...)",
+                hint=f"use a step between {_MIN_DT_S} and {_MAX_DT_S} s",
+            )
+        if pool_size < 1:
+            raise UserError(f"pool size {pool_size} must be at least 1", where="World(pool_size=...)")
+        self.road = road
+        self.car = car or CarParams()
+        self.physics_dt_s = float(physics_dt_s)
+        self._camera_spec = camera
+        self._lidar_spec = lidar
+        self._generation = 0
+        self._slot_of: dict[str, int] = {}
+        self._id_of: dict[int, str] = {}
+        self._free: list[int] = []
+        self._contacts: dict[str, Contact] = {}
+        self._target_time_s = 0.0
+        self._build(pool_size, ego_start)
+        self._set_initial_state(ego_start)
+
+    # ------------------------------------------------------------------ build
+
+    def _build(self, pool_size: int, ego_start: EgoPose) -> None:
+        xml = scene.scene_xml(
+            self.road,
+            car=self.car,
+            ego_x_m=ego_start.x_m,
+            ego_y_m=ego_start.y_m,
+            ego_heading_rad=ego_start.heading_rad,
+            pool_size=pool_size,
+            physics_dt_s=self.physics_dt_s,
+            camera=self._camera_spec,
+            lidar=self._lidar_spec,
+        )
+        m = mujoco.MjModel.from_xml_string(xml)
+        d = mujoco.MjData(m)
+        self._model, self._data = m, d
+        self.pool_size = pool_size
+
+        def gid(name: str) -> int:
+            return int(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, name))
+
+        self._ego_body = int(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "ego"))
+        self._chassis_geom = gid("ego_chassis")
+        self._ego_cam = int(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, "ego_cam"))
+        self._topdown_cam = int(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, "topdown"))
+        self._lidar_site = int(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "lidar"))
+        self._hits = d.sensordata[0:1]  # the "ego_hits" contact sensor
+        self._pool_geom = np.array([gid(f"traffic_{i}") for i in range(pool_size)], dtype=np.int64)
+        self._pool_body = m.geom_bodyid[self._pool_geom].astype(np.int64)
+        self._pool_mocap = m.body_mocapid[self._pool_body].astype(np.int64)
+        # geom id -> pool slot (-1: not a traffic geom), for reading contacts.
+        self._slot_of_geom = np.full(m.ngeom, -1, dtype=np.int64)
+        self._slot_of_geom[self._pool_geom] = np.arange(pool_size)
+        self._mocap_pos = d.mocap_pos
+        self._mocap_quat = d.mocap_quat
+        self._size_lw = np.zeros((pool_size, 2))  # length, width each slot's box has now [m]
+        self._free = list(range(pool_size))
+        heapq.heapify(self._free)
+        for slot in range(pool_size):
+            self._park(slot)
+        self._dirty = True
+
+    def _set_initial_state(self, start: EgoPose) -> None:
+        m, d = self._model, self._data
+        c, s = math.cos(start.heading_rad), math.sin(start.heading_rad)
+        d.qvel[0:2] = (start.speed_mps * c, start.speed_mps * s)
+        for name in scene.WHEELS:
+            jid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"spin_{name}")
+            d.qvel[m.jnt_dofadr[jid]] = start.speed_mps / self.car.wheel_radius_m
+        self._apply_controls(Controls(speed_mps=start.speed_mps, steer_rad=0.0))
+        mujoco.mj_forward(m, d)
+        self._target_time_s = float(d.time)
+
+    def _grow(self, pool_size: int) -> None:
+        """Recompile with a bigger pool, carrying over the ego's state and the mirrored cars."""
+        old_m, old_d = self._model, self._data
+        old_slots = dict(self._slot_of)
+        rows = [
+            (
+                vid,
+                old_d.mocap_pos[self._pool_mocap[k]].copy(),
+                old_d.mocap_quat[self._pool_mocap[k]].copy(),
+                old_m.geom_size[self._pool_geom[k]].copy(),
+            )
+            for vid, k in old_slots.items()
+        ]
+        pose = self.ego_pose()
+        self._build(pool_size, pose)
+        m, d = self._model, self._data
+        d.time = old_d.time
+        d.qpos[:] = old_d.qpos
+        d.qvel[:] = old_d.qvel
+        d.act[:] = old_d.act
+        d.ctrl[:] = old_d.ctrl
+        d.qacc_warmstart[:] = old_d.qacc_warmstart
+        self._slot_of, self._id_of = {}, {}
+        for vid, pos, quat, size in rows:
+            k = heapq.heappop(self._free)
+            self._slot_of[vid], self._id_of[k] = k, vid
+            d.mocap_pos[self._pool_mocap[k]] = pos
+            d.mocap_quat[self._pool_mocap[k]] = quat
+            self._resize(np.array([k]), size[None, 0] * 2, size[None, 1] * 2)
+            self._set_contacts(np.array([k]), on=True)
+        mujoco.mj_forward(m, d)
+        self._generation += 1
+
+    # ------------------------------------------------------------- the ego car
+
+    @property
+    def time_s(self) -> float:
+        """Simulated time [s]."""
+        return float(self._data.time)
+
+    def step(self, controls: Controls, duration_s: float) -> None:
+        """Integrate the ego car for ``duration_s`` [s] under ``controls``.
+
+        Runs ``round(duration_s / physics_dt_s)`` physics steps (time stays on the
+        caller's clock to within half a physics step). Contacts with traffic in any
+        of them are kept for :meth:`ego_contacts`.
+        """
+        if not (math.isfinite(controls.speed_mps) and math.isfinite(controls.steer_rad)):
+            raise EpisodeError(f"non-finite controls {controls}")
+        if not duration_s > 0:
+            raise EpisodeError(f"step duration must be positive, got {duration_s} s")
+        m, d = self._model, self._data
+        self._target_time_s += duration_s
+        n = max(1, round((self._target_time_s - d.time) / self.physics_dt_s))
+        self._apply_controls(controls)
+        self._contacts = {}
+        hits = self._hits
+        for _ in range(n):
+            mujoco.mj_step(m, d)
+            if hits[0] > 0:
+                self._record_contacts()
+        self._dirty = True
+
+    def _apply_controls(self, controls: Controls) -> None:
+        car = self.car
+        lim = car.max_steer_rad
+        delta = min(max(controls.steer_rad, -lim), lim)
+        big_l, half_t = car.wheelbase_m, car.track_m / 2
+        tan_d = math.tan(delta)
+        steer_l = math.atan(big_l * tan_d / (big_l - half_t * tan_d))
+        steer_r = math.atan(big_l * tan_d / (big_l + half_t * tan_d))
+        v = controls.speed_mps
+        yaw_rate = v * tan_d / big_l  # kinematic bicycle about the rear axle [rad/s]
+        r = car.wheel_radius_m
+        ctrl = self._data.ctrl
+        ctrl[0] = min(max(steer_l, -lim), lim)
+        ctrl[1] = min(max(steer_r, -lim), lim)
+        ctrl[2] = (v - yaw_rate * half_t) / r
+        ctrl[3] = (v + yaw_rate * half_t) / r
+
+    def _quat(self) -> tuple[float, float, float, float]:
+        w, x, y, z = self._data.qpos[3:7]
+        return float(w), float(x), float(y), float(z)
+
+    def ego_pose(self) -> EgoPose:
+        """The chassis now: footprint centre, yaw, forward speed, yaw rate, size."""
+        d = self._data
+        w, x, y, z = self._quat()
+        yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+        vx, vy = float(d.qvel[0]), float(d.qvel[1])
+        ox, oy, oz = (float(v) for v in d.qvel[3:6])  # free joint: angular velocity in the body frame
+        yaw_rate = 2 * (x * z - w * y) * ox + 2 * (y * z + w * x) * oy + (1 - 2 * (x * x + y * y)) * oz
+        return EgoPose(
+            x_m=float(d.qpos[0]),
+            y_m=float(d.qpos[1]),
+            heading_rad=yaw,
+            speed_mps=vx * math.cos(yaw) + vy * math.sin(yaw),
+            yaw_rate_radps=yaw_rate,
+            length_m=self.car.length_m,
+            width_m=self.car.width_m,
+        )
+
+    @property
+    def ego_z_m(self) -> float:
+        """Height of the ego frame's origin above the road [m]: about 0 (tyres sink ~0.2 mm)."""
+        return float(self._data.qpos[2])
+
+    def ego_roll_pitch_rad(self) -> tuple[float, float]:
+        """The chassis' roll and pitch (pitch positive nose down) [rad]."""
+        w, x, y, z = self._quat()
+        roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+        pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+        return roll, pitch
+
+    # ------------------------------------------------------------- traffic pool
+
+    def _park(self, slot: int) -> None:
+        d = self._data
+        d.mocap_pos[self._pool_mocap[slot]] = (10.0 * slot, 0.0, scene.PARK_Z_M)
+        d.mocap_quat[self._pool_mocap[slot]] = (1.0, 0.0, 0.0, 0.0)
+        self._set_contacts(np.array([slot]), on=False)
+
+    def _set_contacts(self, slots: np.ndarray, *, on: bool) -> None:
+        m = self._model
+        value = scene.CONTYPE_TRAFFIC if on else 0
+        m.geom_contype[self._pool_geom[slots]] = value
+        # MuJoCo's broad phase filters whole bodies by the OR of their geoms' bits, compiled once.
+        m.body_contype[self._pool_body[slots]] = value
+
+    def _resize(self, slots: np.ndarray, length_m: np.ndarray, width_m: np.ndarray) -> None:
+        m = self._model
+        g = self._pool_geom[slots]
+        hx, hy, hz = length_m / 2, width_m / 2, scene.TRAFFIC_HEIGHT_M / 2
+        m.geom_size[g, 0] = hx
+        m.geom_size[g, 1] = hy
+        # Collision culling uses the bounding sphere and box compiled from the size; keep them true.
+        m.geom_rbound[g] = np.sqrt(hx * hx + hy * hy + hz * hz)
+        m.geom_aabb[g, 3] = hx
+        m.geom_aabb[g, 4] = hy
+        self._size_lw[slots, 0] = length_m
+        self._size_lw[slots, 1] = width_m
+
+    def mirror(self, vehicles: Sequence[VehicleState]) -> None:
+        """Make the pool show exactly ``vehicles`` (the other cars, not the ego's SUMO twin).
+
+        Each vehicle keeps its pool slot while it stays; a vehicle that is gone frees its
+        slot (parked under the road, contacts off); a new one takes the lowest free slot.
+        Each body is a box of the vehicle's length and width, ``TRAFFIC_HEIGHT_M`` tall,
+        standing on the road at the vehicle's centre and heading.
+        """
+        present = {v.id for v in vehicles}
+        if len(present) != len(vehicles):
+            raise EpisodeError("mirror(): the same vehicle id appears twice")
+        for vid in [k for k in self._slot_of if k not in present]:
+            slot = self._slot_of.pop(vid)
+            del self._id_of[slot]
+            self._park(slot)
+            heapq.heappush(self._free, slot)
+        self._dirty = True
+        if not vehicles:
+            return
+        new = [v.id for v in vehicles if v.id not in self._slot_of]
+        if len(new) > len(self._free):
+            size = self.pool_size
+            while size - len(self._slot_of) < len(new):
+                size *= 2
+            self._grow(size)
+        new_slots = []
+        for vid in new:
+            slot = heapq.heappop(self._free)
+            self._slot_of[vid], self._id_of[slot] = slot, vid
+            new_slots.append(slot)
+        slot_of = self._slot_of
+        slots = np.fromiter((slot_of[v.id] for v in vehicles), dtype=np.int64, count=len(vehicles))
+        hz = scene.TRAFFIC_HEIGHT_M / 2
+        cos, sin = math.cos, math.sin
+        a = np.array(
+            [
+                (v.x_m, v.y_m, hz, cos(v.heading_rad / 2), 0.0, 0.0, sin(v.heading_rad / 2), v.length_m, v.width_m)
+                for v in vehicles
+            ],
+            dtype=np.float64,
+        )
+        if not np.isfinite(a).all() or (a[:, 7:9] <= 0).any():
+            raise EpisodeError("mirror(): a vehicle has a non-finite pose or a non-positive size")
+        mocap = self._pool_mocap[slots]
+        self._mocap_pos[mocap] = a[:, 0:3]
+        self._mocap_quat[mocap] = a[:, 3:7]
+        changed = (a[:, 7:9] != self._size_lw[slots]).any(axis=1)
+        if changed.any():
+            self._resize(slots[changed], a[changed, 7], a[changed, 8])
+        if new_slots:
+            self._set_contacts(np.array(new_slots, dtype=np.int64), on=True)
+
+    def pool_slots(self) -> dict[str, int]:
+        """Vehicle id -> pool slot of the cars mirrored now."""
+        return dict(self._slot_of)
+
+    # ----------------------------------------------------------------- contacts
+
+    def _record_contacts(self) -> None:
+        d = self._data
+        n = d.ncon
+        if n == 0:
+            return
+        con = d.contact
+        geom = con.geom[:n]
+        slot = np.maximum(self._slot_of_geom[geom[:, 0]], self._slot_of_geom[geom[:, 1]])
+        for i in np.flatnonzero(slot >= 0):
+            other = self._id_of.get(int(slot[i]))
+            if other is None:
+                continue
+            depth = -float(con.dist[i])
+            known = self._contacts.get(other)
+            if known is None or depth > known.depth_m:
+                px, py = float(con.pos[i, 0]), float(con.pos[i, 1])
+                self._contacts[other] = Contact(other_id=other, x_m=px, y_m=py, depth_m=depth)
+
+    def ego_contacts(self) -> list[Contact]:
+        """Contacts between the ego car and traffic during the last :meth:`step`.
+
+        One :class:`Contact` per other car (its deepest point over all physics steps),
+        sorted by id. Empty when nothing touched.
+        """
+        return [self._contacts[k] for k in sorted(self._contacts)]
+
+    # ------------------------------------------------------ for the sensors only
+
+    def _mj(self) -> MjHandles:
+        """MuJoCo handles with kinematics up to date with the last step and mirror (sensor modules only)."""
+        if self._dirty:
+            m, d = self._model, self._data
+            mujoco.mj_kinematics(m, d)
+            mujoco.mj_camlight(m, d)
+            self._dirty = False
+        return MjHandles(
+            model=self._model,
+            data=self._data,
+            generation=self._generation,
+            ego_body_id=self._ego_body,
+            ego_camera_id=self._ego_cam,
+            topdown_camera_id=self._topdown_cam,
+            lidar_site_id=self._lidar_site,
+        )
