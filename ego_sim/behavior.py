@@ -50,7 +50,8 @@ class DriverConfig:
         ego_length_m: the ego's length [m].
         return_behind_m: the overtaken lane counts as clear behind once no car's centre
             is within this distance behind the ego's centre in it [m].
-        return_ahead_m: ... and none within this distance ahead [m].
+        merge_time_s: how long a return to the right lane takes; a car in that lane must
+            not close the gap within it [s].
         settle_offset_m: a lane change is complete when the ego's lateral offset from the
             target lane's centre is below this [m].
     """
@@ -64,7 +65,7 @@ class DriverConfig:
     other_length_m: float = 4.5
     ego_length_m: float = 4.5
     return_behind_m: float = 9.0
-    return_ahead_m: float = 12.0
+    merge_time_s: float = 3.0
     settle_offset_m: float = 0.35
 
 
@@ -169,13 +170,25 @@ class Driver:
             self.phase, self.behavior = "lane_follow", KEEP if not s.occupancy.free_N else STEADY
 
     def _right_lane_clear(self, s: Surroundings) -> bool:
+        """The lane to the right can be merged into: nobody close behind or closing in from behind, and
+        the nearest car ahead far enough that the ego would not have to brake hard behind it."""
         if s.lane == 0:
             return True
-        half = s.lane_width_m / 2
+        cfg, half = self.config, s.lane_width_m / 2
         for t in s.tracks:
             y_rel = t.y_m + s.offset_in_lane_m  # relative to our lane's centre
-            if -3 * half < y_rel <= -half and -self.config.return_behind_m <= t.x_m <= self.config.return_ahead_m:
-                return False
+            if not -3 * half < y_rel <= -half:
+                continue
+            if t.x_m < 0.0:
+                gap_m = -t.x_m - (cfg.other_length_m + cfg.ego_length_m) / 2
+                if t.x_m > -cfg.return_behind_m or gap_m < max(t.vx_mps, 0.0) * cfg.merge_time_s:
+                    return False
+            else:
+                gap_m = t.x_m - (cfg.other_length_m + cfg.ego_length_m) / 2
+                closing_mps = max(-t.vx_mps, 0.0)
+                needed_m = cfg.standstill_gap_m + cfg.time_gap_s * s.ego_speed_mps + closing_mps * cfg.merge_time_s
+                if gap_m < needed_m:
+                    return False
         return True
 
     def _speed(self, s: Surroundings, dt_s: float) -> float:

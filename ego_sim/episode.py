@@ -317,10 +317,11 @@ class _Episode:
                 obs: Observation = observer.observe(t, pose, vehicles)
                 if obs.lanes_new:
                     keeper.observe(obs.lane_estimate)
-                s = surroundings(
-                    obs.tracks, lane=keeper.lane, offset_in_lane_m=keeper.offset_in_lane_m,
-                    ego_speed_mps=pose.speed_mps, road=road, geometry=self.geometry,
-                )  # fmt: skip
+                if obs.lanes_new or obs.cars_new or k == 0:
+                    s = surroundings(
+                        obs.tracks, lane=keeper.lane, offset_in_lane_m=keeper.offset_in_lane_m,
+                        ego_speed_mps=pose.speed_mps, road=road, geometry=self.geometry,
+                    )  # fmt: skip
             with timer(Stage.DECISION):
                 decided = None
                 if t + 1e-9 >= next_decision_s:

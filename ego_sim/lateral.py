@@ -13,7 +13,6 @@ Nothing here reads ground truth: it sees only :class:`~ego_sim.types.LaneEstimat
 from __future__ import annotations
 
 import math
-
 from dataclasses import dataclass, field
 
 from ego_sim.perception import lanes
@@ -40,6 +39,7 @@ class LaneKeeper:
     _target_offset_m: float = 0.0
     _gains: tuple[float, float] = field(default=(0.0, 0.0))
     _steer_rad: float = 0.0
+    _desired: tuple[float, tuple[lanes.Line, lanes.Line]] | None = None
     errors: tuple[float, float] = (math.nan, math.nan)
     """The last (e_rho [px], e_theta [rad]) of eq. 8."""
 
@@ -65,11 +65,15 @@ class LaneKeeper:
         From a point ``d`` to the left of the current lane's centre, that lane's
         borders lie at ``+-w/2 - d`` in the car's frame.
         """
-        half, d = self.lane_width_m / 2, self._target_offset_m
-        return (
-            lanes.image_line_of_ground_line(half - d, self.spec),
-            lanes.image_line_of_ground_line(-half - d, self.spec),
-        )
+        d = self._target_offset_m
+        if self._desired is None or self._desired[0] != d:
+            half = self.lane_width_m / 2
+            lines = (
+                lanes.image_line_of_ground_line(half - d, self.spec),
+                lanes.image_line_of_ground_line(-half - d, self.spec),
+            )
+            self._desired = (d, lines)
+        return self._desired[1]
 
     def steer(self, estimate: LaneEstimate, target_lane: int, dt_s: float) -> float:
         """The steering angle to hold for the next ``dt_s`` [s] toward ``target_lane`` [rad]."""

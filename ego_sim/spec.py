@@ -25,9 +25,7 @@ BANDS: dict[str, tuple[float, float]] = {
 
 _CONFIG_RE = re.compile(r"^[TF]{4}$")
 
-ALL_CONFIGS: tuple[str, ...] = tuple(
-    "".join("T" if (i >> (3 - b)) & 1 else "F" for b in range(4)) for i in range(16)
-)
+ALL_CONFIGS: tuple[str, ...] = tuple("".join("T" if (i >> (3 - b)) & 1 else "F" for b in range(4)) for i in range(16))
 
 
 def check_config(config: str, where: str = "--config") -> str:
