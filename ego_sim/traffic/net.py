@@ -1,0 +1,150 @@
+"""The road: build ``sumo_net/road.net.xml`` from its plain-XML sources and read its geometry.
+
+``road.net.xml`` is committed, so a clean clone runs without building; it is
+rebuilt with netconvert (from the eclipse-sumo package) whenever it is missing
+or older than one of its sources.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import os
+import subprocess
+import tempfile
+from pathlib import Path
+
+from ego_sim.errors import UserError
+from ego_sim.paths import SUMO_NET_DIR
+from ego_sim.types import RoadGeometry
+
+NODE_FILE = "road.nod.xml"
+EDGE_FILE = "road.edg.xml"
+VTYPE_FILE = "vtypes.add.xml"
+NET_FILE = "road.net.xml"
+
+# The files netconvert reads; a change to any of them makes road.net.xml stale.
+SOURCES = (NODE_FILE, EDGE_FILE)
+
+
+def net_path(net_dir: Path = SUMO_NET_DIR) -> Path:
+    """Where the built network is (it may not exist yet; see :func:`ensure_net`)."""
+    return net_dir / NET_FILE
+
+
+def vtypes_path(net_dir: Path = SUMO_NET_DIR) -> Path:
+    """The additional file with the vehicle types ``car`` and ``ego`` and the route ``road``."""
+    return net_dir / VTYPE_FILE
+
+
+def sumo_home() -> Path:
+    """SUMO's installation directory, from the eclipse-sumo Python package."""
+    try:
+        import sumo
+    except ModuleNotFoundError as exc:
+        raise UserError(
+            "SUMO is not installed (the Python package 'eclipse-sumo' is missing)",
+            hint="install the project with pip install -e '.[test]'",
+        ) from exc
+    return Path(sumo.SUMO_HOME)
+
+
+def _netconvert() -> Path:
+    exe = sumo_home() / "bin" / "netconvert"
+    if not exe.exists():
+        raise UserError(f"netconvert not found at {exe}", hint="reinstall the eclipse-sumo package")
+    return exe
+
+
+def is_stale(net_dir: Path = SUMO_NET_DIR) -> bool:
+    """True when road.net.xml is missing or older than one of its sources."""
+    out = net_dir / NET_FILE
+    if not out.exists():
+        return True
+    built = out.stat().st_mtime
+    return any((net_dir / src).stat().st_mtime > built for src in SOURCES if (net_dir / src).exists())
+
+
+def ensure_net(force: bool = False, net_dir: Path = SUMO_NET_DIR) -> Path:
+    """The path of road.net.xml, rebuilt first with netconvert if stale (or if ``force``).
+
+    The new net is written to a temporary file and moved into place, so a
+    concurrent reader never sees a half-written network.
+
+    Raises:
+        UserError: a source is missing or netconvert fails (with netconvert's message).
+    """
+    out = net_dir / NET_FILE
+    if not force and not is_stale(net_dir):
+        return out
+    for src in SOURCES:
+        if not (net_dir / src).exists():
+            raise UserError("road source file is missing", where=net_dir / src, hint="restore it from git")
+    fd, tmp_name = tempfile.mkstemp(prefix=".road.", suffix=".net.xml", dir=net_dir)
+    os.close(fd)
+    tmp = Path(tmp_name)
+    cmd = [
+        str(_netconvert()),
+        "--node-files",
+        NODE_FILE,
+        "--edge-files",
+        EDGE_FILE,
+        "--output-file",
+        tmp.name,
+        # netconvert otherwise shifts the network so that its lower-left corner is at (0, 0);
+        # the nodes' coordinates are meant as the world frame.
+        "--offset.disable-normalization",
+        "true",
+        "--no-turnarounds",
+        "true",
+        "--no-warnings",
+        "true",
+    ]
+    env = dict(os.environ, SUMO_HOME=str(sumo_home()))
+    try:
+        proc = subprocess.run(cmd, cwd=net_dir, env=env, capture_output=True, text=True, check=False)
+        if proc.returncode != 0 or tmp.stat().st_size == 0:
+            message = " ".join((proc.stderr or proc.stdout).split()) or f"exit status {proc.returncode}"
+            raise UserError(f"netconvert failed: {message}", where=net_dir, hint="check the plain-XML road sources")
+        tmp.replace(out)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return out
+
+
+def read_road(net_path: Path) -> RoadGeometry:
+    """The road's geometry from a built net: its one edge, lane centre lines, lane width, x extent.
+
+    Raises:
+        UserError: the net is not one straight edge along +x with lanes of equal width.
+    """
+    import sumolib
+
+    if not net_path.exists():
+        raise UserError("SUMO network not found", where=net_path, hint="build it with 'ego-sim net'")
+    net = sumolib.net.readNet(str(net_path))
+    edges = list(net.getEdges(withInternal=False))
+    if len(edges) != 1:
+        raise UserError(f"expected one edge, found {len(edges)}", where=net_path)
+    edge = edges[0]
+    lanes = sorted(edge.getLanes(), key=lambda lane: lane.getIndex())
+    centres: list[float] = []
+    xs: list[float] = []
+    for lane in lanes:
+        (x0, y0), (x1, y1) = lane.getShape()[0], lane.getShape()[-1]
+        if abs(y1 - y0) > 1e-6 or x1 <= x0 or len(lane.getShape()) != 2:
+            raise UserError(f"lane {lane.getID()} is not a straight line along +x", where=net_path)
+        centres.append(float(y0))
+        xs.extend((float(x0), float(x1)))
+    width_m = float(lanes[0].getWidth())
+    if any(not math.isclose(lane.getWidth(), width_m, abs_tol=1e-6) for lane in lanes):
+        raise UserError("lanes have different widths", where=net_path)
+    if any(not math.isclose(b - a, width_m, abs_tol=1e-3) for a, b in itertools.pairwise(centres)):
+        raise UserError("lane centre lines are not one lane width apart", where=net_path)
+    return RoadGeometry(
+        edge_id=edge.getID(),
+        x_start_m=min(xs),
+        x_end_m=max(xs),
+        lane_center_y_m=tuple(centres),
+        lane_width_m=width_m,
+    )
