@@ -74,7 +74,7 @@ def tabulate(program: Program) -> Tabulation:
     for term in (*current, *program.actions):
         database.add_fact(term.with_probability(Constant(_PLACEHOLDER)))
     utility_terms = [term for term, _ in program.utilities]
-    queries = list(dict.fromkeys([*following, *utility_terms, *current, *program.actions]))
+    queries = list(dict.fromkeys([*following, *utility_terms]))
 
     with problog_errors(locate):
         ground = program.engine.ground_all(database, queries=queries)
@@ -82,6 +82,11 @@ def tabulate(program: Program) -> Tabulation:
         weights = sdd.extract_weights(SemiringProbability())
 
     names = {name: key for name, key in sdd.queries()}
+    # The added F(0) and action facts are atoms named by their term; those no query reaches are absent.
+    given_atoms: dict[Term, list[int]] = {}
+    for key, node, kind in sdd:
+        if kind == "atom" and node.name is not None:
+            given_atoms.setdefault(node.name, []).append(key)
     n_pairs = 2**n * m
     bits = state_bits(n)
     # Pair p = k * m + a: state k, action a.
@@ -97,7 +102,7 @@ def tabulate(program: Program) -> Tabulation:
     action_index = np.tile(np.arange(m), 2**n)
     given += [(term, (action_index == j).astype(np.float64)) for j, term in enumerate(program.actions)]
     for term, on in given:
-        var = _fact_variable(sdd, names.get(term), term, locate)
+        var = _fact_variable(sdd, given_atoms.get(term, []), term, locate)
         if var is not None:
             pos[var], neg[var] = on, 1.0 - on
 
@@ -141,14 +146,13 @@ def tabulate(program: Program) -> Tabulation:
     )
 
 
-def _fact_variable(sdd: Any, key: int | None, term: Term, locate: _Locator) -> int | None:
-    """The SDD variable of the F(0) or action fact added for ``term`` (None if the program never uses it)."""
-    if key is None or key == 0:
+def _fact_variable(sdd: Any, keys: list[int], term: Term, locate: _Locator) -> int | None:
+    """The SDD variable of the F(0) or action fact added for ``term`` (None if no query depends on it)."""
+    if not keys:
         return None
-    node = sdd.get_node(abs(key))
-    if key < 0 or type(node).__name__ != "atom" or node.name != term:
-        raise UserError(f"the program redefines {term}, which must be a plain given fact", where=locate.path)
-    var = sdd.atom2var.get(key)
+    if len(keys) > 1:
+        raise UserError(f"the program also defines {term}, which must be a plain given fact", where=locate.path)
+    var = sdd.atom2var.get(keys[0])
     return None if var is None else int(var)
 
 

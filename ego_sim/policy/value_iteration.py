@@ -46,6 +46,10 @@ DEPENDENCY_TOLERANCE = 1e-12
 MAX_INTERMEDIATE = 2**24
 """Largest array (elements) a contraction may build before the solver switches to chunks."""
 
+MAX_DENSE_MATRIX = 2**22
+"""Transition matrices up to this many entries (2^n * m * 2^n) are built outright: a backup is then one
+matrix product, cheaper than any contraction for small state spaces."""
+
 _LETTERS = string.ascii_letters  # 52 einsum subscripts: up to 26 fluents (the loader allows 16)
 
 
@@ -150,6 +154,17 @@ def _expect_dense(p: FloatArray, values: FloatArray) -> FloatArray:
     return out
 
 
+def transition_matrix(next_true: FloatArray) -> FloatArray:
+    """(2^n * m, 2^n) P(s' | s, a), row k * m + a: the product of the per-fluent marginals."""
+    n_states, m, n = next_true.shape
+    p = next_true.reshape(n_states * m, n)
+    matrix = np.ones((n_states * m, 1))
+    for i in range(n):  # after step i the columns run over bits 0..i, bit i most significant
+        on = p[:, i, None]
+        matrix = np.concatenate([matrix * (1.0 - on), matrix * on], axis=1)
+    return matrix
+
+
 def solve_tabulated(next_true: FloatArray, reward: FloatArray, *, gamma: float, epsilon: float) -> Solution:
     """Value iteration on a tabulated factored MDP; see the module docstring for the stopping rule.
 
@@ -160,22 +175,31 @@ def solve_tabulated(next_true: FloatArray, reward: FloatArray, *, gamma: float, 
         epsilon: the greedy policy's optimality gap [reward units], > 0.
     """
     n_states, m = reward.shape
-    expectations = [_Expectation(next_true[:, a, :]) for a in range(m)]
+    if n_states * m * n_states <= MAX_DENSE_MATRIX:
+        matrix = transition_matrix(next_true)
+
+        def backup(values: FloatArray) -> FloatArray:
+            return reward + gamma * (matrix @ values).reshape(n_states, m)
+
+    else:
+        expectations = [_Expectation(next_true[:, a, :]) for a in range(m)]
+
+        def backup(values: FloatArray) -> FloatArray:
+            return reward + gamma * np.stack([expect(values) for expect in expectations], axis=1)
+
     threshold = math.inf if gamma == 0.0 else epsilon * (1.0 - gamma) / (2.0 * gamma)
     span = float(np.max(np.abs(reward))) if reward.size else 0.0
     # |V_{k+1} - V_k| <= gamma^k * max|R|: the rule stops by this many backups, barring rounding.
     bound = 1 if span <= threshold or gamma == 0.0 else math.ceil(math.log(threshold / span) / math.log(gamma)) + 2
     limit = bound + 1000
     values = np.zeros(n_states)
-    q = np.empty((n_states, m))
     for iteration in range(1, limit + 1):
-        for a, expect in enumerate(expectations):
-            q[:, a] = reward[:, a] + gamma * expect(values) if gamma else reward[:, a]
+        q = backup(values)
         updated = q.max(axis=1)
         residual = float(np.max(np.abs(updated - values)))
         values = updated
         if residual < threshold:
-            return Solution(values=values, q=q.copy(), choice=greedy(q), iterations=iteration)
+            return Solution(values=values, q=q, choice=greedy(q), iterations=iteration)
     raise UserError(
         f"value iteration did not reach epsilon = {epsilon:g} in {limit} iterations"
         " (the tolerance is below the floating-point resolution of the values)",
