@@ -104,7 +104,9 @@ class LocalExecutor:
             if pending:
                 slot.task = pending.popleft()
                 slot.started_s = time.monotonic()
-                slot.conn.send(slot.task)
+                # A worker that died since its last result keeps the task; its sentinel reports it.
+                with contextlib.suppress(BrokenPipeError, OSError):
+                    slot.conn.send(slot.task)
 
         def retire(slot: _Slot) -> None:
             slots.remove(slot)
@@ -211,7 +213,7 @@ class DaskExecutor:
 
     scheduler: str | None
     workers: int
-    connect_timeout_s: float = 30.0
+    connect_timeout_s: float = 15.0
     name: str = "dask"
 
     def run(self, episodes: Sequence[EpisodeSpec]) -> Iterator[tuple[int, Row]]:

@@ -128,9 +128,13 @@ def run_episodes(
     out_dir.mkdir(parents=True, exist_ok=True)
     log = EpisodeLog(out_dir / EPISODES_CSV, columns(), resume=resume, overwrite=overwrite)
     order = [label(e, "episode_id") for e in episodes]
-    _check_same_campaign(log, episodes)
-    if retry_failed:
-        log.drop(log.ids() - log.ids(ok_only=True))
+    try:
+        _check_same_campaign(log, episodes)
+        if retry_failed:
+            log.drop(log.ids() - log.ids(ok_only=True))
+    except BaseException:
+        log.close()
+        raise
     have = log.ids()
     todo = [e for e in episodes if label(e, "episode_id") not in have]
     bar = Progress(len(todo), progress, title=title)

@@ -238,6 +238,7 @@ def _policy(policy: dict[str, Any] | None) -> str:
         return '<h2>Policy</h2><p class="muted">No policy.json in this folder.</p>'
     fluents = [str(f) for f in policy.get("fluents") or sorted(policy["rows"][0].get("state", {}))]
     actions = [str(a) for a in policy.get("actions") or sorted(policy["rows"][0].get("q", {}))]
+    actions.sort(key=lambda a: ACTIONS.index(a) if a in ACTIONS else len(ACTIONS))  # the paper's order
     code = [f"free_{r}" for r in ("N", "NW", "SW", "W")]
     has_code = all(c in fluents for c in code)
     head = (

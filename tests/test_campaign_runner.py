@@ -1,0 +1,211 @@
+"""The campaign runner with the real episode (SUMO + MuJoCo, ground truth, 3 s episodes).
+
+One reference campaign (all 16 configurations x both bands, 32 episodes) is run once on two
+local workers; the other tests compare against its ``episodes.csv``: one worker, a Dask
+LocalCluster, and a campaign whose worker is killed and which is then stopped with Ctrl-C
+and resumed all give the same file apart from the wall-clock columns.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from ego_sim.campaign.executors import DaskExecutor, LocalExecutor, make_executor
+from ego_sim.campaign.log import read_rows
+from ego_sim.campaign.runner import run_campaign, run_episodes
+from ego_sim.campaign.spec import expand, load_spec
+from ego_sim.campaign.worker import WALL_CLOCK_COLUMNS, run_one
+from ego_sim.errors import UserError
+from ego_sim.paths import DEFAULT_RULES
+from ego_sim.spec import EpisodeSpec
+
+SPEC = f"""
+name = "tiny"
+kind = "paper"
+rules = "{DEFAULT_RULES}"
+perception = "ground_truth"
+duration_s = 3.0
+seed = 11
+repetitions = 1
+configs = "all"
+bands = ["slow", "fast"]
+"""
+
+REQUIRED_COLUMNS = (
+    "campaign", "episode_id", "config", "band", "repetition", "seed", "status", "error", "ideal_action",
+    "chosen_action", "correct", "crash", "crash_time_s", "sim_time_s", "wall_time_s", "distance_m",
+    "occupancy_accuracy", "velocity_rmse_mps", "lane_offset_rms_m", "timings_s",
+)  # fmt: skip
+
+
+def without_wall_clock(path: Path) -> list[dict[str, str]]:
+    return [{k: v for k, v in r.items() if k not in WALL_CLOCK_COLUMNS} for r in read_rows(path)]
+
+
+@pytest.fixture(scope="module")
+def spec_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("spec") / "tiny.toml"
+    path.write_text(SPEC)
+    return path
+
+
+@pytest.fixture(scope="module")
+def reference(spec_file: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("reference")
+    run_campaign(load_spec(spec_file), out, LocalExecutor(workers=2), progress=None)
+    return out
+
+
+@pytest.mark.slow
+def test_reference_campaign_writes_every_file(reference: Path, spec_file: Path) -> None:
+    episodes = expand(load_spec(spec_file))
+    rows = read_rows(reference / "episodes.csv")
+    assert [r["episode_id"] for r in rows] == [dict(e.labels)["episode_id"] for e in episodes]  # canonical order
+    assert [r["status"] for r in rows] == ["ok"] * 32, [r["error"] for r in rows if r["error"]]
+    assert set(REQUIRED_COLUMNS) <= set(rows[0])
+    assert [int(r["seed"]) for r in rows] == [e.seed for e in episodes]
+    assert all(r["ideal_action"] in ("steady_motion", "keep_distance", "overtaking") for r in rows)
+    assert all(float(r["sim_time_s"]) > 0 and float(r["wall_time_s"]) > 0 and r["timings_s"] for r in rows)
+    for name in ("report.html", "confusion_slow.csv", "confusion_fast.csv", "bands.csv", "crashes.csv",
+                 "policy.json", "campaign.json", "spec.toml"):  # fmt: skip
+        assert (reference / name).is_file(), name
+    with (reference / "bands.csv").open() as f:
+        assert [b["episodes"] for b in csv.DictReader(f)] == ["16", "16"]
+
+
+@pytest.mark.slow
+def test_one_worker_gives_the_same_episodes(reference: Path, spec_file: Path, tmp_path: Path) -> None:
+    run_campaign(load_spec(spec_file), tmp_path, LocalExecutor(workers=1), progress=None)
+    assert without_wall_clock(tmp_path / "episodes.csv") == without_wall_clock(reference / "episodes.csv")
+
+
+@pytest.mark.slow
+def test_dask_local_cluster_gives_the_same_episodes(reference: Path, spec_file: Path, tmp_path: Path) -> None:
+    pytest.importorskip("distributed", reason="--executor dask needs: pip install dask distributed")
+    run_campaign(load_spec(spec_file), tmp_path, DaskExecutor(scheduler=None, workers=2), progress=None)
+    assert without_wall_clock(tmp_path / "episodes.csv") == without_wall_clock(reference / "episodes.csv")
+
+
+def _worker_pids(parent: int) -> list[int]:
+    """Pids of the multiprocessing-spawned children of ``parent``."""
+    pids = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            ppid = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            cmdline = (entry / "cmdline").read_bytes()
+        except (OSError, IndexError, ValueError):
+            continue
+        if ppid == parent and b"spawn_main" in cmdline:
+            pids.append(int(entry.name))
+    return pids
+
+
+def _wait_for_rows(path: Path, n: int, proc: subprocess.Popen[str], timeout_s: float = 60.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if path.exists() and len(read_rows(path)) >= n:
+            return
+        if proc.poll() is not None:
+            pytest.fail(f"campaign ended early with status {proc.returncode}")
+        time.sleep(0.01)
+    pytest.fail(f"{path} did not reach {n} rows")
+
+
+def _cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "ego_sim", "campaign", *args]
+
+
+@pytest.mark.slow
+def test_killed_worker_ctrl_c_and_resume(reference: Path, spec_file: Path, tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    csv_path = out / "episodes.csv"
+    proc = subprocess.Popen(
+        _cli(str(spec_file), "--workers", "1", "--out", str(out)), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        text=True, env={**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")},
+    )  # fmt: skip
+    try:
+        _wait_for_rows(csv_path, 1, proc)
+        # The runner hands the worker its next episode before writing a row, so the worker
+        # dies holding an episode.
+        (worker,) = _worker_pids(proc.pid)
+        os.kill(worker, signal.SIGKILL)
+        _wait_for_rows(csv_path, 3, proc)  # the campaign goes on with a new worker
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, err
+    assert "interrupted" in err
+    assert "--resume" in err
+    rows = read_rows(csv_path)
+    assert 3 <= len(rows) < 32
+    failed = [r for r in rows if r["status"] != "ok"]
+    assert len(failed) == 1
+    assert failed[0]["error"] == "worker process died (killed by SIGKILL)"
+    assert failed[0]["end_reason"] == "error: worker process died (killed by SIGKILL)"
+    assert not _worker_pids(proc.pid)
+
+    done = subprocess.run(
+        _cli(str(spec_file), "--workers", "2", "--out", str(out), "--resume", "--retry-failed"),
+        capture_output=True, text=True, timeout=300, check=False,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert f"{32 - len(rows) + 1} episodes run (0 failed), {len(rows) - 1} already done" in done.stdout
+    assert "done, 0 failed, elapsed" in done.stderr
+    assert "Confusion, slow band" in done.stdout
+    assert without_wall_clock(csv_path) == without_wall_clock(reference / "episodes.csv")
+
+
+@pytest.mark.slow
+def test_an_episode_that_raises_is_recorded_and_the_others_run(tmp_path: Path) -> None:
+    def episode(name: str, config: str) -> EpisodeSpec:
+        return EpisodeSpec(
+            config=config, band="slow", duration_s=3.0, perception="ground_truth", rules=DEFAULT_RULES,
+            labels=(("campaign", "t"), ("episode_id", name), ("repetition", "0")),
+        )  # fmt: skip
+
+    episodes = [episode("a", "TTTT"), episode("b", "TTXT"), episode("c", "FTFT")]
+    stats = run_episodes(episodes, tmp_path, LocalExecutor(workers=1))
+    rows = read_rows(tmp_path / "episodes.csv")
+    assert [r["episode_id"] for r in rows] == ["a", "b", "c"]
+    assert [r["status"] for r in rows] == ["ok", "failed", "ok"]
+    assert rows[1]["error"].startswith("UserError: --config: unknown scenario 'TTXT'")
+    assert (stats.ran, stats.failed) == (3, 1)
+    row = run_one(episode("d", "TTXT"))
+    assert row["status"] == "failed"
+    assert row["episode_id"] == "d"
+
+
+def test_an_existing_campaign_is_not_overwritten_or_mixed(reference: Path, spec_file: Path, tmp_path: Path) -> None:
+    out = tmp_path / "copy"
+    out.mkdir()
+    (out / "episodes.csv").write_bytes((reference / "episodes.csv").read_bytes())
+    spec = load_spec(spec_file)
+    with pytest.raises(UserError, match=r"already holds 32 episodes.*--resume"):
+        run_campaign(spec, out, LocalExecutor(workers=1), progress=None)
+    stats = run_campaign(spec, out, LocalExecutor(workers=1), resume=True, progress=None).stats
+    assert (stats.ran, stats.skipped) == (0, 32)
+    other = tmp_path / "other.toml"
+    other.write_text(SPEC.replace("seed = 11", "seed = 12"))
+    with pytest.raises(UserError, match="the spec changed since it was written"):
+        run_campaign(load_spec(other), out, LocalExecutor(workers=1), resume=True, progress=None)
+
+
+def test_executor_choices_are_checked() -> None:
+    with pytest.raises(UserError, match="--scheduler only applies to --executor dask"):
+        make_executor("local", workers=2, scheduler="tcp://127.0.0.1:8786")
+    with pytest.raises(UserError, match="--workers: must be >= 1"):
+        make_executor("local", workers=0)
+    with pytest.raises(UserError, match="unknown executor 'ray'"):
+        make_executor("ray", workers=1)
