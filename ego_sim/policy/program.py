@@ -248,6 +248,9 @@ def _utilities(engine: Any, database: Any, clauses: list[Term], locate: _Locator
     return tuple(out.items())
 
 
+_DECLARATIONS = frozenset({("state_fluent", 1), ("action", 1), ("utility", 2)})
+
+
 def _check_time_structure(
     clauses: list[Term],
     fluents: tuple[Term, ...],
@@ -255,48 +258,58 @@ def _check_time_structure(
     utilities: tuple[tuple[Term, float], ...],
     locate: _Locator,
 ) -> None:
-    """Catch the mistakes that would otherwise silently drop rules or fluents."""
+    """Catch the mistakes that would otherwise silently drop rules or fluents.
+
+    * a rule that defines a current-state fluent ``F(0)`` or an action;
+    * a declared fluent with no rule for ``F(1)``;
+    * an atom used at time 1 that is neither a declared fluent nor defined;
+    * transition rules (a head at time 1 whose body reads the state or the
+      action) for a fluent that was never declared.
+    """
     fluent_signatures = {(str(f.functor), f.arity + 1) for f in fluents}
-    current = {at_time(f, 0) for f in fluents}
-    heads: dict[tuple[str, int], list[tuple[Term, Term]]] = {}
-    goals: list[tuple[Term, Term]] = []
+    given = {str(at_time(f, 0)) for f in fluents} | {str(a) for a in actions}
+    given_signatures = {_signature(at_time(f, 0)) for f in fluents} | {_signature(a) for a in actions}
+    heads: dict[tuple[str, int], list[tuple[Term, Term, Term | None]]] = {}
+    used: list[tuple[Term, Term]] = []
     for clause in clauses:
         clause_heads, body = clause_parts(clause)
         for head in clause_heads:
-            heads.setdefault(_signature(head), []).append((head, clause))
-            if head.with_probability() in current or head.with_probability() in actions:
-                raise UserError(
-                    f"a rule defines {head.with_probability()}, which is "
-                    + ("the current state (given, not derived)" if head.with_probability() in current else "an action"),
-                    where=locate(head, clause),
-                )
+            signature = _signature(head)
+            if signature in _DECLARATIONS:
+                continue
+            heads.setdefault(signature, []).append((head, clause, body))
+            if signature in given_signatures and str(head.with_probability()) in given:
+                plain = head.with_probability()
+                what = "an action" if plain in actions else "the current state, which is given"
+                raise UserError(f"a rule defines {plain}, {what}", where=locate(head, clause))
         if body is not None and not is_directive(clause):
-            goals.extend((goal, clause) for goal in body_goals(body))
-    used = goals + [(term, term) for term, _ in utilities]
+            used.extend((goal, clause) for goal in body_goals(body))
+    used.extend((term, term) for term, _ in utilities)
 
     for fluent in fluents:
         signature = (str(fluent.functor), fluent.arity + 1)
-        defined = [h for h, _ in heads.get(signature, []) if _time_of(h) in (1, None)]
-        if not defined:
+        if not any(_time_of(h) in (1, None) for h, _, _ in heads.get(signature, [])):
             raise UserError(
                 f"state fluent {fluent} has no rule for {at_time(fluent, 1)}",
                 where=_line_of(clauses, locate, "state_fluent", fluent),
                 hint="its transition model is missing",
             )
 
-    used_at_0 = {_signature(g) for g, _ in used if _time_of(g) == 0}
-    used_anyhow = {_signature(g) for g, _ in used}
     for term, clause in used:
-        if _time_of(term) == 1 and _signature(term) not in fluent_signatures and _signature(term) not in heads:
+        signature = _signature(term)
+        if _time_of(term) == 1 and signature not in fluent_signatures and signature not in heads:
             raise UserError(
                 f"{term} is used at time 1 but {term.with_args(*term.args[:-1])} is not a declared state_fluent"
                 " and no rule defines it",
                 where=locate(term, clause),
             )
+
+    used_at_0 = {_signature(g) for g, _ in used if _time_of(g) == 0}
+    used_anyhow = {_signature(g) for g, _ in used}
     for signature, defining in heads.items():
         if signature in fluent_signatures:
             continue
-        for head, clause in defining:
+        for head, clause, body in defining:
             if _time_of(head) != 1:
                 continue
             name = head.with_probability().with_args(*head.args[:-1])
@@ -306,9 +319,11 @@ def _check_time_structure(
                     where=locate(head, clause),
                     hint=f"add state_fluent({name}).",
                 )
-            if signature not in used_anyhow:
+            reads_state = body is not None and any(_signature(g) in given_signatures for g in body_goals(body))
+            if signature not in used_anyhow and reads_state:
                 raise UserError(
-                    f"{head.with_probability()} is defined at time 1 but neither declared nor used",
+                    f"a transition rule defines {head.with_probability()}, but {name} is not a declared"
+                    " state_fluent and nothing uses it",
                     where=locate(head, clause),
-                    hint=f"add state_fluent({name}), or give it a utility",
+                    hint=f"add state_fluent({name}).",
                 )

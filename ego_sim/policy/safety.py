@@ -137,6 +137,16 @@ def clause_parts(clause: Term) -> tuple[list[Term], Term | None]:
         if isinstance(clause.head, Term) and clause.head.functor == "_directive":
             return [], clause.body
         return [clause.head], clause.body
+    if clause.functor == ";" and clause.arity == 2:  # an annotated disjunction without a body
+        heads: list[Term] = []
+        stack = [clause]
+        while stack:
+            t = stack.pop()
+            if isinstance(t, Term) and t.functor == ";" and t.arity == 2:
+                stack.extend(reversed(t.args))
+            else:
+                heads.append(t)
+        return heads, None
     return [clause], None
 
 
