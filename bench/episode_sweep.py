@@ -1,0 +1,71 @@
+"""Run every paper scenario in both bands over several seeds and print the counts.
+
+    python bench/episode_sweep.py [--perception ground_truth|sensors] [--seeds 5] [--duration 20]
+
+Prints, per band, how many episodes chose Table 1's action, how many crashed
+(by type), and, for sensors, the perception figures; then every episode that
+was wrong or crashed. Episodes run one after another in this process.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import statistics
+import time
+
+from ego_sim.episode import run_episode
+from ego_sim.paths import DEFAULT_RULES
+from ego_sim.spec import ALL_CONFIGS, BANDS, EpisodeSpec
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--perception", default="ground_truth", choices=("ground_truth", "sensors"))
+    ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--duration", type=float, default=20.0)
+    args = ap.parse_args()
+    t0 = time.perf_counter()
+    bad = []
+    print(f"perception={args.perception} seeds={args.seeds} duration={args.duration} s")
+    print(f"{'band':5} {'episodes':>8} {'correct':>8} {'crashes':>8}  crash types       occ.acc  vel.rmse  lane.rms")
+    for band in BANDS:
+        n = correct = 0
+        crashes: collections.Counter[str] = collections.Counter()
+        occ, vel, lane = [], [], []
+        for config in ALL_CONFIGS:
+            for seed in range(args.seeds):
+                spec = EpisodeSpec(config=config, band=band, seed=seed, perception=args.perception,
+                                   duration_s=args.duration, rules=DEFAULT_RULES)  # fmt: skip
+                r = run_episode(spec)
+                n += 1
+                correct += r.correct
+                if r.crash:
+                    crashes[r.crash] += 1
+                for acc, value in (
+                    (occ, r.occupancy_accuracy),
+                    (vel, r.velocity_rmse_mps),
+                    (lane, r.lane_offset_rms_m),
+                ):
+                    if value is not None:
+                        acc.append(value)
+                if not r.correct or r.crash or r.end_reason not in ("duration", "end_of_road"):
+                    bad.append(
+                        (config, band, seed, r.ideal_action, r.chosen_action, r.crash, r.crash_time_s, r.end_reason)
+                    )
+
+        def fmt(xs: list[float]) -> str:
+            return f"{statistics.fmean(xs):.4f}" if xs else "-"
+
+        types = ",".join(f"{k}:{v}" for k, v in sorted(crashes.items())) or "-"
+        print(
+            f"{band:5} {n:8d} {correct:8d} {sum(crashes.values()):8d}  {types:16}",
+            f"{fmt(occ):>8} {fmt(vel):>9} {fmt(lane):>9}",
+        )
+    for b in bad:
+        print("  not clean:", *b)
+    print(f"wall time {time.perf_counter() - t0:.1f} s")
+
+
+if __name__ == "__main__":
+    main()

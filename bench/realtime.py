@@ -1,0 +1,84 @@
+"""Real-time factor of one episode on one core, with a per-stage breakdown.
+
+    python bench/realtime.py [--perception ground_truth|sensors] [--config FTFT] [--band fast] [--repeats 3]
+
+Runs the episode ``--repeats`` times in this process and reports the best
+run's loop (start-up excluded: SUMO start, MuJoCo compile, policy solve are
+printed apart). For the floor it then runs, in the same process, SUMO alone
+(step + moving the twin, same cars) and MuJoCo alone (the ego integrating the
+same duration), and prints how the whole loop compares with their sum.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+
+from ego_sim import seeding
+from ego_sim.episode import run_episode
+from ego_sim.paths import DEFAULT_RULES
+from ego_sim.scenario import paper_scenario
+from ego_sim.spec import EpisodeSpec
+from ego_sim.traffic import Traffic, ensure_net
+from ego_sim.types import Controls
+from ego_sim.world import World
+
+
+def floor(config: str, band: str, duration_s: float, dt_s: float) -> tuple[float, float]:
+    """Wall seconds of SUMO alone and of MuJoCo alone for the same episode length."""
+    steps = round(duration_s / dt_s)
+    with Traffic(ensure_net(), seed=0, step_length_s=dt_s) as traffic:
+        sc = paper_scenario(config, band, traffic.road, seeding.stream(0, "scenario"))
+        traffic.add_ego(sc.ego_start)
+        for car in sc.cars:
+            traffic.add_car(car.id, lane=car.lane, x_m=car.x_m, speed_mps=car.speed_mps)
+        pose = sc.ego_start
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            traffic.step()
+            pose = dataclasses.replace(pose, x_m=pose.x_m + pose.speed_mps * dt_s)
+            traffic.move_ego(pose)
+        sumo_s = time.perf_counter() - t0
+        world = World(traffic.road, ego_start=sc.ego_start)
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            world.step(Controls(sc.ego_cruise_mps, 0.0), dt_s)
+        mujoco_s = time.perf_counter() - t0
+    return sumo_s, mujoco_s
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--perception", default="ground_truth", choices=("ground_truth", "sensors"))
+    ap.add_argument("--config", default="FTFT")
+    ap.add_argument("--band", default="fast")
+    ap.add_argument("--duration", type=float, default=20.0)
+    ap.add_argument("--repeats", type=int, default=3)
+    args = ap.parse_args()
+    spec = EpisodeSpec(config=args.config, band=args.band, seed=1, perception=args.perception,
+                       duration_s=args.duration, rules=DEFAULT_RULES)  # fmt: skip
+    best = None
+    for _ in range(args.repeats):
+        r = run_episode(spec)
+        loop_s = sum(r.timings_s.values())
+        if best is None or loop_s < sum(best.timings_s.values()):
+            best = r
+    assert best is not None
+    loop_s = sum(best.timings_s.values())
+    print(f"episode {args.config} {args.band} {args.perception}: {best.sim_time_s:.1f} s simulated")
+    print(f"  whole episode wall {best.wall_time_s:.3f} s  -> {best.sim_time_s / best.wall_time_s:6.1f}x real time")
+    print(f"  step loop wall     {loop_s:.3f} s  -> {best.sim_time_s / loop_s:6.1f}x real time")
+    print(f"  start-up (SUMO start, MuJoCo compile, policy) {best.wall_time_s - loop_s:.3f} s")
+    steps = best.sim_time_s / spec.step_length_s
+    print(f"  per step ({steps:.0f} steps):")
+    for stage, sec in sorted(best.timings_s.items(), key=lambda kv: -kv[1]):
+        print(f"    {stage:12} {1e6 * sec / steps:8.1f} us  {100 * sec / loop_s:5.1f} %")
+    sumo_s, mujoco_s = floor(args.config, args.band, best.sim_time_s, spec.step_length_s)
+    total_s = sumo_s + mujoco_s
+    print(f"  floor: SUMO alone {sumo_s:.3f} s + MuJoCo alone {mujoco_s:.3f} s = {total_s:.3f} s", end=" ")
+    print(f"({best.sim_time_s / total_s:.1f}x real time); whole loop / floor = {loop_s / total_s:.2f}")
+
+
+if __name__ == "__main__":
+    main()
