@@ -85,8 +85,11 @@ class CarParams:
         max_steer_rad: mechanical steering limit of the front wheels [rad].
         steer_kp_nm_per_rad, steer_kv_nms_per_rad: steering servo gains [N m/rad], [N m s/rad].
         drive_kv_nms_per_rad: drive servo gain of each rear wheel, torque per wheel-speed error [N m s/rad].
-        max_wheel_torque_nm: drive and brake torque limit per rear wheel [N m]; with two rear
-            wheels it bounds acceleration and braking at about 2 * torque / radius / mass [m/s^2].
+        max_wheel_torque_nm: drive and brake torque limit per rear wheel [N m]; it bounds
+            acceleration at about 2 * torque / radius / mass (3.3 m/s^2).
+        max_brake_torque_nm: brake torque limit per front wheel [N m]; front brakes act only
+            when the wheel spins faster than its target, so braking reaches about
+            (2 * max_wheel_torque + 2 * max_brake_torque) / radius / mass (6.6 m/s^2).
     """
 
     length_m: float = 4.5
@@ -108,6 +111,7 @@ class CarParams:
     steer_kv_nms_per_rad: float = 120.0
     drive_kv_nms_per_rad: float = 400.0
     max_wheel_torque_nm: float = 800.0
+    max_brake_torque_nm: float = 800.0
 
     @property
     def total_mass_kg(self) -> float:
@@ -236,7 +240,12 @@ def ego_xml(
 
 
 def actuators_xml(car: CarParams) -> list[str]:
-    """Steering servos on the front knuckles, speed servos on the rear wheels (rear-wheel drive)."""
+    """Steering servos on the front knuckles, speed servos on the rear wheels (rear-wheel drive),
+    brakes on the front wheels.
+
+    Actuator order (``mjData.ctrl``): steer_fl, steer_fr [rad], drive_rl, drive_rr, brake_fl,
+    brake_fr (target wheel speeds [rad/s]).
+    """
     out = ["<actuator>"]
     for name in ("fl", "fr"):
         out.append(
@@ -247,6 +256,12 @@ def actuators_xml(car: CarParams) -> list[str]:
         out.append(
             f'<velocity name="drive_{name}" joint="spin_{name}" kv="{_f(car.drive_kv_nms_per_rad)}"'
             f' forcerange="{_f(-car.max_wheel_torque_nm)} {_f(car.max_wheel_torque_nm)}"/>'
+        )
+    for name in ("fl", "fr"):
+        # A brake, not a motor: the torque can only oppose forward spin (the upper force limit is 0).
+        out.append(
+            f'<velocity name="brake_{name}" joint="spin_{name}" kv="{_f(car.drive_kv_nms_per_rad)}"'
+            f' forcerange="{_f(-car.max_brake_torque_nm)} 0"/>'
         )
     out.append("</actuator>")
     return out

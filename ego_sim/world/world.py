@@ -13,7 +13,8 @@ The paper's controls (v, delta) become:
   bicycle angle delta, ``tan(delta_l,r) = L tan(delta) / (L -+ (t/2) tan(delta))``;
 * speed: each rear wheel's servo tracks the wheel speed that rolls the rear
   axle's centre at v on the kinematic turn of radius ``L / tan(delta)``
-  (an electronic differential). The rear axle's forward speed is the
+  (an electronic differential); each front wheel has a brake that engages
+  when the wheel spins faster than its own kinematic rolling speed. The rear axle's forward speed is the
   chassis' forward speed (a rigid body's velocity along its own axis is the
   same at every point of the axis).
 """
@@ -232,11 +233,17 @@ class World:
         v = controls.speed_mps
         yaw_rate = v * tan_d / big_l  # kinematic bicycle about the rear axle [rad/s]
         r = car.wheel_radius_m
+        # Front wheels roll on wider circles than the rear axle: |v| * sqrt(tan^2 + (1 -+ t tan / 2L)^2).
+        k = half_t * tan_d / big_l
+        front_l = abs(v) * math.sqrt(tan_d * tan_d + (1 - k) ** 2)
+        front_r = abs(v) * math.sqrt(tan_d * tan_d + (1 + k) ** 2)
         ctrl = self._data.ctrl
         ctrl[0] = min(max(steer_l, -lim), lim)
         ctrl[1] = min(max(steer_r, -lim), lim)
         ctrl[2] = (v - yaw_rate * half_t) / r
         ctrl[3] = (v + yaw_rate * half_t) / r
+        ctrl[4] = front_l / r
+        ctrl[5] = front_r / r
 
     def _quat(self) -> tuple[float, float, float, float]:
         w, x, y, z = self._data.qpos[3:7]

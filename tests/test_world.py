@@ -1,0 +1,204 @@
+"""The MuJoCo world with real MuJoCo: the ego car's physics, the traffic pool, contacts."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from ego_sim.errors import EpisodeError, UserError
+from ego_sim.types import Controls, EgoPose, RoadGeometry, VehicleState
+from ego_sim.world import CarParams, World
+from ego_sim.world.scene import PARK_Z_M, TRAFFIC_HEIGHT_M
+
+ROAD = RoadGeometry("road", 0.0, 1000.0, (-4.8, -1.6), 3.2)
+STEP_S = 0.05
+
+
+def start(x_m: float = 20.0, y_m: float = -4.8, speed_mps: float = 10.0, heading_rad: float = 0.0) -> EgoPose:
+    return EgoPose(x_m, y_m, heading_rad, speed_mps, 0.0, 4.5, 1.8)
+
+
+def car(vid: str, x_m: float, y_m: float = -4.8, heading_rad: float = 0.0, length_m: float = 4.5) -> VehicleState:
+    return VehicleState(vid, x_m, y_m, heading_rad, 0.0, length_m, 1.8, 0)
+
+
+def drive(world: World, controls: Controls, seconds: float) -> None:
+    for _ in range(round(seconds / STEP_S)):
+        world.step(controls, STEP_S)
+
+
+def geom_pose(world: World, vid: str) -> tuple[np.ndarray, float, np.ndarray]:
+    """World position, yaw and size of the pool geom that mirrors ``vid``."""
+    h = world._mj()
+    g = world._pool_geom[world.pool_slots()[vid]]
+    mat = h.data.geom_xmat[g].reshape(3, 3)
+    return h.data.geom_xpos[g].copy(), math.atan2(mat[1, 0], mat[0, 0]), h.model.geom_size[g].copy()
+
+
+def test_cruise_covers_twenty_metres_in_two_seconds() -> None:
+    world = World(ROAD, ego_start=start(speed_mps=10.0))
+    drive(world, Controls(10.0, 0.0), 1.0)  # settle
+    x0 = world.ego_pose().x_m
+    drive(world, Controls(10.0, 0.0), 2.0)
+    pose = world.ego_pose()
+    assert world.time_s == pytest.approx(3.0, abs=1e-9)
+    assert pose.x_m - x0 == pytest.approx(20.0, rel=0.01)
+    assert pose.y_m == pytest.approx(-4.8, abs=1e-3)
+    assert pose.heading_rad == pytest.approx(0.0, abs=1e-4)
+    assert (pose.length_m, pose.width_m) == (4.5, 1.8)
+
+
+@pytest.mark.parametrize("target_mps", [3.5, 8.0])
+def test_commanded_speed_is_tracked_from_rest(target_mps: float) -> None:
+    world = World(ROAD, ego_start=start(speed_mps=0.0))
+    drive(world, Controls(target_mps, 0.0), 6.0)
+    assert world.ego_pose().speed_mps == pytest.approx(target_mps, rel=0.02)
+
+
+def test_acceleration_and_braking_are_bounded_by_the_servo_torques() -> None:
+    car_params = CarParams()
+    world = World(ROAD, ego_start=start(speed_mps=0.0))
+    drive(world, Controls(10.0, 0.0), 1.0)
+    # two rear wheels at their torque limit: a = 2 T / (r m) = 2 * 800 / (0.32 * 1510) = 3.3 m/s^2
+    a_max = 2 * car_params.max_wheel_torque_nm / (car_params.wheel_radius_m * car_params.total_mass_kg)
+    assert world.ego_pose().speed_mps == pytest.approx(a_max * 1.0, rel=0.1)
+    drive(world, Controls(10.0, 0.0), 5.0)
+    drive(world, Controls(0.0, 0.0), 3.0)
+    assert abs(world.ego_pose().speed_mps) < 0.05
+
+
+def test_yaw_rate_follows_the_kinematic_bicycle() -> None:
+    world = World(ROAD, ego_start=start(speed_mps=10.0))
+    delta = 0.05
+    drive(world, Controls(10.0, delta), 3.0)
+    pose = world.ego_pose()
+    expected = pose.speed_mps * math.tan(delta) / CarParams().wheelbase_m  # 0.185 rad/s
+    assert pose.yaw_rate_radps == pytest.approx(expected, rel=0.02)
+    assert pose.speed_mps == pytest.approx(10.0, rel=0.01)
+
+
+def test_right_steer_turns_right() -> None:
+    world = World(ROAD, ego_start=start(speed_mps=5.0))
+    drive(world, Controls(5.0, -0.1), 2.0)
+    assert world.ego_pose().yaw_rate_radps < 0
+    assert world.ego_pose().heading_rad < 0
+
+
+def test_car_stays_on_the_road_plane() -> None:
+    world = World(ROAD, ego_start=start(speed_mps=8.0))
+    heights, tilts = [], []
+    for controls in (Controls(8.0, 0.1), Controls(8.0, -0.1), Controls(0.0, 0.0), Controls(10.0, 0.0)):
+        for _ in range(30):
+            world.step(controls, STEP_S)
+            heights.append(world.ego_z_m)
+            tilts.extend(world.ego_roll_pitch_rad())
+    assert max(abs(z) for z in heights) < 0.005  # tyres sink ~0.2 mm into the soft contact
+    assert max(abs(t) for t in tilts) < 0.01
+
+
+def test_heading_of_the_start_pose_is_kept() -> None:
+    world = World(ROAD, ego_start=start(speed_mps=5.0, heading_rad=0.3))
+    drive(world, Controls(5.0, 0.0), 1.0)
+    pose = world.ego_pose()
+    assert pose.heading_rad == pytest.approx(0.3, abs=2e-3)
+    assert pose.x_m - 20.0 == pytest.approx(5.0 * math.cos(0.3), rel=0.02)
+    assert pose.y_m + 4.8 == pytest.approx(5.0 * math.sin(0.3), rel=0.02)
+
+
+def test_mirrored_car_sits_at_its_centre_and_heading() -> None:
+    world = World(ROAD, ego_start=start())
+    world.mirror([car("a", 60.0, -4.8, 0.0, 4.0), car("b", 85.5, -1.6, 0.25, 5.2)])
+    for vid, x, y, heading, length in (("a", 60.0, -4.8, 0.0, 4.0), ("b", 85.5, -1.6, 0.25, 5.2)):
+        pos, yaw, size = geom_pose(world, vid)
+        assert np.hypot(pos[0] - x, pos[1] - y) < 0.01
+        assert pos[2] == pytest.approx(TRAFFIC_HEIGHT_M / 2)
+        assert yaw == pytest.approx(heading, abs=1e-9)
+        assert size[:2] == pytest.approx((length / 2, 0.9))
+
+
+def test_mirror_follows_a_moving_car_and_keeps_its_slot() -> None:
+    world = World(ROAD, ego_start=start())
+    world.mirror([car("a", 60.0)])
+    slot = world.pool_slots()["a"]
+    world.step(Controls(10.0, 0.0), STEP_S)
+    world.mirror([car("a", 60.4)])
+    assert world.pool_slots()["a"] == slot
+    assert geom_pose(world, "a")[0][0] == pytest.approx(60.4)
+
+
+def test_leaving_vehicles_free_their_slot() -> None:
+    world = World(ROAD, ego_start=start(), pool_size=4)
+    world.mirror([car("a", 60.0), car("b", 80.0)])
+    slots = world.pool_slots()
+    world.mirror([car("b", 80.0)])
+    assert world.pool_slots() == {"b": slots["b"]}
+    h = world._mj()
+    g = world._pool_geom[slots["a"]]
+    assert h.data.geom_xpos[g][2] == pytest.approx(PARK_Z_M)
+    assert h.model.geom_contype[g] == 0
+    world.mirror([car("b", 80.0), car("c", 100.0)])
+    assert world.pool_slots() == {"b": slots["b"], "c": slots["a"]}
+
+
+def test_pool_grows_by_doubling_and_keeps_the_ego_state() -> None:
+    world = World(ROAD, ego_start=start(), pool_size=2)
+    drive(world, Controls(10.0, 0.02), 1.0)
+    before = world.ego_pose()
+    cars = [car(f"v{i}", 40.0 + 10 * i) for i in range(5)]
+    world.mirror(cars)
+    assert world.pool_size == 8
+    assert world.ego_pose() == before
+    for c in cars:
+        assert geom_pose(world, c.id)[0][0] == pytest.approx(c.x_m)
+    drive(world, Controls(10.0, 0.02), 0.5)
+    assert world.ego_pose().x_m > before.x_m + 4.0
+
+
+def test_mirror_rejects_duplicate_ids() -> None:
+    world = World(ROAD, ego_start=start())
+    with pytest.raises(EpisodeError, match="twice"):
+        world.mirror([car("a", 60.0), car("a", 70.0)])
+
+
+def test_driving_into_a_mirrored_car_is_a_contact_with_its_id() -> None:
+    world = World(ROAD, ego_start=start(x_m=20.0, speed_mps=5.0))
+    # lead's rear bumper at 30 - 2.25 = 27.75 m, ego's front at 22.25 m: 5.5 m to close at 5 m/s = 1.1 s
+    world.mirror([car("lead", 30.0), car("beside", 20.0, -1.6)])
+    first = None
+    for _ in range(40):
+        world.step(Controls(5.0, 0.0), STEP_S)
+        if world.ego_contacts():
+            first = world.time_s
+            break
+    assert first == pytest.approx(1.1, abs=STEP_S + 1e-9)
+    contacts = world.ego_contacts()
+    assert [c.other_id for c in contacts] == ["lead"]
+    assert contacts[0].x_m == pytest.approx(27.75, abs=0.05)
+    assert -5.7 <= contacts[0].y_m <= -3.9
+    assert contacts[0].depth_m > 0
+
+
+def test_a_car_in_the_next_lane_is_no_contact() -> None:
+    world = World(ROAD, ego_start=start(speed_mps=5.0))
+    world.mirror([car("beside", 22.0, -1.6)])
+    drive(world, Controls(5.0, 0.0), 1.0)
+    assert world.ego_contacts() == []
+
+
+def test_same_inputs_give_identical_trajectories() -> None:
+    def run() -> EgoPose:
+        world = World(ROAD, ego_start=start(speed_mps=6.0))
+        for i in range(40):
+            world.mirror([car("a", 80.0 + 0.3 * i)])
+            world.step(Controls(6.0 + 0.05 * i, 0.02 * math.sin(i / 5)), STEP_S)
+        return world.ego_pose()
+
+    assert run() == run()
+
+
+@pytest.mark.parametrize("dt", [0.0, -0.001, 0.05])
+def test_bad_physics_step_is_a_user_error(dt: float) -> None:
+    with pytest.raises(UserError, match="physics step"):
+        World(ROAD, ego_start=start(), physics_dt_s=dt)
