@@ -29,12 +29,12 @@ from pathlib import Path
 from typing import Any
 
 from problog.engine import DefaultEngine
-from problog.errors import ProbLogError
+from problog.errors import ParseError, ProbLogError
 from problog.logic import Constant, Term, is_variable
 from problog.program import PrologFile
 
 from ego_sim.errors import UserError
-from ego_sim.policy.safety import GuardedEngine, body_goals, clause_parts, is_directive, vet_clauses
+from ego_sim.policy.safety import GuardedEngine, RefusedBuiltin, body_goals, clause_parts, is_directive, vet_clauses
 
 MAX_FLUENTS = 16
 """The tabulated solver enumerates all 2^n states; beyond 2^16 it stops being the right tool."""
@@ -109,13 +109,17 @@ def problog_errors(locate: _Locator) -> Iterator[None]:
     """Re-raise ProbLog's errors about the user's program as one-line UserErrors."""
     try:
         yield
+    except RefusedBuiltin as exc:
+        line = locate.line(exc.location)
+        where = f"{locate.path}:{line}" if line is not None else str(locate.path)
+        raise UserError(exc.message, where=where, hint=exc.hint) from None
     except UserError:
         raise
     except ProbLogError as exc:
         message = str(getattr(exc, "base_message", None) or exc).rstrip(".")
         line = locate.line(getattr(exc, "location", None))
         where = f"{locate.path}:{line}" if line is not None else str(locate.path)
-        kind = "syntax error" if type(exc).__name__ == "ParseError" else "ProbLog error"
+        kind = "syntax error" if isinstance(exc, ParseError) else "ProbLog error"
         raise UserError(f"{kind}: {message}", where=where) from None
     except RecursionError:
         raise UserError("ProbLog ran out of stack (unbounded recursion in the rules?)", where=locate.path) from None

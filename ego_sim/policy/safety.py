@@ -30,7 +30,7 @@ from problog.logic import AnnotatedDisjunction, Clause, Term
 
 from ego_sim.errors import UserError
 
-UNSAFE_HINT = "pass --allow-unsafe-rules (allow_unsafe=True) only for a rules file you trust"
+UNSAFE_HINT = "for a rules file you trust: --allow-unsafe-rules, or allow_unsafe=True"
 
 # ProbLog's own libraries (problog/library/) that compute only: no files, no OS.
 # ``lists`` and ``string`` load their ``.py`` halves (lists.py, string.py) themselves.
@@ -199,13 +199,29 @@ def _check_term(term: Term, clause: Term, where: Callable[[Term | None, Term], s
             why = f"a rules file may load only ProbLog's own compute-only libraries ({allowed})"
         raise UserError(f"{term} is refused: {why}", where=where(term, clause), hint=UNSAFE_HINT)
     reason = _REFUSED.get(name)
-    if reason is not None and (as_goal or name in _CODE_LOADERS):
+    if reason is not None and as_goal:
         raise UserError(f"{name}/{term.arity} is refused: {reason}", where=where(term, clause), hint=UNSAFE_HINT)
+    if reason is not None and name in _CODE_LOADERS:
+        raise UserError(
+            f"the name {name} is refused even as data: {reason}, and =.. with call/N would call it",
+            where=where(term, clause),
+            hint=UNSAFE_HINT,
+        )
+
+
+class RefusedBuiltin(UserError):
+    """A refused built-in called while grounding; ``location`` is ProbLog's (file, character) of the call."""
+
+    def __init__(self, message: str, location: Any):
+        super().__init__(message, hint=UNSAFE_HINT)
+        self.location = location
 
 
 def _refusing(name: str, arity: int) -> Callable[..., bool]:
     def refuse(*args: Any, **kwargs: Any) -> bool:
-        raise UserError(f"{name}/{arity} is refused: a rules file may not reach the operating system", hint=UNSAFE_HINT)
+        raise RefusedBuiltin(
+            f"{name}/{arity} is refused: a rules file may not reach the operating system", kwargs.get("location")
+        )
 
     return refuse
 
@@ -234,7 +250,10 @@ class GuardedEngine(DefaultEngine):  # type: ignore[misc]
 
         def use_module_in_scope(scope: Term, spec: Term, *rest: Term, database: Any = None, **kwargs: Any) -> bool:
             if not _resolved_safe(spec, database):
-                raise UserError(f"use_module({spec}) is refused: only ProbLog's own libraries", hint=UNSAFE_HINT)
+                raise RefusedBuiltin(
+                    f"use_module({spec}) is refused: a rules file may load only ProbLog's own libraries",
+                    kwargs.get("location"),
+                )
             predicates = rest[0] if rest else None
             my_scope = None if str(scope) == "None" else str(scope)
             database.use_module(spec, predicates, my_scope=my_scope, location=kwargs.get("location"))
