@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from ego_sim import paths
 from ego_sim.traffic.net import ensure_net, is_stale, read_road
 
 
@@ -14,8 +15,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    rebuild = bool(args.force) or is_stale()
-    path = ensure_net(force=rebuild)
+    net_dir = paths.SUMO_NET_DIR
+    rebuild = bool(args.force) or is_stale(net_dir)
+    path = ensure_net(force=rebuild, net_dir=net_dir)
     road = read_road(path)
     lanes = ", ".join(f"{y:g}" for y in road.lane_center_y_m)
     print(f"wrote {path}" if rebuild else f"{path} is up to date (newer than its sources; --force rebuilds it)")

@@ -64,6 +64,7 @@ ROUTE_ID = "road"  # defined in vtypes.add.xml: the one edge of the road
 FCD_FILE = "fcd.xml"
 COLLISION_FILE = "collisions.xml"
 REPLAY_FILE = "replay.sumocfg"
+DERIVED_TYPES_FILE = "derived_types.add.xml"
 
 # SUMO lane-change mode bits (TraCI "change lane mode"): 0 = no lane change of SUMO's own
 # (strategic, cooperative, speed gain, keep-right all off); 1621 is SUMO's default.
@@ -159,6 +160,7 @@ class Traffic:
             raise EpisodeError("libsumo runs one simulation per process and another Traffic is still open")
         self._net_path = Path(net_path)
         self._road: RoadGeometry = read_road(self._net_path)
+        self._n_lanes = self._road.n_lanes
         self._dt = float(step_length_s)
         self._seed = int(seed)
         vtypes = vtypes_path(self._net_path.parent)
@@ -222,7 +224,8 @@ class Traffic:
         try:
             libsumo.simulation.subscribe(_SIM_VARS)
             if self._output_dir is not None:
-                self._write_replay_config(self._output_dir, vtypes)
+                self._copy_inputs(self._output_dir, vtypes)
+                self._write_replay_config(self._output_dir, end_s=None)
         except BaseException:
             self.close()
             raise
@@ -236,6 +239,8 @@ class Traffic:
         self._ego_added = False
         self._ego_length_m = 0.0
         self._ego_width_m = 0.0
+        self._ego_size_custom = False
+        self._lane_speed_mps = libsumo.lane.getMaxSpeed(f"{self._road.edge_id}_0")
         self._shadow_lane: int | None = None  # lane of the twin's shadow, None when it has none
         self._ego_x_m: float | None = None
         self._collisions: list[SumoCollision] = []
@@ -315,7 +320,7 @@ class Traffic:
                 departPos=repr(front_m),
                 departSpeed=repr(float(speed_mps)),
             )
-            libsumo.vehicle.setMaxSpeed(vid, max(float(desired_mps), 1e-3))
+            self._set_desired_speed(vid, desired_mps)
             # moveTo inserts a pending vehicle at once, without SUMO's insertion checks; the car then
             # drives one step, so it is put one step's travel behind its target.
             libsumo.vehicle.moveTo(vid, lane_id, max(front_m - speed_mps * self._dt, 0.0))
@@ -324,6 +329,12 @@ class Traffic:
         self._added.add(vid)
         # A vehicle inserted with moveTo does not appear in SUMO's list of departed vehicles.
         self._forced.append(vid)
+
+    def _set_desired_speed(self, vid: str, speed_mps: float) -> None:
+        # A driver's desired speed is its speedFactor times the lane's limit. (setMaxSpeed would do
+        # too, but SUMO gives the vehicle a private copy of its type, "car@<id>", which the FCD
+        # output then names and a replay cannot find.)
+        libsumo.vehicle.setSpeedFactor(vid, max(float(speed_mps), 1e-3) / self._lane_speed_mps)
 
     def command_speed(self, vid: str, speed_mps: float | None, *, checked: bool = True) -> None:
         """Command a SUMO car's speed [m/s] from the next step on; None gives it back to its driver.
@@ -398,7 +409,11 @@ class Traffic:
         for lane in range(n_lanes):
             first_m = road.x_start_m + length_m + (base_m + lane * spacing_m / n_lanes) % spacing_m
             centres = np.arange(first_m, road.x_end_m - length_m, spacing_m)
-            centres = centres + rng.uniform(-jitter_m, jitter_m, size=centres.size)
+            centres = np.clip(
+                centres + rng.uniform(-jitter_m, jitter_m, size=centres.size),
+                road.x_start_m + length_m,
+                road.x_end_m - length_m,
+            )
             speeds = rng.uniform(lo, hi, size=centres.size)
             lead_rear_m = math.inf
             lead_speed = 0.0
@@ -449,7 +464,7 @@ class Traffic:
             libsumo.vehicle.add(
                 vid, ROUTE_ID, typeID=CAR_TYPE, depart="now", departLane=str(lane), departPos="base", departSpeed="max"
             )
-            libsumo.vehicle.setMaxSpeed(vid, speed)
+            self._set_desired_speed(vid, speed)
             self._added.add(vid)
             self._inflow_pending[lane] = vid
 
@@ -479,9 +494,13 @@ class Traffic:
                 departPos=repr(front_m),
                 departSpeed=repr(max(float(pose.speed_mps), 0.0)),
             )
-            if not math.isclose(length_m, libsumo.vehicletype.getLength(EGO_TYPE)):
+            # A size other than the type's gives the twin a private type "ego@ego" (see _write_derived_types).
+            self._ego_size_custom = not (
+                math.isclose(length_m, libsumo.vehicletype.getLength(EGO_TYPE))
+                and math.isclose(pose.width_m, libsumo.vehicletype.getWidth(EGO_TYPE))
+            )
+            if self._ego_size_custom:
                 libsumo.vehicle.setLength(EGO_ID, length_m)
-            if not math.isclose(pose.width_m, libsumo.vehicletype.getWidth(EGO_TYPE)):
                 libsumo.vehicle.setWidth(EGO_ID, float(pose.width_m))
             libsumo.vehicle.setSpeedMode(EGO_ID, SPEED_MODE_UNCHECKED)
             libsumo.vehicle.setLaneChangeMode(EGO_ID, LC_MODE_KEEP_LANE)
@@ -521,21 +540,25 @@ class Traffic:
             ) from exc
 
     def _overlapped_lane(self, pose: EgoPose) -> int | None:
-        """The neighbouring lane the ego's footprint reaches into, if any (the deeper one)."""
+        """The lane other than the twin's that the ego's footprint reaches deepest into, if any.
+
+        SUMO puts the twin on the lane under its front bumper, so that is the twin's lane.
+        """
         road = self._road
-        lane = road.lane_of(pose.y_m)
-        if lane < 0:
-            return None
-        c, s = abs(math.cos(pose.heading_rad)), abs(math.sin(pose.heading_rad))
-        half_y_m = self._ego_length_m / 2 * s + self._ego_width_m / 2 * c  # half the footprint's y extent
-        right_m, left_m = road.lane_borders_y_m(lane)
-        into_left_m = pose.y_m + half_y_m - left_m
-        into_right_m = right_m - (pose.y_m - half_y_m)
-        if into_left_m > 0 and lane + 1 < road.n_lanes and into_left_m >= into_right_m:
-            return lane + 1
-        if into_right_m > 0 and lane > 0:
-            return lane - 1
-        return None
+        h = pose.heading_rad
+        c, s = math.cos(h), math.sin(h)
+        twin_lane = road.lane_of(pose.y_m + self._ego_length_m / 2 * s)
+        half_y_m = self._ego_length_m / 2 * abs(s) + self._ego_width_m / 2 * abs(c)  # half the footprint's y extent
+        low, high = pose.y_m - half_y_m, pose.y_m + half_y_m
+        best, best_depth = None, 0.0
+        for lane in range(road.n_lanes):
+            if lane == twin_lane:
+                continue
+            right_m, left_m = road.lane_borders_y_m(lane)
+            depth = min(high, left_m) - max(low, right_m)
+            if depth > best_depth:
+                best, best_depth = lane, depth
+        return best
 
     def _place_shadow(self, pose: EgoPose, front_x_m: float, speed_mps: float) -> None:
         lane = self._overlapped_lane(pose)
@@ -555,8 +578,9 @@ class Traffic:
                 departPos=repr(min(max(front_x_m - self._road.x_start_m, self._ego_length_m), self._road.length_m)),
                 departSpeed=repr(speed_mps),
             )
-            vehicle.setLength(SHADOW_ID, self._ego_length_m)
-            vehicle.setWidth(SHADOW_ID, self._ego_width_m)
+            if self._ego_size_custom:
+                vehicle.setLength(SHADOW_ID, self._ego_length_m)
+                vehicle.setWidth(SHADOW_ID, self._ego_width_m)
             vehicle.setSpeedMode(SHADOW_ID, SPEED_MODE_UNCHECKED)
             vehicle.setLaneChangeMode(SHADOW_ID, LC_MODE_KEEP_LANE)
         self._shadow_lane = lane
@@ -648,7 +672,7 @@ class Traffic:
             speed_mps=r[_SPEED],
             length_m=length_m,
             width_m=width_m,
-            lane=r[_LANE],
+            lane=lane if 0 <= (lane := r[_LANE]) < self._n_lanes else -1,  # off any lane: SUMO's INVALID_INT
         )
 
     def _read_collisions(self) -> list[SumoCollision]:
@@ -698,6 +722,14 @@ class Traffic:
             return
         self._closed = True
         try:
+            if self._output_dir is not None:
+                self._write_derived_types(self._output_dir)
+                self._write_replay_config(self._output_dir, end_s=self._time_s)
+        finally:
+            self._close_sumo()
+
+    def _close_sumo(self) -> None:
+        try:
             libsumo.close()
         finally:
             if self in _open:
@@ -711,21 +743,42 @@ class Traffic:
     ) -> None:
         self.close()
 
-    def _write_replay_config(self, out: Path, vtypes: Path) -> None:
+    def _write_derived_types(self, out: Path) -> None:
+        """Write the private types SUMO made ("ego@ego" when the twin's size differs from its type)."""
+        vt = libsumo.vehicletype
+        lines = []
+        for tid in vt.getIDList():
+            if "@" not in tid:
+                continue
+            lines.append(
+                f'    <vType id="{tid}" vClass="{vt.getVehicleClass(tid)}" length="{vt.getLength(tid)!r}" '
+                f'width="{vt.getWidth(tid)!r}" height="{vt.getHeight(tid)!r}" minGap="{vt.getMinGap(tid)!r}"/>'
+            )
+        body = "\n".join(lines)
+        (out / DERIVED_TYPES_FILE).write_text(
+            f'<?xml version="1.0" encoding="UTF-8"?>\n<additional>\n{body}\n</additional>\n', encoding="utf-8"
+        )
+
+    def _copy_inputs(self, out: Path, vtypes: Path) -> None:
         shutil.copyfile(self._net_path, out / self._net_path.name)
         shutil.copyfile(vtypes, out / VTYPE_FILE)
+        (out / DERIVED_TYPES_FILE).write_text('<?xml version="1.0" encoding="UTF-8"?>\n<additional/>\n')
+
+    def _write_replay_config(self, out: Path, *, end_s: float | None) -> None:
+        end = "" if end_s is None else f'\n        <end value="{end_s!r}"/>'
         (out / REPLAY_FILE).write_text(
             f"""<?xml version="1.0" encoding="UTF-8"?>
 <!-- Replays an ego-sim run: sumo-gui -c {REPLAY_FILE} (in this folder).
-     SUMO's fcd-replay device moves every vehicle of {FCD_FILE}, the ego twin included,
-     along its recorded trajectory. Recorded with seed {self._seed}. -->
+     SUMO's fcd-replay device moves every vehicle of {FCD_FILE} along its recorded
+     trajectory: the ego twin ("ego") and its stand-in on a lane it overlaps ("ego.shadow")
+     included. Recorded with seed {self._seed}. -->
 <configuration>
     <input>
         <net-file value="{self._net_path.name}"/>
-        <additional-files value="{VTYPE_FILE}"/>
+        <additional-files value="{VTYPE_FILE},{DERIVED_TYPES_FILE}"/>
     </input>
     <time>
-        <begin value="0"/>
+        <begin value="0"/>{end}
         <step-length value="{self._dt!r}"/>
     </time>
     <processing>
