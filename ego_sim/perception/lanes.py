@@ -55,6 +55,10 @@ from ego_sim.types import CameraSpec, FloatArray, LaneEstimate
 Line = tuple[float, float]
 """An image line ``(rho [px], theta [rad])`` in this module's convention."""
 
+_MIN_FRAC = 0.1
+"""Edge pixels closer to the horizon than this fraction of the way to the bottom row
+do not refine a line: there every road line is within a few px of the others."""
+
 WHEELBASE_M = 2.7
 """Distance from the rear to the front axle of the ego car (the paper's ``l``) [m]."""
 
@@ -445,7 +449,7 @@ class LaneDetectorParams:
         max_heading_deg: lines must vanish within this ego heading of the road [deg].
         nms_half_width_m: a weaker line within this much road of a stronger one, or
             crossing it, below the horizon is the same stripe [m].
-        refine_half_band_m: edge pixels within this much road of a line refine it [m].
+        refine_half_band_m: pixels within this much road of a line refine it [m].
     """
 
     roi_half_width_m: float = 4.2
@@ -461,7 +465,7 @@ class LaneDetectorParams:
 def _rough_lines(
     image: npt.NDArray[np.uint8], spec: CameraSpec, params: LaneDetectorParams
 ) -> tuple[npt.NDArray[np.uint8], list[Line], float]:
-    """Edges, the distinct Hough lines (strongest first, unrefined) and the bottom row's scale [px/m].
+    """The blurred gray image, the distinct Hough lines (strongest first, unrefined), the bottom row's scale [px/m].
 
     Steps: grayscale; Gaussian blur; Canny; the triangular ROI; ``cv2.HoughLines``
     (1 px, 0.5 deg bins); keep lines steeper than 10 deg from horizontal that
@@ -487,7 +491,7 @@ def _rough_lines(
     raw = cv2.HoughLines(edges, 1.0, math.pi / 360.0, votes)
     px_per_m = _px_per_m_at_bottom(spec)
     if raw is None:
-        return edges, [], px_per_m
+        return blur, [], px_per_m
     f_px, cu, _ = intrinsics(spec)
     vh = horizon_row(spec)
     v_bot = float(h - 1)
@@ -521,7 +525,7 @@ def _rough_lines(
         accepted.append(i)
         suppressed |= _crosses(lower, lower[i], tol_px)
     rough = [(float(rho[i]), float(theta[i])) for i in accepted]
-    return edges, rough, px_per_m
+    return blur, rough, px_per_m
 
 
 def _crosses(cols: FloatArray, ref: FloatArray, tol_px: FloatArray) -> npt.NDArray[np.bool_]:
@@ -533,37 +537,93 @@ def _crosses(cols: FloatArray, ref: FloatArray, tol_px: FloatArray) -> npt.NDArr
     return near | crossed | ~np.isfinite(d).all(axis=1)
 
 
-def _refine(
-    line: Line, edge_uv: FloatArray, spec: CameraSpec, vh: float, *, half_band_m: float, px_per_m: float
-) -> Line:
-    """Least-squares line ``u = a + b v`` through the edge pixels near ``line`` (both edges of a stripe).
+def _line_from_uv(a: float, b: float, spec: CameraSpec) -> Line:
+    """The line ``u = a + b v`` in this module's convention."""
+    norm = math.hypot(1.0, b)
+    u0, v0 = line_origin(spec)
+    # u - b v = a  <=>  (u - u0) cos(t) + (v - v0) sin(t) = r with cos(t) = 1/norm, sin(t) = -b/norm.
+    return _normalise((a - u0 + b * v0) / norm, math.atan2(-b / norm, 1.0 / norm))
+
+
+def _band_pixels(
+    line: Line, blur: npt.NDArray[np.uint8], spec: CameraSpec, vh: float, *, half_band_m: float, px_per_m: float
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Pixels ``(u, v, weight)`` of the painted stripe along ``line``.
 
     The band around the line narrows toward the horizon like the road's image
-    does: ``half_band_m`` of road at every row, at least 2 px.
+    does (``half_band_m`` of road, at least 2 px). Rows near the horizon
+    (``_MIN_FRAC``), where every road line is within a few px of the others, and
+    rows where the band leaves the image do not count. A pixel's weight is its
+    brightness above the row's band median (the asphalt) minus 25 gray levels,
+    so the weighted centre of each row is the stripe's centre whatever its width
+    in pixels (Canny's edges are not: far away a stripe is one or two pixels wide
+    and only one of its edges survives).
     """
-    v_bot = float(spec.height_px - 1)
+    h, w = blur.shape
+    v_bot = float(h - 1)
+    u_h, u_b = u_at_row(line, vh, spec), u_at_row(line, v_bot, spec)
+    empty = np.zeros(0)
+    if not (math.isfinite(u_h) and math.isfinite(u_b)):
+        return empty, empty, empty
+    v_first = max(0, math.ceil(vh + _MIN_FRAC * (v_bot - vh)))
+    rows = np.arange(v_first, h, dtype=np.float64)
+    if len(rows) == 0:
+        return empty, empty, empty
+    frac = (rows - vh) / (v_bot - vh)
+    u_c = u_h + frac * (u_b - u_h)
+    half = np.maximum(2.0, half_band_m * px_per_m * frac)
+    ok = (u_c - half >= 0.0) & (u_c + half <= w - 1.0)
+    rows, u_c, half = rows[ok], u_c[ok], half[ok]
+    if len(rows) == 0:
+        return empty, empty, empty
+    k = np.arange(-math.ceil(half.max()), math.ceil(half.max()) + 1)
+    uu = np.rint(u_c)[:, None] + k[None, :]
+    inside = (np.abs(uu - u_c[:, None]) <= half[:, None]) & (uu >= 0) & (uu <= w - 1)
+    vals = blur[rows.astype(np.int64)[:, None], np.clip(uu, 0, w - 1).astype(np.int64)].astype(np.float64)
+    ordered = np.sort(np.where(inside, vals, np.inf), axis=1)
+    bg = ordered[np.arange(len(rows)), inside.sum(axis=1) // 2]
+    weight = np.where(inside, vals - bg[:, None] - 25.0, 0.0).clip(min=0.0)
+    keep = weight > 0
+    vv = np.broadcast_to(rows[:, None], uu.shape)
+    return uu[keep], vv[keep], weight[keep]
+
+
+def _refine(
+    line: Line, blur: npt.NDArray[np.uint8], spec: CameraSpec, vh: float, *, half_band_m: float, px_per_m: float
+) -> tuple[Line, int]:
+    """Weighted least-squares line ``u = a + b v`` through the stripe along ``line``; also its pixel count."""
+    count = 0
     for _ in range(2):
-        u_line = np.array([u_at_row(line, v, spec) for v in (vh, v_bot)])
-        if not np.all(np.isfinite(u_line)):
-            return line
-        # u on the line at every edge pixel's row (lines are not horizontal).
-        frac = (edge_uv[:, 1] - vh) / (v_bot - vh)
-        u_on = u_line[0] + frac * (u_line[1] - u_line[0])
-        band = np.maximum(2.0, half_band_m * px_per_m * frac)
-        # Rows where the whole band is inside the image, so both edges of a stripe count alike.
-        inside = (u_on - band >= 0.0) & (u_on + band <= spec.width_px - 1.0)
-        near = (np.abs(edge_uv[:, 0] - u_on) <= band) & (frac > 0.02) & inside
-        if np.count_nonzero(near) < 8:
-            return line
-        v = edge_uv[near, 1]
-        u = edge_uv[near, 0]
-        b, a = np.polyfit(v, u, 1)
-        # u = a + b v  <=>  u cos(t) + v sin(t) = r with t = atan2(-b, 1) up to scale.
-        norm = math.hypot(1.0, b)
-        theta = math.atan2(-b / norm, 1.0 / norm)
-        u0, v0 = line_origin(spec)
-        rho = (a / norm) - (u0 / norm - v0 * b / norm)
-        line = _normalise(rho, theta)
+        u, v, wt = _band_pixels(line, blur, spec, vh, half_band_m=half_band_m, px_per_m=px_per_m)
+        if len(u) < 8 or np.ptp(v) < 4:
+            break
+        count = len(u)
+        sw = wt.sum()
+        vm, um = (wt @ v) / sw, (wt @ u) / sw
+        dv, du = v - vm, u - um
+        b = float((wt * dv) @ du / ((wt * dv) @ dv))
+        line = _line_from_uv(um - b * vm, b, spec)
+    return line, count
+
+
+def _refit_through(
+    line: Line,
+    vp: tuple[float, float],
+    blur: npt.NDArray[np.uint8],
+    spec: CameraSpec,
+    vh: float,
+    *,
+    half_band_m: float,
+    px_per_m: float,
+) -> Line:
+    """Weighted least-squares line through the vanishing point ``vp`` = (u, v) [px] and the stripe along ``line``."""
+    for _ in range(2):
+        u, v, wt = _band_pixels(line, blur, spec, vh, half_band_m=half_band_m, px_per_m=px_per_m)
+        if len(u) < 4:
+            break
+        du, dv = u - vp[0], v - vp[1]
+        b = float((wt * dv) @ du / ((wt * dv) @ dv))
+        line = _line_from_uv(vp[0] - b * vp[1], b, spec)
     return line
 
 
@@ -601,20 +661,14 @@ def select_ego_lane(lines: list[Line], spec: CameraSpec) -> tuple[Line | None, L
     return (None if left is None else left[1]), (None if right is None else right[1])
 
 
-def _edge_pixels(edges: npt.NDArray[np.uint8]) -> FloatArray:
-    ev, eu = np.nonzero(edges)
-    return np.column_stack([eu, ev]).astype(np.float64)
-
-
 def candidate_lines(
     image: npt.NDArray[np.uint8], spec: CameraSpec, params: LaneDetectorParams | None = None
 ) -> list[Line]:
     """Every distinct road line found in the frame, refined, strongest first (e.g. for drawing)."""
     p = params or LaneDetectorParams()
-    edges, rough, px_per_m = _rough_lines(image, spec, p)
-    uv = _edge_pixels(edges)
+    blur, rough, px_per_m = _rough_lines(image, spec, p)
     vh = horizon_row(spec)
-    return [_refine(li, uv, spec, vh, half_band_m=p.refine_half_band_m, px_per_m=px_per_m) for li in rough]
+    return [_refine(li, blur, spec, vh, half_band_m=p.refine_half_band_m, px_per_m=px_per_m)[0] for li in rough]
 
 
 def detect_lanes(
@@ -633,20 +687,29 @@ def detect_lanes(
         module's convention (origin at the bottom-row centre, theta in (-pi/2, pi/2]);
         a border not found is None. The borders are chosen among the Hough lines
         (:func:`select_ego_lane`), then refined by least squares on their edge pixels
-        (``refine_half_band_m``): the Hough bins alone are off by a few px and
-        about 0.05 rad under the paper's noise.
+        (``refine_half_band_m``): a weighted least-squares fit to the brightness of the
+        stripe along each (the Hough bins alone are off by a few px and about
+        0.05 rad under the paper's noise). With both borders found, the less
+        supported one is refitted through the point where the better one meets the
+        horizon row (their common vanishing point on a flat straight road).
     """
     p = params or LaneDetectorParams()
-    edges, rough, px_per_m = _rough_lines(image, spec, p)
+    blur, rough, px_per_m = _rough_lines(image, spec, p)
     left, right = select_ego_lane(rough, spec)
     if left is None and right is None:
         return LaneEstimate(time_s=float(time_s), left=None, right=None)
-    uv = _edge_pixels(edges)
     vh = horizon_row(spec)
-
-    def refine(line: Line | None) -> Line | None:
-        if line is None:
-            return None
-        return _refine(line, uv, spec, vh, half_band_m=p.refine_half_band_m, px_per_m=px_per_m)
-
-    return LaneEstimate(time_s=float(time_s), left=refine(left), right=refine(right))
+    kw = {"half_band_m": p.refine_half_band_m, "px_per_m": px_per_m}
+    fits = [None if li is None else _refine(li, blur, spec, vh, **kw) for li in (left, right)]
+    lines = [None if f is None else f[0] for f in fits]
+    if fits[0] is not None and fits[1] is not None:
+        # Both borders vanish at one point of the horizon row. The better supported
+        # border fixes it; the other, often a dashed line with one dash in view, is
+        # refitted through it (one parameter instead of two).
+        strong, weak = (0, 1) if fits[0][1] >= fits[1][1] else (1, 0)
+        strong_line = fits[strong][0]
+        u_vp = u_at_row(strong_line, vh, spec)
+        weak_line = lines[weak]
+        if math.isfinite(u_vp) and weak_line is not None:
+            lines[weak] = _refit_through(weak_line, (u_vp, vh), blur, spec, vh, **kw)
+    return LaneEstimate(time_s=float(time_s), left=lines[0], right=lines[1])
