@@ -120,5 +120,6 @@ def test_cli_net_failure_is_one_line_and_status_2(
     (net_dir / EDGE_FILE).write_text("<edges><edge id='road' from='start' to='nowhere'/></edges>\n")
     assert cli.main(["net"]) == 2
     err = capsys.readouterr().err
-    assert err.startswith("ego-sim net: ") and "netconvert failed" in err
+    assert err.startswith("ego-sim net: ")
+    assert "netconvert failed" in err
     assert err.count("\n") == 1

@@ -146,7 +146,8 @@ def test_follower_brakes_for_the_twin_and_neither_hits_nor_overtakes_it(traffic:
         gap_m = (x - LENGTH_M / 2) - (f.x_m + f.length_m / 2)
         min_gap_m, min_speed = min(min_gap_m, gap_m), min(min_speed, f.speed_mps)
         assert traffic.collisions() == []
-        assert f.lane == 0 and f.x_m < x  # never beside or past the twin
+        assert f.lane == 0
+        assert f.x_m < x
         assert traffic.leader("f") == ("ego", pytest.approx(gap_m, abs=0.01))
     assert min_gap_m > 0.5
     assert min_speed < 2.2  # it slowed down to the twin's 2 m/s
@@ -169,8 +170,10 @@ def test_drivers_see_a_twin_that_reaches_into_their_lane(traffic: Traffic) -> No
         assert traffic.collisions() == []
         min_left = min(min_left, cars["left"].speed_mps)
         min_right = min(min_right, cars["right"].speed_mps)
-        assert cars["left"].x_m < x and cars["right"].x_m < x
-    assert min_left < 5.5 and min_right < 5.5
+        assert cars["left"].x_m < x
+        assert cars["right"].x_m < x
+    assert min_left < 5.5
+    assert min_right < 5.5
     # back inside lane 0: the shadow goes, and the left car passes
     y = road.lane_center_y_m[0]
     for _ in range(300):
@@ -275,7 +278,8 @@ def test_view_range_returns_the_cars_near_the_twin() -> None:
     full = _flow_run(5, 40)[-1]
     near = _flow_run(5, 40, view_range_m=60.0)[-1]
     near_ids = {s.id for s in near}
-    assert near_ids and near_ids < {s.id for s in full}
+    assert near_ids
+    assert near_ids < {s.id for s in full}
     ego_front_x = 300.0 + 40 * 6.0 * DT_S + LENGTH_M / 2
     for s in full:
         d = math.hypot(s.x_m + s.length_m / 2 - ego_front_x, s.y_m - (-4.8))
