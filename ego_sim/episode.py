@@ -255,7 +255,9 @@ class _Episode:
                 scenario_ids = set()
             world = World(road, ego_start=ego_start, camera=self.camera_spec, lidar=self.lidar_spec)
             observer = self._observer(world, road)
-            keeper = LaneKeeper(self.camera_spec, road.lane_width_m, lane=max(road.lane_of(ego_start.y_m), 0))
+            keeper = LaneKeeper(
+                self.camera_spec, road.lane_width_m, n_lanes=road.n_lanes, lane=max(road.lane_of(ego_start.y_m), 0)
+            )
             driver = behavior.Driver(lookup, behavior.DriverConfig(cruise_mps=cruise), n_lanes=road.n_lanes)
             self._loop(traffic, world, observer, keeper, driver, road, ego_start, scenario_ids, progress)
             result.sumo_collisions = self._sumo_collisions
@@ -264,13 +266,15 @@ class _Episode:
         result.overtakes_started, result.overtakes_completed = c.overtakes_started, c.overtakes_completed
         result.overtakes_aborted = c.overtakes_aborted
         result.timings_s = {k: round(v, 6) for k, v in self.timer.seconds.items()}
+        for k, v in getattr(self, "_observer_timings", {}).items():
+            result.timings_s[f"perception.{k}"] = round(v, 6)
 
     def _observer(self, world: World, road: RoadGeometry) -> Observer:
         if self.spec.perception == "ground_truth":
             return GroundTruthObserver(road, self.camera_spec, self.camera_spec.rate_hz, self.lidar_spec.rate_hz)
         from ego_sim.observe_sensors import SensorObserver
 
-        return SensorObserver(world, road, self.camera_spec, self.lidar_spec, self.spec.seed, self.spec.video_path)
+        return SensorObserver(world, self.camera_spec, self.lidar_spec, self.spec.seed)
 
     def _loop(
         self,
@@ -315,6 +319,7 @@ class _Episode:
                 break
             with timer(Stage.PERCEPTION):
                 obs: Observation = observer.observe(t, pose, vehicles)
+                keeper.predict(pose.speed_mps, dt)
                 if obs.lanes_new:
                     keeper.observe(obs.lane_estimate)
                 if obs.lanes_new or obs.cars_new or k == 0:
@@ -338,7 +343,7 @@ class _Episode:
                             occ_hits += sum(a == b for a, b in zip(truth.config(), last_state, strict=True))
                 command = driver.step(s, dt)
                 if obs.lanes_new:
-                    steer_rad = keeper.steer(obs.lane_estimate, command.target_lane, 1.0 / self.camera_spec.rate_hz)
+                    steer_rad = keeper.steer(command.target_lane, 1.0 / self.camera_spec.rate_hz)
             if command.behavior != behavior_now:
                 times[behavior_now] += t - behavior_since
                 behavior_now, behavior_since = command.behavior, t
@@ -399,6 +404,7 @@ class _Episode:
             result.occupancy_accuracy = occ_hits / occ_total if occ_total else None
             result.lane_offset_rms_m = math.sqrt(lane_err_sq / lane_err_n) if lane_err_n else None
             result.velocity_rmse_mps = getattr(observer, "velocity_rmse_mps", lambda: None)()
+        self._observer_timings = getattr(observer, "timings_s", {})
         if spec.trace_path is not None:
             _write_trace(spec.trace_path, _trace_header(sensors), trace_rows)
 

@@ -1,0 +1,124 @@
+"""The ego's own sensors and the paper's perception, at the sensors' rates.
+
+Camera (rendered by MuJoCo, 5 % pixel noise) -> Canny, triangular ROI, Hough
+-> lane borders. Lidar (ray-cast by MuJoCo, 0.1 m range noise) -> ground and
+self filtering, K-means, Kalman tracks. Only the ego's odometry (its own speed
+and yaw rate) is read from the vehicle; nothing about the other cars or the
+lane is.
+
+For evaluation only, the observer also scores its tracks against the true
+cars it is handed (velocity error of tracks at least ``VELOCITY_AGE_S`` old);
+none of that feeds back into what it reports.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+from ego_sim import seeding
+from ego_sim.observe import Observation, to_ego_frame
+from ego_sim.perception import lanes
+from ego_sim.perception.occupancy import perceive_vehicles
+from ego_sim.perception.tracking import Tracker
+from ego_sim.sensors.camera import Camera
+from ego_sim.sensors.lidar import Lidar
+from ego_sim.types import CameraFrame, CameraSpec, EgoPose, LaneEstimate, LidarScan, LidarSpec, Track, VehicleState
+from ego_sim.world import World
+
+VELOCITY_AGE_S = 1.0
+"""Tracks at least this old are scored for velocity error [s] (issue: after 1 s of tracking)."""
+
+MATCH_RADIUS_M = 2.5
+"""A track is scored against the true car whose centre is nearest, within this distance [m]."""
+
+
+@dataclass(slots=True)
+class SensorObserver:
+    """Camera + lidar + perception on the ego car of ``world``.
+
+    Args:
+        world: the MuJoCo world (the sensors render and ray-cast in it).
+        camera_spec, lidar_spec: the sensors.
+        seed: the episode's seed; camera noise, lidar noise and K-means draw from
+            their own streams of it.
+    """
+
+    world: World
+    camera_spec: CameraSpec
+    lidar_spec: LidarSpec
+    seed: int
+    timings_s: dict[str, float] = field(default_factory=dict)
+    last_frame: CameraFrame | None = None
+    last_scan: LidarScan | None = None
+    _camera: Camera | None = None
+    _lidar: Lidar | None = None
+    _tracker: Tracker | None = None
+    _next_camera_s: float = 0.0
+    _next_lidar_s: float = 0.0
+    _estimate: LaneEstimate = field(default_factory=lambda: LaneEstimate(0.0, None, None))
+    _tracks: tuple[Track, ...] = ()
+    _vel_sq_sum: float = 0.0
+    _vel_n: int = 0
+
+    def __post_init__(self) -> None:
+        self._camera = Camera(self.world, self.camera_spec, seeding.stream(self.seed, "camera"))
+        self._lidar = Lidar(self.world, self.lidar_spec, seeding.stream(self.seed, "lidar"))
+        self._tracker = Tracker(1.0 / self.lidar_spec.rate_hz)
+
+    def _tick(self, stage: str, t0: float) -> float:
+        now = time.perf_counter()
+        self.timings_s[stage] = self.timings_s.get(stage, 0.0) + now - t0
+        return now
+
+    def observe(self, time_s: float, pose: EgoPose, vehicles: Sequence[VehicleState]) -> Observation:
+        assert self._camera is not None and self._lidar is not None and self._tracker is not None
+        camera_due = time_s + 1e-9 >= self._next_camera_s
+        lidar_due = time_s + 1e-9 >= self._next_lidar_s
+        t0 = time.perf_counter()
+        if camera_due:
+            self._next_camera_s += 1.0 / self.camera_spec.rate_hz
+            self.last_frame = self._camera.capture(time_s)
+            t0 = self._tick("render", t0)
+            self._estimate = lanes.detect_lanes(self.last_frame.image, self.camera_spec, time_s)
+            t0 = self._tick("lanes", t0)
+        if lidar_due:
+            self._next_lidar_s += 1.0 / self.lidar_spec.rate_hz
+            self.last_scan = self._lidar.scan(time_s)
+            t0 = self._tick("raycast", t0)
+            tracks = perceive_vehicles(
+                self.last_scan.points_m,
+                self._tracker,
+                time_s,
+                self.seed,
+                ego_speed_mps=pose.speed_mps,
+                ego_yaw_rate_radps=pose.yaw_rate_radps,
+                azimuth_step_deg=self.lidar_spec.azimuth_step_deg,
+            )
+            self._tracks = tuple(tracks)
+            t0 = self._tick("tracking", t0)
+            self._score(pose, vehicles)
+        return Observation(self._estimate, self._tracks, camera_due, lidar_due)
+
+    def _score(self, pose: EgoPose, vehicles: Sequence[VehicleState]) -> None:
+        old = [t for t in self._tracks if t.age_s >= VELOCITY_AGE_S - 1e-9]
+        if not old:
+            return
+        truth = to_ego_frame(pose, vehicles)
+        for t in old:
+            best = min(truth, key=lambda v: math.hypot(v.x_m - t.x_m, v.y_m - t.y_m), default=None)
+            if best is None or math.hypot(best.x_m - t.x_m, best.y_m - t.y_m) > MATCH_RADIUS_M:
+                continue
+            self._vel_sq_sum += (t.vx_mps - best.vx_mps) ** 2 + (t.vy_mps - best.vy_mps) ** 2
+            self._vel_n += 1
+
+    def velocity_rmse_mps(self) -> float | None:
+        """RMS velocity error of tracks at least 1 s old against the true cars [m/s]."""
+        return math.sqrt(self._vel_sq_sum / self._vel_n) if self._vel_n else None
+
+    def topdown(self, width_px: int, height_px: int, center_x_m: float, span_m: float) -> object:
+        """A noiseless top-down render (for the video)."""
+        assert self._camera is not None
+        return self._camera.render_topdown(width_px, height_px, center_x_m, span_m)
