@@ -16,7 +16,6 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
 
 from ego_sim import seeding
 from ego_sim.observe import Observation, to_ego_frame
@@ -35,7 +34,6 @@ MATCH_RADIUS_M = 2.5
 """A track is scored against the true car whose centre is nearest, within this distance [m]."""
 
 
-@dataclass(slots=True)
 class SensorObserver:
     """Camera + lidar + perception on the ego car of ``world``.
 
@@ -46,27 +44,22 @@ class SensorObserver:
             their own streams of it.
     """
 
-    world: World
-    camera_spec: CameraSpec
-    lidar_spec: LidarSpec
-    seed: int
-    timings_s: dict[str, float] = field(default_factory=dict)
-    last_frame: CameraFrame | None = None
-    last_scan: LidarScan | None = None
-    _camera: Camera | None = None
-    _lidar: Lidar | None = None
-    _tracker: Tracker | None = None
-    _next_camera_s: float = 0.0
-    _next_lidar_s: float = 0.0
-    _estimate: LaneEstimate = field(default_factory=lambda: LaneEstimate(0.0, None, None))
-    _tracks: tuple[Track, ...] = ()
-    _vel_sq_sum: float = 0.0
-    _vel_n: int = 0
-
-    def __post_init__(self) -> None:
-        self._camera = Camera(self.world, self.camera_spec, seeding.stream(self.seed, "camera"))
-        self._lidar = Lidar(self.world, self.lidar_spec, seeding.stream(self.seed, "lidar"))
-        self._tracker = Tracker(1.0 / self.lidar_spec.rate_hz)
+    def __init__(self, world: World, camera_spec: CameraSpec, lidar_spec: LidarSpec, seed: int) -> None:
+        self.camera_spec = camera_spec
+        self.lidar_spec = lidar_spec
+        self.seed = seed
+        self.timings_s: dict[str, float] = {}
+        self.last_frame: CameraFrame | None = None
+        self.last_scan: LidarScan | None = None
+        self._camera = Camera(world, camera_spec, seeding.stream(seed, "camera"))
+        self._lidar = Lidar(world, lidar_spec, seeding.stream(seed, "lidar"))
+        self._tracker = Tracker(1.0 / lidar_spec.rate_hz)
+        self._next_camera_s = 0.0
+        self._next_lidar_s = 0.0
+        self._estimate = LaneEstimate(0.0, None, None)
+        self._tracks: tuple[Track, ...] = ()
+        self._vel_sq_sum = 0.0
+        self._vel_n = 0
 
     def _tick(self, stage: str, t0: float) -> float:
         now = time.perf_counter()
@@ -74,7 +67,6 @@ class SensorObserver:
         return now
 
     def observe(self, time_s: float, pose: EgoPose, vehicles: Sequence[VehicleState]) -> Observation:
-        assert self._camera is not None and self._lidar is not None and self._tracker is not None
         camera_due = time_s + 1e-9 >= self._next_camera_s
         lidar_due = time_s + 1e-9 >= self._next_lidar_s
         t0 = time.perf_counter()
@@ -120,5 +112,4 @@ class SensorObserver:
 
     def topdown(self, width_px: int, height_px: int, center_x_m: float, span_m: float) -> object:
         """A noiseless top-down render (for the video)."""
-        assert self._camera is not None
         return self._camera.render_topdown(width_px, height_px, center_x_m, span_m)
