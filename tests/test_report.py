@@ -22,6 +22,7 @@ from ego_sim.report.tables import (
     PAPER_CONFUSION,
     band_summaries,
     confusion,
+    density_pooled,
     density_rows,
     paper_summary_text,
 )
@@ -182,6 +183,11 @@ def test_density_summary_has_one_row_per_density_and_seed(tmp_path: Path) -> Non
     assert float(crashed["min_ttc_s"]) == pytest.approx(3.5)
     assert crashed["sumo_collisions"] == "1.0"
     assert len(density_rows(read_rows(tmp_path / "episodes.csv"))) == 3
+    five, twenty = density_pooled(read_rows(tmp_path / "episodes.csv"))
+    assert (twenty["runs"], twenty["km"], twenty["crashes"]) == (2, 3.0, 1)
+    assert twenty["crashes_per_100km"] == pytest.approx(100 / 3, abs=1e-3)  # 1 crash in 3 km, pooled
+    assert (five["reached_end"], five["mean_time_to_drive_road_s"], twenty["reached_end"]) == (1, 200.0, 0)
+    assert twenty["min_ttc_s"] == pytest.approx(2.5)
 
 
 EVIL = '<script>alert("pwn")</script>&<img src=x onerror=alert(1)>'
@@ -221,7 +227,7 @@ def test_report_is_self_contained(tmp_path: Path) -> None:
     assert not re.search(r"""(src|href)\s*=\s*["']?(https?:)?//""", page)
     assert "<link" not in page
     assert "@import" not in page
-    assert page.count('<svg class="chart') == 3  # our slow heatmap, the paper's Table 2, crashes
+    assert page.count('<svg class="chart') == 4  # our slow heatmap, the paper's Table 2, correct rate, crashes
     assert "No policy.json" in page
 
 
@@ -298,7 +304,7 @@ def test_paper_and_density_reports_load_cleanly_and_draw(tmp_path: Path) -> None
             for rep in (0, 1)
         ],
     )
-    for folder, charts in ((paper, 5), (density, 11)):
+    for folder, charts in ((paper, 6), (density, 11)):
         dom, console = load_in_chromium(build_report(folder).report, tmp_path / f"profile-{folder.name}")
         assert console == []
         assert 'data-js="ready"' in dom

@@ -22,6 +22,7 @@ from ego_sim.report.tables import (
     bands_in,
     confusion,
     crash_types_in,
+    density_pooled,
     density_rows,
 )
 
@@ -203,11 +204,16 @@ def _paper(rows: Sequence[Row]) -> str:
         out.append(f'<div class="grid">{"".join(figs)}</div>')
     values = {(s.band, t): float(s.crashes[t]) for s in summaries for t in types}
     reference = {s.band: float(s.paper_crashes) for s in summaries if s.paper_crashes is not None}
-    out.append("<h3>Crashes by type and band</h3>")
+    rates = {(s.band, "ours"): round(100 * (s.correct_rate or 0.0), 1) for s in summaries}
+    rates.update({(s.band, "paper"): 100 * s.paper_correct_rate for s in summaries if s.paper_correct_rate})
+    series = ["ours", "paper"] if any(s.paper_correct_rate for s in summaries) else ["ours"]
+    out.append('<h3>Correct rate and crashes by band</h3><div class="grid">')
+    out.append(f"<figure>{svg.grouped_bars([s.band for s in summaries], series, rates, 'correct [%]')}</figure>")
     out.append(
         f"<figure>{svg.grouped_bars([s.band for s in summaries], types, values, 'ego crashes', reference=reference)}"
         "</figure>"
     )
+    out.append("</div>")
     return "".join(out)
 
 
@@ -230,6 +236,17 @@ def _density(rows: Sequence[Row]) -> str:
             ]
             figs.append(f"<figure>{svg.spread_plot(pts, m.title, m.unit, series=band)}</figure>")
         out.append(f'<h3>{_e(band)} band</h3><div class="grid">{"".join(figs)}</div>')
+    pooled = density_pooled(rows)
+    if pooled:
+        head = "".join(f"<th>{_e(k)}</th>" for k in pooled[0])
+        body = "".join(
+            "<tr>" + "".join(f"<td>{_e(_short(str(v)) if v is not None else '–')}</td>" for v in p.values()) + "</tr>"
+            for p in pooled
+        )
+        out.append(
+            f'<h3>Pooled over seeds</h3><table id="density" class="sortable"><thead><tr>{head}</tr></thead>'
+            f"<tbody>{body}</tbody></table>"
+        )
     return "".join(out)
 
 

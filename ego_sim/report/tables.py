@@ -420,29 +420,61 @@ def write_density_table(out_dir: Path, rows: Sequence[Row]) -> Path:
     return write_csv(out_dir / "density_summary.csv", header, [[rec.get(h) for h in header] for rec in records])
 
 
-def density_summary_text(rows: Sequence[Row]) -> str:
-    """Per density (pooled over seeds): crashes per 100 km, mean speed, overtakes, SUMO collisions."""
+def density_pooled(rows: Sequence[Row]) -> list[dict[str, object]]:
+    """Per density and band, pooled over seeds: crashes per 100 km of all km driven, mean speed,
+    overtakes, the smallest time-to-collision, SUMO's collisions."""
     records = [r for r in density_rows(rows) if r["status"] == "ok"]
-    if not records:
+    keys = sorted({(float(str(r["density_veh_per_km_per_lane"])), str(r["band"])) for r in records})
+    out: list[dict[str, object]] = []
+    for density, band in keys:
+        group = [r for r in records if r["density_veh_per_km_per_lane"] == density and r["band"] == band]
+
+        def values(name: str, group: list[dict[str, object]] = group) -> list[float]:
+            return [float(str(r[name])) for r in group if r[name] is not None]
+
+        km = sum(values("distance_km"))
+        crashes = sum(1 for r in group if r["crash"])
+        speeds, ttc, road = values("mean_speed_mps"), values("min_ttc_s"), values("time_to_drive_road_s")
+        out.append(
+            {
+                "density_veh_per_km_per_lane": density,
+                "band": band,
+                "runs": len(group),
+                "km": round(km, 4),
+                "crashes": crashes,
+                "crashes_per_100km": round(100 * crashes / km, 4) if km > 0 else None,
+                "mean_speed_mps": round(sum(speeds) / len(speeds), 4) if speeds else None,
+                "overtakes_started": sum(values("overtakes_started")),
+                "overtakes_completed": sum(values("overtakes_completed")),
+                "overtakes_aborted": sum(values("overtakes_aborted")),
+                "reached_end": len(road),
+                "mean_time_to_drive_road_s": round(sum(road) / len(road), 3) if road else None,
+                "min_ttc_s": min(ttc) if ttc else None,
+                "sumo_collisions": sum(values("sumo_collisions")),
+            }
+        )
+    return out
+
+
+def density_summary_text(rows: Sequence[Row]) -> str:
+    """The pooled density table as text, printed at the end of a density campaign."""
+    pooled = density_pooled(rows)
+    if not pooled:
         return ""
+
+    def show(x: object, fmt: str) -> str:
+        return "-" if x is None else format(x, fmt)
+
     lines = [
         "Density sweep (pooled over seeds):",
         f"  {'veh/km/lane':>11}{'band':>6}{'runs':>6}{'km':>8}{'crash/100km':>13}{'speed m/s':>11}"
-        f"{'overtakes':>11}{'min TTC s':>11}{'SUMO coll.':>11}",
+        f"{'overtakes':>11}{'road s':>9}{'min TTC s':>11}{'SUMO coll.':>11}",
     ]
-    keys = sorted({(float(str(r["density_veh_per_km_per_lane"])), str(r["band"])) for r in records})
-    for density, band in keys:
-        group = [r for r in records if r["density_veh_per_km_per_lane"] == density and r["band"] == band]
-        km = sum(float(str(r["distance_km"])) for r in group)
-        crashes = sum(1 for r in group if r["crash"])
-        speeds = [float(str(r["mean_speed_mps"])) for r in group if r["mean_speed_mps"] is not None]
-        ttc = [float(str(r["min_ttc_s"])) for r in group if r["min_ttc_s"] is not None]
-        started = sum(float(str(r["overtakes_started"] or 0)) for r in group)
-        sumo = sum(float(str(r["sumo_collisions"] or 0)) for r in group)
-        rate = f"{100 * crashes / km:.2f}" if km > 0 else "-"
+    for p in pooled:
         lines.append(
-            f"  {density:>11g}{band:>6}{len(group):>6}{km:>8.2f}{rate:>13}"
-            f"{(sum(speeds) / len(speeds)) if speeds else float('nan'):>11.2f}{started:>11g}"
-            f"{min(ttc) if ttc else float('nan'):>11.2f}{sumo:>11g}"
+            f"  {p['density_veh_per_km_per_lane']:>11g}{p['band']:>6}{p['runs']:>6}{p['km']:>8.2f}"
+            f"{show(p['crashes_per_100km'], '.2f'):>13}{show(p['mean_speed_mps'], '.2f'):>11}"
+            f"{p['overtakes_started']:>11g}{show(p['mean_time_to_drive_road_s'], '.0f'):>9}"
+            f"{show(p['min_ttc_s'], '.2f'):>11}{p['sumo_collisions']:>11g}"
         )
     return "\n".join(lines)

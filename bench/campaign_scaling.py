@@ -1,0 +1,112 @@
+"""Campaign throughput: episodes per minute on 1 and on 2 local workers, and the full paper campaign.
+
+    python bench/campaign_scaling.py                  # small fixed spec on 1 then 2 workers, and the ratio
+    python bench/campaign_scaling.py --perception ground_truth
+    python bench/campaign_scaling.py --paper          # campaigns/paper.toml on 2 workers (320 episodes)
+
+Each run goes into a fresh temporary folder. Besides the wall time it prints where the time
+went: the episodes' own per-stage timings (``timings_s`` in episodes.csv, summed over
+episodes) and the rest (worker start-up, imports, the policy solve, SUMO start, the runner).
+Target: >= 1.8x from 1 to 2 workers on 2 cores; the paper campaign under 5 minutes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from collections import defaultdict
+from pathlib import Path
+
+from ego_sim.campaign.executors import LocalExecutor
+from ego_sim.campaign.log import read_rows
+from ego_sim.campaign.runner import run_campaign
+from ego_sim.campaign.spec import load_spec
+from ego_sim.paths import CAMPAIGNS_DIR, DEFAULT_RULES
+
+SMALL = """
+name = "scaling"
+kind = "paper"
+rules = "{rules}"
+perception = "{perception}"
+duration_s = {duration}
+seed = 3
+repetitions = 1
+configs = ["TTTT", "FTFT", "FFFF", "FTTF", "TFTF", "FTTT", "FFTT", "TTFF"]
+bands = ["slow", "fast"]
+"""
+
+
+def timed_run(spec_path: Path, workers: int) -> tuple[float, list[dict[str, str]]]:
+    spec = load_spec(spec_path)
+    with tempfile.TemporaryDirectory(prefix="ego-bench-") as tmp:
+        start = time.perf_counter()
+        outcome = run_campaign(spec, Path(tmp), LocalExecutor(workers=workers), progress=sys.stderr)
+        wall_s = time.perf_counter() - start
+        rows = read_rows(Path(tmp) / "episodes.csv")
+    if outcome.stats.failed:
+        failed = [r for r in rows if r["status"] != "ok"]
+        print(f"  warning: {len(failed)} episodes failed, e.g. {failed[0]['error']}")
+    return wall_s, rows
+
+
+def breakdown(wall_s: float, workers: int, rows: list[dict[str, str]]) -> str:
+    stages: dict[str, float] = defaultdict(float)
+    for r in rows:
+        for item in filter(None, r.get("timings_s", "").split(";")):
+            name, value = item.split("=")
+            stages[name] += float(value)
+    episode_s = sum(float(r["wall_time_s"] or 0) for r in rows)
+    sim_s = sum(float(r["sim_time_s"] or 0) for r in rows)
+    capacity_s = wall_s * workers
+    lines = [
+        f"  worker-seconds available {capacity_s:.1f} s; inside run_episode {episode_s:.1f} s "
+        f"({100 * episode_s / capacity_s:.0f}%); outside (start-up, imports, runner, idle) "
+        f"{capacity_s - episode_s:.1f} s",
+        f"  simulated {sim_s:.0f} s in {episode_s:.1f} s of episode wall time: "
+        f"{sim_s / max(episode_s, 1e-9):.1f}x real time",
+    ]
+    for name, seconds in sorted(stages.items(), key=lambda kv: -kv[1]):
+        lines.append(f"    {name:<12} {seconds:8.1f} s  {100 * seconds / max(episode_s, 1e-9):5.1f}% of episode time")
+    rest = episode_s - sum(stages.values())
+    lines.append(
+        f"    {'(untimed)':<12} {rest:8.1f} s  {100 * rest / max(episode_s, 1e-9):5.1f}% (set-up, SUMO start, ...)"
+    )
+    return "\n".join(lines)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--paper", action="store_true", help="time campaigns/paper.toml on 2 workers")
+    parser.add_argument("--perception", choices=("sensors", "ground_truth"), default="sensors")
+    parser.add_argument("--duration", type=float, default=6.0, help="episode duration of the small spec [s]")
+    args = parser.parse_args()
+    print(f"cores: {os.cpu_count()}")
+    if args.paper:
+        spec = CAMPAIGNS_DIR / "paper.toml"
+        wall_s, rows = timed_run(spec, 2)
+        print(
+            f"paper campaign, 2 workers: {len(rows)} episodes in {wall_s:.1f} s = {wall_s / 60:.2f} min "
+            f"({len(rows) / wall_s * 60:.1f} episodes/min)"
+        )
+        print(breakdown(wall_s, 2, rows))
+        return 0
+    with tempfile.TemporaryDirectory(prefix="ego-bench-spec-") as tmp:
+        spec = Path(tmp) / "scaling.toml"
+        spec.write_text(SMALL.format(rules=DEFAULT_RULES, perception=args.perception, duration=args.duration))
+        n = load_spec(spec).n_episodes
+        print(f"small spec: {n} episodes of {args.duration:g} s, perception {args.perception}")
+        rates = {}
+        for workers in (1, 2):
+            wall_s, rows = timed_run(spec, workers)
+            rates[workers] = len(rows) / wall_s * 60
+            print(f"{workers} worker(s): {len(rows)} episodes in {wall_s:.2f} s = {rates[workers]:.1f} episodes/min")
+            print(breakdown(wall_s, workers, rows))
+    print(f"speed-up 1 -> 2 workers: {rates[2] / rates[1]:.2f}x (target >= 1.8x)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
