@@ -25,6 +25,7 @@ timeline.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import math
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -55,6 +56,7 @@ from ego_sim.types import (
 if TYPE_CHECKING:
     from ego_sim.policy import Policy
     from ego_sim.traffic import Traffic
+    from ego_sim.video import VideoRecorder
     from ego_sim.world import World
 
 
@@ -259,7 +261,12 @@ class _Episode:
                 self.camera_spec, road.lane_width_m, n_lanes=road.n_lanes, lane=max(road.lane_of(ego_start.y_m), 0)
             )
             driver = behavior.Driver(lookup, behavior.DriverConfig(cruise_mps=cruise), n_lanes=road.n_lanes)
-            self._loop(traffic, world, observer, keeper, driver, road, ego_start, scenario_ids, progress)
+            video = self._video(world, observer, road)
+            try:
+                self._loop(traffic, world, observer, keeper, driver, road, ego_start, scenario_ids, progress, video)
+            finally:
+                if video is not None:
+                    video.close()
             result.sumo_collisions = self._sumo_collisions
         c = driver.counters
         result.decisions = c.decisions
@@ -268,6 +275,18 @@ class _Episode:
         result.timings_s = {k: round(v, 6) for k, v in self.timer.seconds.items()}
         for k, v in getattr(self, "_observer_timings", {}).items():
             result.timings_s[f"perception.{k}"] = round(v, 6)
+
+    def _video(self, world: World, observer: Observer, road: RoadGeometry) -> VideoRecorder | None:
+        if self.spec.video_path is None:
+            return None
+        from ego_sim.sensors.camera import Camera
+        from ego_sim.video import VideoRecorder
+
+        camera = getattr(observer, "camera", None)
+        if camera is None:  # ground truth: a clean camera just for the video
+            clean = dataclasses.replace(self.camera_spec, noise_std_frac=0.0)
+            camera = Camera(world, clean, seeding.stream(0, "video"))
+        return VideoRecorder(self.spec.video_path, camera, road, fps=self.camera_spec.rate_hz)
 
     def _observer(self, world: World, road: RoadGeometry) -> Observer:
         if self.spec.perception == "ground_truth":
@@ -287,6 +306,7 @@ class _Episode:
         ego_start: EgoPose,
         scenario_ids: set[str],
         progress: Callable[[float], None] | None,
+        video: VideoRecorder | None,
     ) -> None:
         spec, result, timer = self.spec, self.result, self.timer
         dt = spec.step_length_s
@@ -344,6 +364,12 @@ class _Episode:
                 command = driver.step(s, dt)
                 if obs.lanes_new:
                     steer_rad = keeper.steer(command.target_lane, 1.0 / self.camera_spec.rate_hz)
+            if video is not None and obs.lanes_new:
+                frame = getattr(observer, "last_frame", None)
+                video.add(
+                    None if frame is None else frame.image, obs.lane_estimate, keeper.desired_lines(), pose,
+                    obs.tracks, f"t={t:5.1f}s  {command.behavior} ({command.phase})  state {s.occupancy.config()}",
+                )  # fmt: skip
             if command.behavior != behavior_now:
                 times[behavior_now] += t - behavior_since
                 behavior_now, behavior_since = command.behavior, t

@@ -109,6 +109,10 @@ class LaneKeeper:
         k = round(self.position_m / self.lane_width_m)
         self.lane = min(max(k, 0), self.n_lanes - 1)
 
+    def desired_lines(self) -> list[lanes.Line]:
+        """The borders the law is steering to see: those recognised in the last frame, from the target."""
+        return [lanes.image_line_of_ground_line(b - self._target_m, self.spec) for _, b in self._seen]
+
     def steer(self, target_lane: int, dt_s: float) -> float:
         """The steering angle to hold for the next ``dt_s`` [s] toward ``target_lane`` [rad]."""
         goal = target_lane * self.lane_width_m

@@ -51,7 +51,7 @@ class SensorObserver:
         self.timings_s: dict[str, float] = {}
         self.last_frame: CameraFrame | None = None
         self.last_scan: LidarScan | None = None
-        self._camera = Camera(world, camera_spec, seeding.stream(seed, "camera"))
+        self.camera = Camera(world, camera_spec, seeding.stream(seed, "camera"))
         self._lidar = Lidar(world, lidar_spec, seeding.stream(seed, "lidar"))
         self._tracker = Tracker(1.0 / lidar_spec.rate_hz)
         self._next_camera_s = 0.0
@@ -72,7 +72,7 @@ class SensorObserver:
         t0 = time.perf_counter()
         if camera_due:
             self._next_camera_s += 1.0 / self.camera_spec.rate_hz
-            self.last_frame = self._camera.capture(time_s)
+            self.last_frame = self.camera.capture(time_s)
             t0 = self._tick("render", t0)
             self._estimate = lanes.detect_lanes(self.last_frame.image, self.camera_spec, time_s)
             t0 = self._tick("lanes", t0)
@@ -109,7 +109,3 @@ class SensorObserver:
     def velocity_rmse_mps(self) -> float | None:
         """RMS velocity error of tracks at least 1 s old against the true cars [m/s]."""
         return math.sqrt(self._vel_sq_sum / self._vel_n) if self._vel_n else None
-
-    def topdown(self, width_px: int, height_px: int, center_x_m: float, span_m: float) -> object:
-        """A noiseless top-down render (for the video)."""
-        return self._camera.render_topdown(width_px, height_px, center_x_m, span_m)
