@@ -46,7 +46,7 @@ table{border-collapse:collapse;font-size:13px}th,td{padding:3px 8px;border-botto
 text-align:right;white-space:nowrap}th{background:#f0f2f5;font-weight:600;position:sticky;top:0}
 td.l,th.l{text-align:left}.best{background:#e3eefa;font-weight:600}
 .bad{color:#b2182b;font-weight:600}.good{color:#1a7f37}
-.scroll{max-height:560px;overflow:auto;border:1px solid var(--line)}
+.scroll{max-height:560px;overflow:auto;border:1px solid var(--line)}.wide{overflow-x:auto}
 table.sortable th{cursor:pointer;user-select:none}table.sortable th[aria-sort=ascending]::after{content:" ▲"}
 table.sortable th[aria-sort=descending]::after{content:" ▼"}
 input[type=search]{padding:4px 8px;margin:6px 0;width:320px;max-width:100%}
@@ -244,8 +244,8 @@ def _density(rows: Sequence[Row]) -> str:
             for p in pooled
         )
         out.append(
-            f'<h3>Pooled over seeds</h3><table id="density" class="sortable"><thead><tr>{head}</tr></thead>'
-            f"<tbody>{body}</tbody></table>"
+            f'<h3>Pooled over seeds</h3><div class="wide"><table id="density" class="sortable">'
+            f"<thead><tr>{head}</tr></thead><tbody>{body}</tbody></table></div>"
         )
     return "".join(out)
 
