@@ -274,6 +274,20 @@ def test_flows_alone_do_not_collide_and_lose_nothing() -> None:
             assert t.lost_vehicles() == []
 
 
+def test_flows_brake_for_a_standing_twin_and_do_not_hit_it() -> None:
+    with Traffic(ensure_net(), seed=9, step_length_s=DT_S) as t:
+        y0 = t.road.lane_center_y_m[0]
+        t.add_ego(pose(500.0, y0, speed_mps=0.0))
+        t.add_flows(30.0, (5.0, 10.0), np.random.default_rng(9))
+        for _ in range(300):
+            t.move_ego(pose(500.0, y0, speed_mps=0.0))
+            cars = t.step()
+            assert t.collisions() == []
+            for c in cars:
+                if c.lane == 0 and c.x_m < 500.0:
+                    assert c.x_m + c.length_m / 2 < 500.0 - LENGTH_M / 2  # behind the twin's rear bumper
+
+
 def test_view_range_returns_the_cars_near_the_twin() -> None:
     full = _flow_run(5, 40)[-1]
     near = _flow_run(5, 40, view_range_m=60.0)[-1]
@@ -291,6 +305,8 @@ def test_view_range_returns_the_cars_near_the_twin() -> None:
 
 
 def test_bad_arguments_are_user_errors(traffic: Traffic) -> None:
+    with pytest.raises(UserError, match="add_ego first"):
+        traffic.move_ego(pose(100.0, -4.8))
     traffic.add_car("a", lane=0, x_m=100.0, speed_mps=5.0)
     with pytest.raises(UserError, match="already used"):
         traffic.add_car("a", lane=1, x_m=200.0, speed_mps=5.0)

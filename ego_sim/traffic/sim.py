@@ -125,7 +125,6 @@ class Traffic:
             0 (SUMO's default): it changes lanes within one step. > 0: SUMO's
             continuous lane changing, smooth sideways motion, at about 5x the
             step cost in dense traffic (see the module docstring).
-
         view_range_m: None: :meth:`step` returns every vehicle. A distance [m]:
             it returns only the vehicles whose front bumper is within that
             distance of the ego twin's front bumper (SUMO selects them, through
@@ -212,24 +211,6 @@ class Traffic:
                 "--collision-output",
                 str(self._output_dir / COLLISION_FILE),
             ]
-        if libsumo.simulation.isLoaded():
-            raise EpisodeError("libsumo already runs a simulation in this process (not one of ours)")
-        try:
-            libsumo.start(cmd)
-        except libsumo.TraCIException as exc:
-            raise UserError(f"SUMO did not start: {exc}", where=self._net_path) from exc
-        _open.append(self)
-        self._closed = False
-        self._lane_change_duration_s = float(lane_change_duration_s)
-        try:
-            libsumo.simulation.subscribe(_SIM_VARS)
-            if self._output_dir is not None:
-                self._copy_inputs(self._output_dir, vtypes)
-                self._write_replay_config(self._output_dir, end_s=None)
-        except BaseException:
-            self.close()
-            raise
-
         self._time_s = 0.0
         self._view_range_m = None if view_range_m is None else float(view_range_m)
         self._size_m: dict[str, tuple[float, float]] = {}  # vehicle id -> (length, width) [m]
@@ -240,9 +221,9 @@ class Traffic:
         self._ego_length_m = 0.0
         self._ego_width_m = 0.0
         self._ego_size_custom = False
-        self._lane_speed_mps = libsumo.lane.getMaxSpeed(f"{self._road.edge_id}_0")
+        self._lane_speed_mps = 0.0  # the lanes' speed limit [m/s], read once SUMO runs
         self._shadow_lane: int | None = None  # lane of the twin's shadow, None when it has none
-        self._ego_x_m: float | None = None
+        self._ego_pose: EgoPose | None = None  # the last pose the twin was moved to
         self._collisions: list[SumoCollision] = []
         self._lost: list[tuple[str, str]] = []
         self._flow: _FlowConfig | None = None
@@ -250,6 +231,26 @@ class Traffic:
         self._next_inflow_s: list[float] = []
         self._inflow_count = 0
         self._inflow_pending: dict[int, str] = {}  # lane -> id of the inflow car not inserted yet
+
+        self._closed = True  # until SUMO runs
+        if libsumo.simulation.isLoaded():
+            raise EpisodeError("libsumo already runs a simulation in this process (not one of ours)")
+        try:
+            libsumo.start(cmd)
+        except libsumo.TraCIException as exc:
+            raise UserError(f"SUMO did not start: {exc}", where=self._net_path) from exc
+        _open.append(self)
+        self._closed = False
+        self._lane_change_duration_s = float(lane_change_duration_s)
+        try:
+            self._lane_speed_mps = libsumo.lane.getMaxSpeed(f"{self._road.edge_id}_0")
+            libsumo.simulation.subscribe(_SIM_VARS)
+            if self._output_dir is not None:
+                self._copy_inputs(self._output_dir, vtypes)
+                self._write_replay_config(self._output_dir, end_s=None)
+        except BaseException:
+            self.close()
+            raise
 
     # ------------------------------------------------------------------ properties
 
@@ -370,7 +371,8 @@ class Traffic:
         (1000 / density m) apart, each shifted by a random fraction of the
         spacing, lanes staggered; no car whose centre is within
         ``ego_clearance_m`` [m] (along x) of the ego twin, when :meth:`add_ego`
-        came first. Then each lane gets an inflow at its start at the rate that
+        came first. No car starts faster than Krauss' safe speed behind the car
+        (or the twin) ahead of it. Then each lane gets an inflow at its start at the rate that
         keeps the density at the mean desired speed (density x speed), with
         headways uniform in [0.5, 1.5] x the mean; an arrival is dropped while
         the lane's previous inflow car still waits for room. Every car's desired
@@ -415,11 +417,15 @@ class Traffic:
                 road.x_end_m - length_m,
             )
             speeds = rng.uniform(lo, hi, size=centres.size)
-            lead_rear_m = math.inf
-            lead_speed = 0.0
+            lead_rear_m, lead_speed = math.inf, 0.0
+            ego = self._ego_pose
+            ego_ahead = ego is not None and road.lane_of(ego.y_m) == lane  # the twin leads the cars behind it
             for x_m, v_des in zip(centres[::-1], speeds[::-1], strict=True):
-                if self._ego_x_m is not None and abs(x_m - self._ego_x_m) < ego_clearance_m:
+                if ego is not None and abs(x_m - ego.x_m) < ego_clearance_m:
                     continue
+                if ego is not None and ego_ahead and x_m < ego.x_m:
+                    lead_rear_m, lead_speed = ego.x_m - ego.length_m / 2, max(ego.speed_mps, 0.0)
+                    ego_ahead = False
                 # Krauss' safe speed behind the car ahead (gap net of minGap), so that no car is
                 # inserted faster than it can follow.
                 gap_m = lead_rear_m - (x_m + length_m / 2) - min_gap_m
@@ -490,7 +496,7 @@ class Traffic:
                 ROUTE_ID,
                 typeID=EGO_TYPE,
                 depart="now",
-                departLane="0",
+                departLane=str(max(self._road.lane_of(pose.y_m), 0)),
                 departPos=repr(front_m),
                 departSpeed=repr(max(float(pose.speed_mps), 0.0)),
             )
@@ -524,12 +530,15 @@ class Traffic:
         Raises:
             EpisodeError: the twin is no longer in SUMO, or SUMO cannot place it.
         """
+        self._check_open()
+        if not self._ego_added:
+            raise UserError("the ego twin is not in SUMO yet", where="move_ego", hint="call add_ego first")
         h = pose.heading_rad
         half = self._ego_length_m / 2
         fx = pose.x_m + half * math.cos(h)
         fy = pose.y_m + half * math.sin(h)
         speed = max(float(pose.speed_mps), 0.0)
-        self._ego_x_m = pose.x_m
+        self._ego_pose = pose
         try:
             libsumo.vehicle.moveToXY(EGO_ID, "", 0, fx, fy, sumo_angle_from_heading(h), 2)
             libsumo.vehicle.setSpeed(EGO_ID, speed)
@@ -561,7 +570,9 @@ class Traffic:
         return best
 
     def _place_shadow(self, pose: EgoPose, front_x_m: float, speed_mps: float) -> None:
-        lane = self._overlapped_lane(pose)
+        road = self._road
+        on_road = road.x_start_m + self._ego_length_m <= front_x_m <= road.x_end_m
+        lane = self._overlapped_lane(pose) if on_road else None
         vehicle = libsumo.vehicle
         if lane is None:
             if self._shadow_lane is not None:
@@ -575,7 +586,7 @@ class Traffic:
                 typeID=EGO_TYPE,
                 depart="now",
                 departLane=str(lane),
-                departPos=repr(min(max(front_x_m - self._road.x_start_m, self._ego_length_m), self._road.length_m)),
+                departPos=repr(front_x_m - road.x_start_m),
                 departSpeed=repr(speed_mps),
             )
             if self._ego_size_custom:
@@ -586,8 +597,7 @@ class Traffic:
         self._shadow_lane = lane
         # keepRoute=1 with the edge and lane given: the shadow goes on that lane's centre line,
         # beside the twin, aligned with the road.
-        y_m = self._road.lane_center_y_m[lane]
-        vehicle.moveToXY(SHADOW_ID, self._road.edge_id, lane, front_x_m, y_m, 90.0, 1)
+        vehicle.moveToXY(SHADOW_ID, road.edge_id, lane, front_x_m, road.lane_center_y_m[lane], 90.0, 1)
         vehicle.setSpeed(SHADOW_ID, speed_mps)
 
     def ego_twin_state(self) -> VehicleState | None:
@@ -607,11 +617,15 @@ class Traffic:
         try:
             self._feed_inflow()
             libsumo.simulationStep()
+            self._time_s = libsumo.simulation.getTime()
+            results = self._collect(libsumo.simulation.getSubscriptionResults())
         except libsumo.TraCIException as exc:
             raise EpisodeError(f"SUMO step failed at t={self._time_s:.2f} s: {exc}") from exc
-        self._time_s = libsumo.simulation.getTime()
-        sim = libsumo.simulation.getSubscriptionResults()
+        state = self._state
+        return tuple(state(vid, r) for vid, r in results.items() if vid not in _HIDDEN)
 
+    def _collect(self, sim: dict[int, Any]) -> dict[str, dict[int, Any]]:
+        """Book-keeping after a step (new subscriptions, lost vehicles, collisions); the vehicles' raw results."""
         vehicle = libsumo.vehicle
         departed = sim[_DEPARTED]
         if self._forced:
@@ -656,8 +670,7 @@ class Traffic:
         else:
             results = {}
         self._prev_results = results
-        state = self._state
-        return tuple(state(vid, r) for vid, r in results.items() if vid not in _HIDDEN)
+        return results
 
     def _state(self, vid: str, r: dict[int, Any]) -> VehicleState:
         length_m, width_m = self._size_m[vid]
