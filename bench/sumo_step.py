@@ -4,7 +4,8 @@ Prints the mean wall time per step [us] (and the real-time factor it alone
 would allow at the step length) for:
 
 * the paper's scenarios: the ego twin and 5 scenario cars that keep their lanes;
-* what-if traffic: the ego twin in flows at 30 veh/km/lane on both lanes;
+* what-if traffic: the ego twin in flows at 30 veh/km/lane on both lanes, with
+  every vehicle returned, and with ``view_range_m=100`` (only those near the twin);
 * the same without the Python side (bare ``simulationStep``), to show SUMO's floor.
 
 Usage: python bench/sumo_step.py [--steps N] [--density D]
@@ -14,8 +15,6 @@ from __future__ import annotations
 
 import argparse
 import time
-
-import numpy as np
 
 from ego_sim.seeding import stream
 from ego_sim.traffic.net import ensure_net
@@ -30,11 +29,11 @@ def _ego(x_m: float, y_m: float) -> EgoPose:
     return EgoPose(x_m, y_m, 0.0, EGO_SPEED_MPS, 0.0, 4.5, 1.8)
 
 
-def run(kind: str, steps: int, density: float) -> tuple[float, int, float]:
+def run(kind: str, steps: int, density: float, view_range_m: float | None = None) -> tuple[float, int, float]:
     """(mean us per move_ego + step, vehicles at the end, mean us of the SUMO step alone)."""
     import libsumo
 
-    with Traffic(ensure_net(), seed=1, step_length_s=DT_S) as traffic:
+    with Traffic(ensure_net(), seed=1, step_length_s=DT_S, view_range_m=view_range_m) as traffic:
         road = traffic.road
         y0 = road.lane_center_y_m[0]
         x = 200.0
@@ -46,7 +45,6 @@ def run(kind: str, steps: int, density: float) -> tuple[float, int, float]:
         else:
             traffic.add_flows(density, (5.0, 10.0), stream(1, "traffic"))
         states = traffic.step()
-        sumo_s = 0.0
         t0 = time.perf_counter()
         for _ in range(steps):
             x += EGO_SPEED_MPS * DT_S
@@ -66,11 +64,15 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=1000, help="steps timed per case (default 1000)")
     parser.add_argument("--density", type=float, default=30.0, help="flow density [veh/km/lane] (default 30)")
     args = parser.parse_args()
-    np.set_printoptions(precision=1)
     print(f"step length {DT_S} s; budget for the whole co-simulation at 100x real time: {DT_S / 100 * 1e6:.0f} us")
     print(f"{'case':<34}{'vehicles':>9}{'us/step':>10}{'bare SUMO us':>14}{'x real time':>13}")
-    for kind, label in (("scenario", "paper scenario, 5 cars"), ("flows", f"flows {args.density:g} veh/km/lane")):
-        us, n, bare = run(kind, args.steps, args.density)
+    cases = (
+        ("scenario", "paper scenario, 5 cars", None),
+        ("flows", f"flows {args.density:g} veh/km/lane", None),
+        ("flows", f"flows {args.density:g}, view range 100 m", 100.0),
+    )
+    for kind, label, view_range_m in cases:
+        us, n, bare = run(kind, args.steps, args.density, view_range_m)
         print(f"{label:<34}{n:>9}{us:>10.0f}{bare:>14.0f}{DT_S * 1e6 / us:>13.0f}")
 
 
