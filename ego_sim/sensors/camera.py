@@ -195,7 +195,7 @@ class Camera:
         """The pinhole's focal length [px], equal on both axes."""
         return (self.spec.height_px / 2) / math.tan(math.radians(self.spec.fovy_deg) / 2)
 
-    def _open(self) -> MjHandles:
+    def _open(self) -> tuple[MjHandles, _Offscreen]:
         h = self.world._mj()
         m, s = h.model, self.spec
         cid = h.ego_camera_id
@@ -206,28 +206,28 @@ class Camera:
         if self._view is not None:
             self._view.close()
         self._view = _Offscreen(h, s.width_px, s.height_px, cid, (GROUP_GROUND, GROUP_MARKING, GROUP_TRAFFIC))
-        return h
+        return h, self._view
 
-    def _handles(self) -> MjHandles:
+    def _handles(self) -> tuple[MjHandles, _Offscreen]:
+        """The world's handles and the camera's renderer, rebuilt when the world recompiled its model."""
         h = self.world._mj()
-        if self._view is None or self._view.generation != h.generation:
-            for view in self._topdown.values():
-                view.close()
+        view = self._view
+        if view is None or view.generation != h.generation:
+            for old in self._topdown.values():
+                old.close()
             self._topdown.clear()
-            h = self._open()
-        return h
+            return self._open()
+        return h, view
 
     def render(self) -> npt.NDArray[np.uint8]:
         """The noiseless frame now, (height, width, 3) uint8 (a fresh array)."""
-        h = self._handles()
-        assert self._view is not None
-        return self._view.render(h.data).copy()
+        h, view = self._handles()
+        return view.render(h.data).copy()
 
     def capture(self, time_s: float) -> CameraFrame:
         """A frame with the paper's noise, stamped ``time_s`` [s]."""
-        h = self._handles()
-        assert self._view is not None
-        clean = self._view.render(h.data)
+        h, view = self._handles()
+        clean = view.render(h.data)
         if self._table is None:
             return CameraFrame(time_s=time_s, image=clean.copy())
         codes = self._rng.integers(0, 1 << 16, size=clean.shape, dtype=np.uint16)
@@ -243,7 +243,9 @@ class Camera:
         (the left of the road); ``span_m`` [m] is the width the image covers, centred at
         ``center_x_m`` [m] and on the road's centre line. The ego car is drawn.
         """
-        h = self._handles()
+        if width_px < 1 or height_px < 1 or not span_m > 0:
+            raise UserError(f"bad top-down view {width_px}x{height_px} px over {span_m} m", where="render_topdown")
+        h, _ = self._handles()
         key = (int(width_px), int(height_px))
         view = self._topdown.get(key)
         if view is None:

@@ -128,6 +128,9 @@ class World:
             return int(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, name))
 
         self._ego_body = int(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "ego"))
+        root = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "ego_root")
+        if m.jnt_qposadr[root] != 0 or m.jnt_dofadr[root] != 0:
+            raise RuntimeError("the ego's free joint must come first in qpos and qvel")
         self._chassis_geom = gid("ego_chassis")
         self._ego_cam = int(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, "ego_cam"))
         self._topdown_cam = int(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, "topdown"))
@@ -140,8 +143,10 @@ class World:
         self._slot_of_geom = np.full(m.ngeom, -1, dtype=np.int64)
         self._slot_of_geom[self._pool_geom] = np.arange(pool_size)
         self._mocap_pos = d.mocap_pos
+        self._qpos = d.qpos  # the free joint's qpos[0:7] and qvel[0:6] come first: the ego is the first body
+        self._qvel = d.qvel
         self._mocap_quat = d.mocap_quat
-        self._size_lw = np.zeros((pool_size, 2))  # length, width each slot's box has now [m]
+        self._size_lw_list: list[tuple[float, float]] = [(0.0, 0.0)] * pool_size  # each slot's box now [m]
         self._free = list(range(pool_size))
         heapq.heapify(self._free)
         for slot in range(pool_size):
@@ -245,21 +250,18 @@ class World:
         ctrl[4] = front_l / r
         ctrl[5] = front_r / r
 
-    def _quat(self) -> tuple[float, float, float, float]:
-        w, x, y, z = self._data.qpos[3:7]
-        return float(w), float(x), float(y), float(z)
+    def _quat(self) -> list[float]:
+        return self._qpos[3:7].tolist()
 
     def ego_pose(self) -> EgoPose:
         """The chassis now: footprint centre, yaw, forward speed, yaw rate, size."""
-        d = self._data
-        w, x, y, z = self._quat()
+        px, py, _pz, w, x, y, z = self._qpos[0:7].tolist()
+        vx, vy, _vz, ox, oy, oz = self._qvel[0:6].tolist()  # free joint: angular velocity in the body frame
         yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-        vx, vy = float(d.qvel[0]), float(d.qvel[1])
-        ox, oy, oz = (float(v) for v in d.qvel[3:6])  # free joint: angular velocity in the body frame
         yaw_rate = 2 * (x * z - w * y) * ox + 2 * (y * z + w * x) * oy + (1 - 2 * (x * x + y * y)) * oz
         return EgoPose(
-            x_m=float(d.qpos[0]),
-            y_m=float(d.qpos[1]),
+            x_m=px,
+            y_m=py,
             heading_rad=yaw,
             speed_mps=vx * math.cos(yaw) + vy * math.sin(yaw),
             yaw_rate_radps=yaw_rate,
@@ -304,8 +306,8 @@ class World:
         m.geom_rbound[g] = np.sqrt(hx * hx + hy * hy + hz * hz)
         m.geom_aabb[g, 3] = hx
         m.geom_aabb[g, 4] = hy
-        self._size_lw[slots, 0] = length_m
-        self._size_lw[slots, 1] = width_m
+        for k, length, width in zip(slots.tolist(), length_m.tolist(), width_m.tolist(), strict=True):
+            self._size_lw_list[k] = (length, width)
 
     def mirror(self, vehicles: Sequence[VehicleState]) -> None:
         """Make the pool show exactly ``vehicles`` (the other cars, not the ego's SUMO twin).
@@ -337,25 +339,27 @@ class World:
             slot = heapq.heappop(self._free)
             self._slot_of[vid], self._id_of[slot] = slot, vid
             new_slots.append(slot)
-        slot_of = self._slot_of
-        slots = np.fromiter((slot_of[v.id] for v in vehicles), dtype=np.int64, count=len(vehicles))
+        slot_of, sizes = self._slot_of, self._size_lw_list
         hz = scene.TRAFFIC_HEIGHT_M / 2
         cos, sin = math.cos, math.sin
-        a = np.array(
-            [
-                (v.x_m, v.y_m, hz, cos(v.heading_rad / 2), 0.0, 0.0, sin(v.heading_rad / 2), v.length_m, v.width_m)
-                for v in vehicles
-            ],
-            dtype=np.float64,
-        )
-        if not np.isfinite(a).all() or (a[:, 7:9] <= 0).any():
-            raise EpisodeError("mirror(): a vehicle has a non-finite pose or a non-positive size")
+        slots, rows, resized = [], [], []
+        for v in vehicles:
+            k = slot_of[v.id]
+            slots.append(k)
+            rows.append((v.x_m, v.y_m, hz, cos(v.heading_rad / 2), 0.0, 0.0, sin(v.heading_rad / 2)))
+            if sizes[k] != (v.length_m, v.width_m):
+                if not (v.length_m > 0 and v.width_m > 0 and math.isfinite(v.length_m * v.width_m)):
+                    raise EpisodeError(f"mirror(): vehicle {v.id} has a bad size {v.length_m} x {v.width_m} m")
+                resized.append((k, v.length_m, v.width_m))
+        a = np.array(rows, dtype=np.float64)
+        if not math.isfinite(float(a.sum())):
+            raise EpisodeError("mirror(): a vehicle has a non-finite pose")
         mocap = self._pool_mocap[slots]
         self._mocap_pos[mocap] = a[:, 0:3]
         self._mocap_quat[mocap] = a[:, 3:7]
-        changed = (a[:, 7:9] != self._size_lw[slots]).any(axis=1)
-        if changed.any():
-            self._resize(slots[changed], a[changed, 7], a[changed, 8])
+        if resized:
+            r = np.array(resized)
+            self._resize(r[:, 0].astype(np.int64), r[:, 1], r[:, 2])
         if new_slots:
             self._set_contacts(np.array(new_slots, dtype=np.int64), on=True)
 
