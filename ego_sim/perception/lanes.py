@@ -217,14 +217,23 @@ def ground_line_from_image_line(line: Line, spec: CameraSpec) -> tuple[float, fl
 
 
 def desired_lines(spec: CameraSpec, lane_width_m: float, lateral_offset_m: float = 0.0) -> tuple[Line, Line]:
-    """The borders a car centred in the target lane and aligned with it would see: ``(left, right)``.
+    """The borders of the seen lane as a car centred on the target, aligned with the road, would see them.
+
+    With ``lateral_offset_m = 0`` these are the paper's desired lines: the borders
+    a car centred in its lane sees. With an offset the target is the point
+    ``lateral_offset_m`` left of the seen lane's centre, and the desired lines
+    are where *the seen lane's* borders would appear from there: ``+lane_width_m``
+    asks to be centred in the lane on the left (overtaking), and its left border
+    is desired where the right border of a centred car is, shifted by one lane.
+    The observed lines stay the borders of the lane the camera sees as the ego's
+    (:func:`detect_lanes`); when the ego crosses into the target lane those jump
+    by one lane and the caller's offset drops by one lane width
+    (:func:`lane_switch`).
 
     Args:
         spec: the camera.
         lane_width_m: lane width [m].
-        lateral_offset_m: centre of the target lane relative to the centre of the lane the
-            camera currently sees as the ego's [m], left positive: ``+lane_width_m`` asks to
-            be centred in the lane on the left (overtaking), ``0`` to stay centred.
+        lateral_offset_m: the target relative to the seen lane's centre, left positive [m].
 
     Returns:
         ``((rho_ld, theta_ld), (rho_rd, theta_rd))`` in this module's convention.
@@ -232,8 +241,8 @@ def desired_lines(spec: CameraSpec, lane_width_m: float, lateral_offset_m: float
     if not lane_width_m > 0:
         raise UserError(f"lane width must be positive, got {lane_width_m} m", where="desired_lines")
     half = lane_width_m / 2.0
-    left = image_line_of_ground_line(lateral_offset_m + half, spec)
-    right = image_line_of_ground_line(lateral_offset_m - half, spec)
+    left = image_line_of_ground_line(half - lateral_offset_m, spec)
+    right = image_line_of_ground_line(-half - lateral_offset_m, spec)
     return left, right
 
 
@@ -484,8 +493,8 @@ def _rough_lines(
             f"image is {w}x{h} px but the camera spec says {spec.width_px}x{spec.height_px}", where="detect_lanes"
         )
     gray = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
-    blur = cv2.GaussianBlur(gray, (0, 0), params.blur_sigma_px)
-    edges = cv2.Canny(blur, params.canny_low, params.canny_high)
+    blur = np.asarray(cv2.GaussianBlur(gray, (0, 0), params.blur_sigma_px), dtype=np.uint8)
+    edges = np.asarray(cv2.Canny(blur, params.canny_low, params.canny_high), dtype=np.uint8)
     edges &= _roi_mask(spec, params.roi_half_width_m, apex_margin_px=4.0)
     votes = params.hough_votes if params.hough_votes is not None else max(10, int(0.08 * h))
     raw = cv2.HoughLines(edges, 1.0, math.pi / 360.0, votes)
@@ -700,15 +709,15 @@ def detect_lanes(
         return LaneEstimate(time_s=float(time_s), left=None, right=None)
     vh = horizon_row(spec)
     kw = {"half_band_m": p.refine_half_band_m, "px_per_m": px_per_m}
-    fits = [None if li is None else _refine(li, blur, spec, vh, **kw) for li in (left, right)]
-    lines = [None if f is None else f[0] for f in fits]
-    if fits[0] is not None and fits[1] is not None:
+    fit_l = None if left is None else _refine(left, blur, spec, vh, **kw)
+    fit_r = None if right is None else _refine(right, blur, spec, vh, **kw)
+    lines: list[Line | None] = [None if fit_l is None else fit_l[0], None if fit_r is None else fit_r[0]]
+    if fit_l is not None and fit_r is not None:
         # Both borders vanish at one point of the horizon row. The better supported
         # border fixes it; the other, often a dashed line with one dash in view, is
         # refitted through it (one parameter instead of two).
-        strong, weak = (0, 1) if fits[0][1] >= fits[1][1] else (1, 0)
-        strong_line = fits[strong][0]
-        u_vp = u_at_row(strong_line, vh, spec)
+        strong, weak = (fit_l[0], 1) if fit_l[1] >= fit_r[1] else (fit_r[0], 0)
+        u_vp = u_at_row(strong, vh, spec)
         weak_line = lines[weak]
         if math.isfinite(u_vp) and weak_line is not None:
             lines[weak] = _refit_through(weak_line, (u_vp, vh), blur, spec, vh, **kw)
