@@ -76,6 +76,9 @@ def test_net_is_rebuilt_only_when_a_source_is_newer(net_dir: Path) -> None:
     built_ns = out.stat().st_mtime_ns
     assert ensure_net(net_dir=net_dir).stat().st_mtime_ns == built_ns  # up to date: untouched
     source_ns = (net_dir / EDGE_FILE).stat().st_mtime_ns
+    checkout_ns = source_ns - 10_000_000  # a fresh clone: written 10 ms before a source
+    os.utime(out, ns=(checkout_ns, checkout_ns))
+    assert not is_stale(net_dir)
     older_ns = source_ns - 5_000_000_000
     os.utime(out, ns=(older_ns, older_ns))  # the net is now older than a source
     assert is_stale(net_dir)

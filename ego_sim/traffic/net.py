@@ -26,6 +26,11 @@ NET_FILE = "road.net.xml"
 # The files netconvert reads; a change to any of them makes road.net.xml stale.
 SOURCES = (NODE_FILE, EDGE_FILE)
 
+# git does not keep modification times: a checkout writes every file "now", in no set order, so
+# in a fresh clone a source can be a few milliseconds newer than the committed net. A source
+# counts as newer only by more than this [s].
+MTIME_SLACK_S = 2.0
+
 
 def net_path(net_dir: Path = SUMO_NET_DIR) -> Path:
     """Where the built network is (it may not exist yet; see :func:`ensure_net`)."""
@@ -57,12 +62,12 @@ def _netconvert() -> Path:
 
 
 def is_stale(net_dir: Path = SUMO_NET_DIR) -> bool:
-    """True when road.net.xml is missing or older than one of its sources."""
+    """True when road.net.xml is missing or older than one of its sources (by more than MTIME_SLACK_S)."""
     out = net_dir / NET_FILE
     if not out.exists():
         return True
     built = out.stat().st_mtime
-    return any((net_dir / src).stat().st_mtime > built for src in SOURCES if (net_dir / src).exists())
+    return any((net_dir / src).stat().st_mtime > built + MTIME_SLACK_S for src in SOURCES if (net_dir / src).exists())
 
 
 def ensure_net(force: bool = False, net_dir: Path = SUMO_NET_DIR) -> Path:
