@@ -10,7 +10,7 @@ import pytest
 from ego_sim.errors import EpisodeError, UserError
 from ego_sim.types import Controls, EgoPose, RoadGeometry, VehicleState
 from ego_sim.world import CarParams, World
-from ego_sim.world.scene import PARK_Z_M, TRAFFIC_HEIGHT_M
+from ego_sim.world.scene import GROUP_PARKED, PARK_Z_M, TRAFFIC_HEIGHT_M
 
 ROAD = RoadGeometry("road", 0.0, 1000.0, (-4.8, -1.6), 3.2)
 STEP_S = 0.05
@@ -138,6 +138,7 @@ def test_leaving_vehicles_free_their_slot() -> None:
     g = world._pool_geom[slots["a"]]
     assert h.data.geom_xpos[g][2] == pytest.approx(PARK_Z_M)
     assert h.model.geom_contype[g] == 0
+    assert h.model.geom_group[g] == GROUP_PARKED  # neither drawn nor ray-cast
     world.mirror([car("b", 80.0), car("c", 100.0)])
     assert world.pool_slots() == {"b": slots["b"], "c": slots["a"]}
 

@@ -10,7 +10,9 @@ Geom groups (MuJoCo's ``geom_group``) say who sees what:
 * 3: the ego car's visible parts (chassis, wheel discs): the lidar hits
   them and the top-down view shows them, the ego camera does not (it would
   see the inside of the roof: the camera sits in the roof line);
-* 4: the ego's collision spheres for the tyres: nobody sees them.
+* 4: the ego's collision spheres for the tyres: nobody sees them;
+* 5: traffic pool bodies while parked (unused): nobody sees them, and the
+  lidar's ray cast skips them (``World`` switches a body between 2 and 5).
 
 Collision bits (``contype`` / ``conaffinity``): bit 1 = ground, bit 2 =
 traffic. The road plane (type 1) touches only the tyre spheres (affinity 1);
@@ -33,6 +35,7 @@ GROUP_MARKING = 1
 GROUP_TRAFFIC = 2
 GROUP_EGO = 3
 GROUP_TYRE = 4
+GROUP_PARKED = 5
 
 CONTYPE_GROUND = 1
 CONTYPE_TRAFFIC = 2

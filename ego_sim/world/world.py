@@ -14,9 +14,20 @@ The paper's controls (v, delta) become:
 * speed: each rear wheel's servo tracks the wheel speed that rolls the rear
   axle's centre at v on the kinematic turn of radius ``L / tan(delta)``
   (an electronic differential); each front wheel has a brake that engages
-  when the wheel spins faster than its own kinematic rolling speed. The rear axle's forward speed is the
-  chassis' forward speed (a rigid body's velocity along its own axis is the
-  same at every point of the axis).
+  when the wheel spins faster than its own kinematic rolling speed. The rear
+  axle's forward speed is the chassis' forward speed (a rigid body's velocity
+  along its own axis is the same at every point of the axis).
+
+Measured on this car (``tests/test_world.py``): at 10 m/s it runs 0.14 % slow
+(tyre creep and wheel-bearing drag against the servo gain); with delta = 0.05
+rad its yaw rate is within 0.2 % of the kinematic bicycle's v tan(delta) / L;
+it accelerates at 3.3 m/s^2 and brakes at about 6 m/s^2; the tyres sink
+0.2 mm into MuJoCo's soft contact. There is no suspension: roll and pitch stay
+around a milliradian or below in ordinary driving on the flat road.
+
+Physics step: 0.005 s by default. Against a 0.001 s reference over 10 s of
+weaving and braking the trajectory differs by 0.5 cm at 0.002 s, 2 cm at
+0.005 s and 4.7 cm at 0.01 s (the largest step allowed).
 """
 
 from __future__ import annotations
@@ -64,8 +75,8 @@ class World:
         pool_size: traffic bodies compiled into the scene. When more cars are mirrored at
             once the pool doubles (the model is recompiled and the ego's state carried over).
         physics_dt_s: MuJoCo's physics step [s]; every :meth:`step` runs several of them.
-            0.005 s is stable for this car (see ``tests/test_world.py``) and costs about
-            a tenth of a millisecond per 0.05 s of simulated time.
+            0.005 s is stable and accurate for this car (see the module docstring) and costs
+            about 0.15 ms per 0.05 s of simulated time (``bench/world_step.py``).
         camera: mounts the ego camera ``ego_cam`` with this spec (a :class:`~ego_sim.sensors.camera.Camera`
             re-mounts it from its own spec anyway).
         lidar: mounts the lidar site at ``lidar.z_m``.
@@ -193,7 +204,7 @@ class World:
             d.mocap_pos[self._pool_mocap[k]] = pos
             d.mocap_quat[self._pool_mocap[k]] = quat
             self._resize(np.array([k]), size[None, 0] * 2, size[None, 1] * 2)
-            self._set_contacts(np.array([k]), on=True)
+            self._set_active(np.array([k]), on=True)
         mujoco.mj_forward(m, d)
         self._generation += 1
 
@@ -287,12 +298,14 @@ class World:
         d = self._data
         d.mocap_pos[self._pool_mocap[slot]] = (10.0 * slot, 0.0, scene.PARK_Z_M)
         d.mocap_quat[self._pool_mocap[slot]] = (1.0, 0.0, 0.0, 0.0)
-        self._set_contacts(np.array([slot]), on=False)
+        self._set_active(np.array([slot]), on=False)
 
-    def _set_contacts(self, slots: np.ndarray, *, on: bool) -> None:
+    def _set_active(self, slots: np.ndarray, *, on: bool) -> None:
+        """Switch pool bodies between in the scene (contacts on, seen) and parked (contacts off, hidden)."""
         m = self._model
         value = scene.CONTYPE_TRAFFIC if on else 0
         m.geom_contype[self._pool_geom[slots]] = value
+        m.geom_group[self._pool_geom[slots]] = scene.GROUP_TRAFFIC if on else scene.GROUP_PARKED
         # MuJoCo's broad phase filters whole bodies by the OR of their geoms' bits, compiled once.
         m.body_contype[self._pool_body[slots]] = value
 
@@ -361,7 +374,7 @@ class World:
             r = np.array(resized)
             self._resize(r[:, 0].astype(np.int64), r[:, 1], r[:, 2])
         if new_slots:
-            self._set_contacts(np.array(new_slots, dtype=np.int64), on=True)
+            self._set_active(np.array(new_slots, dtype=np.int64), on=True)
 
     def pool_slots(self) -> dict[str, int]:
         """Vehicle id -> pool slot of the cars mirrored now."""
