@@ -16,6 +16,7 @@ import math
 import cv2
 import numpy as np
 import numpy.typing as npt
+import pytest
 
 from ego_sim.perception.lanes import project_ground_points
 from ego_sim.types import CameraSpec, FloatArray, LidarSpec
@@ -146,3 +147,28 @@ def lidar_scan(
     if rng is not None and sigma > 0:
         t = t + rng.normal(0.0, sigma, t.shape)
     return origin + dirs * t[:, None]
+
+
+# --------------------------------------------------------------------------- the helpers' own checks
+
+
+def test_lidar_ray_cast_hits_a_box_ahead_at_the_right_range() -> None:
+    spec = LidarSpec(channels=1, elevation_min_deg=-3.0, elevation_max_deg=-3.0, azimuth_step_deg=90.0)
+    pts = lidar_scan(spec, [(12.25, 0.0)], None)  # rear face at x = 10 m
+    ahead = pts[np.argmax(pts[:, 0])]
+    assert ahead[0] == pytest.approx(10.0)
+    assert ahead[2] == pytest.approx(spec.z_m - 10.0 * math.tan(math.radians(3.0)))
+    # Sideways and backwards the -3 deg ray clears the ego's roof and meets the road at z_m / tan(3 deg) = 36 m.
+    assert len(pts) == 4
+
+
+def test_render_road_paints_the_projected_lines() -> None:
+    spec = CameraSpec()
+    img = render_road(spec, None)
+    uv = project_ground_points(np.array([[8.0, -1.6], [8.0, 1.6], [8.0, 0.0]]), spec)
+    u, v = np.rint(uv).astype(int).T
+    assert img[v[0], u[0]].tolist() == list(PAINT_RGB)  # solid right border
+    assert img[v[2], u[2]].tolist() == list(ASPHALT_RGB)  # lane centre
+    noisy = render_road(spec, np.random.default_rng(0))
+    assert noisy.dtype == np.uint8
+    assert float(np.std(noisy.astype(float) - img.astype(float))) == pytest.approx(0.05 * 255, rel=0.1)
