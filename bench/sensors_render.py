@@ -8,7 +8,8 @@ lidar scan split into the ray cast (mj_multiRay) and the rest. Part 2 renders
 the same view after undoing one of the scene's render choices at a time, so
 each line shows what that choice saves; it also times mujoco.Renderer on the
 same model, and the float Gaussian noise the integer table replaces. Figures
-are medians over ``--frames`` frames [ms].
+are medians over ``--frames`` frames, with the fastest run beside [ms]; on a
+machine shared with other work the minimum is the better estimate.
 """
 
 from __future__ import annotations
@@ -33,15 +34,26 @@ EGO = EgoPose(20.0, -4.8, 0.0, 8.0, 0.0, 4.5, 1.8)
 CARS = [VehicleState(f"car{i}", 38.0 + 14 * i, -4.8 + 3.2 * (i % 2), 0.0, 6.0, 4.5, 1.8, i % 2) for i in range(5)]
 
 
-def median_ms(fn: Callable[[], object], n: int) -> float:
-    """Median wall time of ``fn`` [ms] (after one warm-up call)."""
+class Ms(float):
+    """A median wall time [ms] that also remembers the fastest run (the figure least hurt by other load)."""
+
+    best: float
+
+    def __format__(self, spec: str) -> str:
+        return f"{float(self):{spec}} ms (min {self.best:5.2f})"
+
+
+def median_ms(fn: Callable[[], object], n: int) -> Ms:
+    """Median and minimum wall time of ``fn`` [ms] over ``n`` calls after one warm-up call."""
     fn()
     times = []
     for _ in range(n):
         t0 = time.perf_counter()
         fn()
         times.append(time.perf_counter() - t0)
-    return statistics.median(times) * 1e3
+    out = Ms(statistics.median(times) * 1e3)
+    out.best = min(times) * 1e3
+    return out
 
 
 def the_world() -> World:
@@ -67,13 +79,13 @@ def as_built(n: int) -> None:
     # Draw and read-back are timed together too: Mesa may defer drawing until the pixels are read.
     print(f"camera {spec.width_px}x{spec.height_px}, as built:")
     for name, fn in parts.items():
-        print(f"  {name:<40} {median_ms(fn, n):7.2f} ms")
+        print(f"  {name:<40} {median_ms(fn, n):7.2f}")
 
     def draw_and_read() -> None:
         mujoco.mjr_render(view._rect, view._scene, view._con)
         mujoco.mjr_readPixels(view._buffer, None, view._rect, view._con)
 
-    print(f"  {'draw + read-back':<40} {median_ms(draw_and_read, n):7.2f} ms")
+    print(f"  {'draw + read-back':<40} {median_ms(draw_and_read, n):7.2f}")
     clean = cam.render()
     table = camera_mod._noise_table(0.05 * 255)
     rng = np.random.default_rng(1)
@@ -88,12 +100,12 @@ def as_built(n: int) -> None:
         noisy = clean + rng.normal(0.0, 0.05 * 255, size=clean.shape)
         return np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
 
-    print(f"  {'noise (integer inverse-CDF table)':<40} {median_ms(noise_table, n):7.2f} ms")
-    print(f"  {'noise (float normal, for comparison)':<40} {median_ms(noise_float, n):7.2f} ms")
+    print(f"  {'noise (integer inverse-CDF table)':<40} {median_ms(noise_table, n):7.2f}")
+    print(f"  {'noise (float normal, for comparison)':<40} {median_ms(noise_float, n):7.2f}")
     frame_ms = median_ms(lambda: cam.capture(0.0), n)
-    print(f"  {'Camera.capture (all of it)':<40} {frame_ms:7.2f} ms")
+    print(f"  {'Camera.capture (all of it)':<40} {frame_ms:7.2f}")
     topdown_ms = median_ms(lambda: cam.render_topdown(640, 360, 40.0, 80.0), n)
-    print(f"  {'Camera.render_topdown 640x360':<40} {topdown_ms:7.2f} ms")
+    print(f"  {'Camera.render_topdown 640x360':<40} {topdown_ms:7.2f}")
     cam.close()
 
     lspec = LidarSpec()
@@ -108,15 +120,13 @@ def as_built(n: int) -> None:
 
     scan_ms = median_ms(lambda: lidar.scan(0.0), n)
     print(f"lidar {lspec.channels} channels x {360 / lspec.azimuth_step_deg:.0f} azimuths = {lidar.n_rays} rays:")
-    print(f"  {'ray cast (mj_multiRay)':<40} {median_ms(cast, n):7.2f} ms")
-    print(f"  {'Lidar.scan (all of it)':<40} {scan_ms:7.2f} ms   ({len(lidar.scan(0.0).points_m)} points)")
-    print(
-        f"frame + scan: {frame_ms + scan_ms:.2f} ms per sensor tick; at 10 Hz that is "
-        f"{(frame_ms + scan_ms) * 10:.0f} ms per simulated second"
-    )
+    print(f"  {'ray cast (mj_multiRay)':<40} {median_ms(cast, n):7.2f}")
+    print(f"  {'Lidar.scan (all of it)':<40} {scan_ms:7.2f}   ({len(lidar.scan(0.0).points_m)} points)")
+    for label, a, b in (("median", float(frame_ms), float(scan_ms)), ("fastest", frame_ms.best, scan_ms.best)):
+        print(f"frame + scan, {label}: {a + b:.2f} ms per sensor tick = {(a + b) * 10:.0f} ms per simulated s at 10 Hz")
 
 
-def variant_ms(xml: str, n: int, *, high_level: bool = False) -> float:
+def variant_ms(xml: str, n: int, *, high_level: bool = False) -> Ms:
     """Scene update + draw + read-back of the ego camera's view in a scene compiled from ``xml``."""
     m = mujoco.MjModel.from_xml_string(xml)
     d = mujoco.MjData(m)
@@ -187,7 +197,7 @@ def variants(n: int) -> None:
     ]  # fmt: skip
     print("render variants (scene update + draw + read-back of the ego camera's view):")
     for label, xml, high in rows:
-        print(f"  {label:<56} {variant_ms(xml, n, high_level=high):7.2f} ms")
+        print(f"  {label:<56} {variant_ms(xml, n, high_level=high):7.2f}")
 
 
 def main() -> None:
