@@ -39,10 +39,30 @@ class Executor(Protocol):
 # ----------------------------------------------------------------------------- local processes
 
 
+# A campaign gets its parallelism from processes, one per core. Left alone, each worker's
+# native libraries would start a thread per core as well (OpenMP in scikit-learn's K-means,
+# OpenBLAS, and Mesa's llvmpipe rasteriser behind MuJoCo's EGL rendering, which reads
+# LP_NUM_THREADS), and the workers would fight over the cores. A variable the user has set wins.
+SINGLE_THREADED_ENV: dict[str, str] = {
+    "OMP_NUM_THREADS": "1",
+    "OPENBLAS_NUM_THREADS": "1",
+    "MKL_NUM_THREADS": "1",
+    "NUMEXPR_NUM_THREADS": "1",
+    "LP_NUM_THREADS": "1",
+}
+
+
+def worker_env() -> dict[str, str]:
+    """The thread-count variables a worker process starts with (the user's own values kept)."""
+    return {k: os.environ.get(k, v) for k, v in SINGLE_THREADED_ENV.items()}
+
+
 def _worker_main(conn: multiprocessing.connection.Connection) -> None:
     """A worker process: receive ``(index, spec)``, send back ``(index, row)``, until told to stop."""
     # Ctrl-C reaches the whole process group; the parent decides what stops, not each worker.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # Before the episode imports numpy, scikit-learn or MuJoCo, which read these once.
+    os.environ.update(worker_env())
     while True:
         try:
             message = conn.recv()
@@ -229,6 +249,7 @@ class DaskExecutor:
                     processes=True,
                     dashboard_address=None,
                     silence_logs=40,  # logging.ERROR
+                    env=worker_env(),
                 )
                 client = distributed.Client(cluster, timeout=self.connect_timeout_s)
             else:
