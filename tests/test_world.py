@@ -10,7 +10,15 @@ import pytest
 from ego_sim.errors import EpisodeError, UserError
 from ego_sim.types import Controls, EgoPose, RoadGeometry, VehicleState
 from ego_sim.world import CarParams, World
-from ego_sim.world.scene import GROUP_PARKED, PARK_Z_M, TRAFFIC_HEIGHT_M
+from ego_sim.world.scene import (
+    DASH_AHEAD_M,
+    DASH_BEHIND_M,
+    DASH_LENGTH_M,
+    DASH_PERIOD_M,
+    GROUP_PARKED,
+    PARK_Z_M,
+    TRAFFIC_HEIGHT_M,
+)
 
 ROAD = RoadGeometry("road", 0.0, 1000.0, (-4.8, -1.6), 3.2)
 STEP_S = 0.05
@@ -203,3 +211,29 @@ def test_same_inputs_give_identical_trajectories() -> None:
 def test_bad_physics_step_is_a_user_error(dt: float) -> None:
     with pytest.raises(UserError, match="physics step"):
         World(ROAD, ego_start=start(), physics_dt_s=dt)
+
+
+def test_dashes_between_the_lanes_follow_the_ego_along_the_road() -> None:
+    world = World(ROAD, ego_start=start(x_m=480.0, speed_mps=10.0))
+    for _ in range(2):
+        h = world._mj()
+        x_ego = world.ego_pose().x_m
+        ids = world._dash_geom.reshape(-1)
+        pos = h.data.geom_xpos[ids]
+        shown = pos[pos[:, 2] > 0]
+        assert shown[:, 1] == pytest.approx(ROAD.lane_borders_y_m(0)[1])
+        starts = np.sort(shown[:, 0]) - DASH_LENGTH_M / 2  # dashes start every period from the edge's start
+        assert np.allclose(np.remainder(starts - ROAD.x_start_m, DASH_PERIOD_M), 0.0, atol=1e-9)
+        wanted = np.arange(0.0, ROAD.x_end_m, DASH_PERIOD_M)
+        wanted = wanted[(wanted > x_ego - DASH_BEHIND_M) & (wanted < x_ego + DASH_AHEAD_M - DASH_PERIOD_M)]
+        assert set(np.round(wanted, 6)) <= set(np.round(starts, 6))
+        drive(world, Controls(10.0, 0.0), 3.0)  # 30 m on: the window moves
+
+
+def test_no_dashes_past_the_end_of_the_road() -> None:
+    world = World(ROAD, ego_start=start(x_m=ROAD.x_end_m - 20.0))
+    h = world._mj()
+    pos = h.data.geom_xpos[world._dash_geom.reshape(-1)]
+    size = h.model.geom_size[world._dash_geom.reshape(-1)]
+    shown = pos[:, 2] > 0
+    assert (pos[shown, 0] + size[shown, 0]).max() == pytest.approx(ROAD.x_end_m)

@@ -48,6 +48,13 @@ DASH_LENGTH_M = 3.0
 """Length of one dash of the line between lanes [m]."""
 DASH_GAP_M = 6.0
 """Gap between two dashes [m]: period 9 m, as on German rural roads (3 m line, 6 m gap)."""
+DASH_PERIOD_M = DASH_LENGTH_M + DASH_GAP_M
+DASH_BEHIND_M = 60.0
+DASH_AHEAD_M = 240.0
+"""The dashes exist from ``DASH_BEHIND_M`` behind the ego's centre to ``DASH_AHEAD_M`` ahead of it [m]:
+MuJoCo's renderer costs about 5 us per drawn geom on Mesa, and beyond 240 m a dash is a fraction
+of a pixel tall in the camera. Dashes start at the edge's start, one every ``DASH_PERIOD_M``."""
+DASH_SLOTS = math.ceil((DASH_BEHIND_M + DASH_AHEAD_M) / DASH_PERIOD_M) + 1
 SHOULDER_M = 0.5
 """Asphalt beyond each solid edge line, before the grass begins [m]."""
 GRASS_M = 40.0
@@ -163,17 +170,17 @@ def road_xml(road: RoadGeometry) -> list[str]:
     # Solid edge lines, each centred on the road border it marks.
     for side, y in (("right", road.right_edge_y_m), ("left", road.left_edge_y_m)):
         out.append(_box(f"edge_{side}", cx, y, hz, hx, hw, hz, PAINT_RGBA, GROUP_MARKING))
-    # Dashed lines between lanes, centred on the shared border; dashes start at the edge's start.
-    period = DASH_LENGTH_M + DASH_GAP_M
-    n_dash = math.floor((road.x_end_m - road.x_start_m) / period) + 1
+    # Dashed lines between lanes, centred on the shared border. Only a window of dashes around the ego
+    # exists (World moves them along as the ego drives); here they sit at the road's start.
     for k in range(road.n_lanes - 1):
         y = road.lane_borders_y_m(k)[1]
-        for i in range(n_dash):
-            xs = road.x_start_m + i * period
-            xe = min(xs + DASH_LENGTH_M, road.x_end_m)
-            if xe <= xs:
-                continue
-            out.append(_box(f"dash_{k}_{i}", (xs + xe) / 2, y, hz, (xe - xs) / 2, hw, hz, PAINT_RGBA, GROUP_MARKING))
+        for i in range(DASH_SLOTS):
+            xs = road.x_start_m + i * DASH_PERIOD_M
+            out.append(
+                _box(
+                    f"dash_{k}_{i}", xs + DASH_LENGTH_M / 2, y, hz, DASH_LENGTH_M / 2, hw, hz, PAINT_RGBA, GROUP_MARKING
+                )
+            )
     return out
 
 

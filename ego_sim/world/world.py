@@ -162,7 +162,32 @@ class World:
         heapq.heapify(self._free)
         for slot in range(pool_size):
             self._park(slot)
+        self._dash_geom = np.array(
+            [[gid(f"dash_{k}_{i}") for i in range(scene.DASH_SLOTS)] for k in range(self.road.n_lanes - 1)],
+            dtype=np.int64,
+        ).reshape(-1, scene.DASH_SLOTS)
+        self._dash_first = -1
+        self._place_dashes(ego_start.x_m)
         self._dirty = True
+
+    def _place_dashes(self, ego_x_m: float) -> None:
+        """Move the window of dashes (see ``scene.DASH_AHEAD_M``) to the ego at ``ego_x_m`` [m]."""
+        road = self.road
+        first = max(0, math.floor((ego_x_m - road.x_start_m - scene.DASH_BEHIND_M) / scene.DASH_PERIOD_M))
+        if first == self._dash_first or self._dash_geom.size == 0:
+            return
+        self._dash_first = first
+        xs = road.x_start_m + (first + np.arange(scene.DASH_SLOTS)) * scene.DASH_PERIOD_M
+        xe = np.minimum(xs + scene.DASH_LENGTH_M, road.x_end_m)
+        shown = xe > xs  # past the edge's end there is no paint: those slots wait under the road
+        hx = np.where(shown, (xe - xs) / 2, scene.DASH_LENGTH_M / 2)
+        m = self._model
+        for row in self._dash_geom:
+            m.geom_pos[row, 0] = np.where(shown, (xs + xe) / 2, xs)
+            m.geom_pos[row, 2] = np.where(shown, scene.MARKING_HEIGHT_M / 2, scene.PARK_Z_M)
+            m.geom_size[row, 0] = hx
+            m.geom_aabb[row, 3] = hx
+            m.geom_rbound[row] = np.sqrt(hx**2 + (scene.MARKING_WIDTH_M / 2) ** 2 + (scene.MARKING_HEIGHT_M / 2) ** 2)
 
     def _set_initial_state(self, start: EgoPose) -> None:
         m, d = self._model, self._data
@@ -414,6 +439,7 @@ class World:
         """MuJoCo handles with kinematics up to date with the last step and mirror (sensor modules only)."""
         if self._dirty:
             m, d = self._model, self._data
+            self._place_dashes(float(self._qpos[0]))
             mujoco.mj_kinematics(m, d)
             mujoco.mj_camlight(m, d)
             self._dirty = False
