@@ -26,6 +26,7 @@ from ego_sim.campaign.executors import Executor
 from ego_sim.campaign.log import EPISODES_CSV, EpisodeLog
 from ego_sim.campaign.spec import CampaignSpec, expand, label
 from ego_sim.campaign.worker import columns
+from ego_sim.errors import UserError
 from ego_sim.spec import EpisodeSpec
 
 
@@ -166,8 +167,6 @@ def run_episodes(
 
 def _check_same_campaign(log: EpisodeLog, episodes: Sequence[EpisodeSpec]) -> None:
     """Refuse to resume into a CSV written for another spec (an id with another seed, or another campaign)."""
-    from ego_sim.errors import UserError
-
     seeds = {label(e, "episode_id"): str(e.seed) for e in episodes}
     names = {label(e, "campaign") for e in episodes}
     for row in log.rows:

@@ -35,7 +35,7 @@ from typing import Any, Literal, cast
 from ego_sim.errors import UserError
 from ego_sim.paths import REPO_ROOT
 from ego_sim.seeding import derive_seed
-from ego_sim.spec import ALL_CONFIGS, BANDS, EpisodeSpec, PerceptionMode, ScenarioKind, check_band, check_config
+from ego_sim.spec import ALL_CONFIGS, BANDS, EpisodeSpec, PerceptionMode, check_band, check_config
 
 CampaignKind = Literal["paper", "density"]
 
@@ -343,7 +343,7 @@ def _resolve_rules(r: _Reader, path: Path) -> Path:
 # ----------------------------------------------------------------------------- expansion
 
 
-def episode_id(kind: ScenarioKind, cell: str, band: str, repetition: int) -> str:
+def episode_id(cell: str, band: str, repetition: int) -> str:
     """The identity of one episode within a campaign, e.g. ``FTFT-slow-r03`` or ``d20-fast-r01``."""
     return f"{cell}-{band}-r{repetition:02d}"
 
@@ -370,7 +370,7 @@ def expand(spec: CampaignSpec) -> list[EpisodeSpec]:
                 seed = spec.seeds[rep] if spec.seeds else derive_seed(spec.seed, spec.kind, cell, band, rep)
                 labels = (
                     ("campaign", spec.name),
-                    ("episode_id", episode_id(spec.kind, cell, band, rep)),
+                    ("episode_id", episode_id(cell, band, rep)),
                     ("repetition", str(rep)),
                 )
                 out.append(

@@ -10,7 +10,6 @@ from __future__ import annotations
 import threading
 import time
 import traceback
-from dataclasses import fields
 
 from ego_sim.spec import EpisodeResult, EpisodeSpec
 
@@ -77,8 +76,3 @@ def run_one(spec: EpisodeSpec) -> Row:
         if not result.labels:
             result.labels = dict(spec.labels)
         return result_row(result)
-
-
-def field_names() -> tuple[str, ...]:
-    """Names of :class:`EpisodeResult`'s fields (for readers of the CSV)."""
-    return tuple(f.name for f in fields(EpisodeResult))
