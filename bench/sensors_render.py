@@ -129,6 +129,9 @@ def as_built(n: int) -> None:
 def variant_ms(xml: str, n: int, *, high_level: bool = False) -> Ms:
     """Scene update + draw + read-back of the ego camera's view in a scene compiled from ``xml``."""
     m = mujoco.MjModel.from_xml_string(xml)
+    for g in range(m.ngeom):  # the unused pool waits hidden, as World parks it
+        if m.geom(g).name.startswith("traffic_"):
+            m.geom_group[g] = scene.GROUP_PARKED
     d = mujoco.MjData(m)
     mujoco.mj_forward(m, d)
     cam_id = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, "ego_cam")
