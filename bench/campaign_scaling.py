@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import sys
 import tempfile
 import time
@@ -39,13 +40,25 @@ bands = ["slow", "fast"]
 """
 
 
+def _children_cpu_s() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
 def timed_run(spec_path: Path, workers: int) -> tuple[float, list[dict[str, str]]]:
     spec = load_spec(spec_path)
     with tempfile.TemporaryDirectory(prefix="ego-bench-") as tmp:
+        cpu0 = _children_cpu_s()
         start = time.perf_counter()
         outcome = run_campaign(spec, Path(tmp), LocalExecutor(workers=workers), progress=sys.stderr)
         wall_s = time.perf_counter() - start
+        cpu_s = _children_cpu_s() - cpu0  # the worker processes, reaped when the pool closed
         rows = read_rows(Path(tmp) / "episodes.csv")
+    print(
+        f"  workers used {cpu_s:.1f} CPU-s in {wall_s:.1f} s on {workers} worker(s): "
+        f"{100 * cpu_s / (wall_s * workers):.0f}% of the cores they could have had "
+        f"(less means other processes on the machine took the rest); {cpu_s / max(len(rows), 1):.2f} CPU-s per episode"
+    )
     if outcome.stats.failed:
         failed = [r for r in rows if r["status"] != "ok"]
         print(f"  warning: {len(failed)} episodes failed, e.g. {failed[0]['error']}")

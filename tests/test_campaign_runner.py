@@ -140,6 +140,7 @@ def test_killed_worker_ctrl_c_and_resume(reference: Path, spec_file: Path, tmp_p
         (worker,) = _worker_pids(proc.pid)
         os.kill(worker, signal.SIGKILL)
         _wait_for_rows(csv_path, 3, proc)  # the campaign goes on with a new worker
+        replacement = _worker_pids(proc.pid)
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=60)
     finally:
@@ -154,7 +155,12 @@ def test_killed_worker_ctrl_c_and_resume(reference: Path, spec_file: Path, tmp_p
     assert len(failed) == 1
     assert failed[0]["error"] == "worker process died (killed by SIGKILL)"
     assert failed[0]["end_reason"] == "error: worker process died (killed by SIGKILL)"
-    assert not _worker_pids(proc.pid)
+    assert replacement
+    assert replacement[0] != worker
+    deadline = time.monotonic() + 10
+    while any(Path(f"/proc/{pid}").exists() for pid in replacement) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not any(Path(f"/proc/{pid}").exists() for pid in replacement)  # Ctrl-C ends the workers too
 
     done = subprocess.run(
         _cli(str(spec_file), "--workers", "2", "--out", str(out), "--resume", "--retry-failed"),
