@@ -168,7 +168,6 @@ def test_annotated_disjunctions(tmp_path: Path) -> None:
     compare(solve(_write(tmp_path, DISJUNCTION), epsilon=TIGHT), DISJUNCTION, 0.9)
 
 
-@pytest.mark.slow
 def test_generated_six_fluents_four_actions(tmp_path: Path) -> None:
     text = generated(6, 4, seed=3)
     compare(solve(_write(tmp_path, text), epsilon=TIGHT), text, 0.9)

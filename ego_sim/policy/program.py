@@ -178,7 +178,9 @@ def _check_probabilities(clauses: list[Term], locate: _Locator) -> None:
             if isinstance(p, Constant) and isinstance(p.value, int | float):
                 value = float(p.value)
                 if not 0.0 <= value <= 1.0:
-                    raise UserError(f"probability {p} of {head.with_probability()} is outside [0, 1]", where=locate(p, clause))
+                    raise UserError(
+                        f"probability {p} of {head.with_probability()} is outside [0, 1]", where=locate(p, clause)
+                    )
                 total += value
         if len(heads) > 1 and total > 1.0 + 1e-9:
             raise UserError(

@@ -234,7 +234,7 @@ def _resolved_safe(spec: Term, database: Any) -> bool:
     return resolved.parent == (Path(problog.__file__).resolve().parent / "library")
 
 
-class GuardedEngine(DefaultEngine):  # type: ignore[misc]
+class GuardedEngine(DefaultEngine):
     """ProbLog's grounding engine without the built-ins that reach the OS.
 
     ``use_module`` stays, for ProbLog's compute-only libraries; every other

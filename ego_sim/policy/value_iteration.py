@@ -77,32 +77,45 @@ def greedy(q: FloatArray) -> np.ndarray:
 
 
 class _Expectation:
-    """E[V(s') | s, a] for all states s and one action a, V given per next state."""
+    """E[V(s') | s, a] for all states s and one action a, V given per next state.
+
+    Sums out the next-state fluents one at a time (variable elimination):
+    multiplying by fluent i's factor, over (s'_i, parents of i), and summing
+    s'_i replaces s'_i by i's parents in the running tensor's axes. The order
+    is greedy, always the fluent whose elimination leaves the smallest tensor.
+    """
 
     def __init__(self, next_true: FloatArray):
         # next_true: (2^n, n) marginals of one action
         self.n = n = next_true.shape[1]
         self.p = next_true
         tensors = next_true.T.reshape((n,) + (2,) * n)  # axis j of a state tensor is bit n - 1 - j
-        operands: list[np.ndarray] = []
-        subscripts: list[str] = []
-        kept_bits: set[int] = set()
+        factors: dict[int, tuple[np.ndarray, str]] = {}
         for i in range(n):
             table = tensors[i]
             parents = [j for j in range(n - 1, -1, -1) if _varies(table, n - 1 - j)]
             index = tuple(slice(None) if (n - 1 - axis) in parents else 0 for axis in range(n))
             reduced = table[index]  # axes: parents, most significant first
-            operands.append(np.stack([1.0 - reduced, reduced]))
-            subscripts.append(_LETTERS[i] + "".join(_LETTERS[n + j] for j in parents))
-            kept_bits.update(parents)
-        self.kept = sorted(kept_bits, reverse=True)
-        value_subscript = "".join(_LETTERS[i] for i in range(n - 1, -1, -1))
-        output = "".join(_LETTERS[n + j] for j in self.kept)
-        self.expression = ",".join([value_subscript, *subscripts]) + "->" + output
-        self.factors = operands
-        dummy = np.zeros((2,) * n)
-        self.path, _ = np.einsum_path(self.expression, dummy, *operands, optimize="greedy")
-        self.dense = _largest_intermediate(self.expression, self.path) > MAX_INTERMEDIATE
+            factors[i] = (np.stack([1.0 - reduced, reduced]), "".join(_LETTERS[n + j] for j in parents))
+        subscripts = "".join(_LETTERS[i] for i in range(n - 1, -1, -1))
+        self.steps: list[tuple[str, np.ndarray]] = []
+        largest = 2**n
+        remaining = set(range(n))
+        while remaining:
+
+            def scope_after(i: int, current: str = subscripts) -> str:
+                kept = current.replace(_LETTERS[i], "")
+                return kept + "".join(c for c in factors[i][1] if c not in kept)
+
+            i = min(sorted(remaining), key=lambda i: len(scope_after(i)))
+            after = scope_after(i)
+            self.steps.append((f"{subscripts},{_LETTERS[i]}{factors[i][1]}->{after}", factors[i][0]))
+            largest = max(largest, 2 ** len(set(subscripts + factors[i][1])))
+            subscripts = after
+            remaining.remove(i)
+        self.kept = sorted((ord_bit(c, n) for c in subscripts), reverse=True)
+        self.final = f"{subscripts}->" + "".join(_LETTERS[n + j] for j in self.kept)
+        self.dense = largest > MAX_INTERMEDIATE
         shape = [1] * n
         for j in self.kept:
             shape[n - 1 - j] = 2
@@ -112,30 +125,21 @@ class _Expectation:
         n = self.n
         if self.dense:
             return _expect_dense(self.p, values)
-        contracted = np.einsum(self.expression, values.reshape((2,) * n), *self.factors, optimize=self.path)
-        return np.broadcast_to(np.reshape(contracted, self.shape), (2,) * n).reshape(-1)
+        tensor = values.reshape((2,) * n)
+        for expression, factor in self.steps:
+            tensor = np.einsum(expression, tensor, factor)
+        tensor = np.einsum(self.final, tensor)
+        return np.broadcast_to(np.reshape(tensor, self.shape), (2,) * n).reshape(-1)
+
+
+def ord_bit(letter: str, n: int) -> int:
+    """The current-state bit an einsum letter of a parent stands for."""
+    return _LETTERS.index(letter) - n
 
 
 def _varies(table: FloatArray, axis: int) -> bool:
     flipped = np.flip(table, axis=axis)
     return bool(np.max(np.abs(table - flipped)) > DEPENDENCY_TOLERANCE)
-
-
-def _largest_intermediate(expression: str, path: list[object]) -> int:
-    """Elements of the largest array the einsum ``path`` builds (all dimensions are 2)."""
-    inputs, output = expression.split("->")
-    operands = [set(s) for s in inputs.split(",")]
-    largest = max(2 ** len(s) for s in operands)
-    for entry in path[1:]:
-        step = tuple(entry)  # type: ignore[call-overload]
-        picked = [operands[i] for i in step]
-        for i in sorted(step, reverse=True):
-            del operands[i]
-        rest = set(output).union(*operands) if operands else set(output)
-        merged = set().union(*picked)
-        largest = max(largest, 2 ** len(merged))  # the product before summing out
-        operands.append(merged & rest)
-    return largest
 
 
 def _expect_dense(p: FloatArray, values: FloatArray) -> FloatArray:
