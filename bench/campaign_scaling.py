@@ -3,6 +3,7 @@
     python bench/campaign_scaling.py                  # small fixed spec on 1 then 2 workers, and the ratio
     python bench/campaign_scaling.py --perception ground_truth
     python bench/campaign_scaling.py --paper          # campaigns/paper.toml on 2 workers (320 episodes)
+    python bench/campaign_scaling.py --paper --sample 16   # 16 of its episodes (every 20th), extrapolated
 
 Each run goes into a fresh temporary folder. Besides the wall time it prints where the time
 went: the episodes' own per-stage timings (``timings_s`` in episodes.csv, summed over
@@ -23,8 +24,8 @@ from pathlib import Path
 
 from ego_sim.campaign.executors import LocalExecutor
 from ego_sim.campaign.log import read_rows
-from ego_sim.campaign.runner import run_campaign
-from ego_sim.campaign.spec import load_spec
+from ego_sim.campaign.runner import run_campaign, run_episodes
+from ego_sim.campaign.spec import expand, load_spec
 from ego_sim.paths import CAMPAIGNS_DIR, DEFAULT_RULES
 
 SMALL = """
@@ -45,12 +46,18 @@ def _children_cpu_s() -> float:
     return usage.ru_utime + usage.ru_stime
 
 
-def timed_run(spec_path: Path, workers: int) -> tuple[float, list[dict[str, str]]]:
+def timed_run(spec_path: Path, workers: int, sample: int = 0) -> tuple[float, list[dict[str, str]]]:
     spec = load_spec(spec_path)
     with tempfile.TemporaryDirectory(prefix="ego-bench-") as tmp:
         cpu0 = _children_cpu_s()
         start = time.perf_counter()
-        outcome = run_campaign(spec, Path(tmp), LocalExecutor(workers=workers), progress=sys.stderr)
+        if sample:
+            episodes = expand(spec)
+            picked = episodes[:: max(1, len(episodes) // sample)][:sample]
+            stats = run_episodes(picked, Path(tmp), LocalExecutor(workers=workers), progress=sys.stderr)
+            failed = stats.failed
+        else:
+            failed = run_campaign(spec, Path(tmp), LocalExecutor(workers=workers), progress=sys.stderr).stats.failed
         wall_s = time.perf_counter() - start
         cpu_s = _children_cpu_s() - cpu0  # the worker processes, reaped when the pool closed
         rows = read_rows(Path(tmp) / "episodes.csv")
@@ -59,7 +66,7 @@ def timed_run(spec_path: Path, workers: int) -> tuple[float, list[dict[str, str]
         f"{100 * cpu_s / (wall_s * workers):.0f}% of the cores they could have had "
         f"(less means other processes on the machine took the rest); {cpu_s / max(len(rows), 1):.2f} CPU-s per episode"
     )
-    if outcome.stats.failed:
+    if failed:
         failed = [r for r in rows if r["status"] != "ok"]
         print(f"  warning: {len(failed)} episodes failed, e.g. {failed[0]['error']}")
     return wall_s, rows
@@ -93,17 +100,22 @@ def breakdown(wall_s: float, workers: int, rows: list[dict[str, str]]) -> str:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--paper", action="store_true", help="time campaigns/paper.toml on 2 workers")
+    parser.add_argument("--sample", type=int, default=0, help="with --paper: run only this many of its episodes")
     parser.add_argument("--perception", choices=("sensors", "ground_truth"), default="sensors")
     parser.add_argument("--duration", type=float, default=6.0, help="episode duration of the small spec [s]")
     args = parser.parse_args()
     print(f"cores: {os.cpu_count()}")
     if args.paper:
         spec = CAMPAIGNS_DIR / "paper.toml"
-        wall_s, rows = timed_run(spec, 2)
+        total = load_spec(spec).n_episodes
+        wall_s, rows = timed_run(spec, 2, args.sample)
+        what = f"{len(rows)} of its {total} episodes" if args.sample else f"{len(rows)} episodes"
         print(
-            f"paper campaign, 2 workers: {len(rows)} episodes in {wall_s:.1f} s = {wall_s / 60:.2f} min "
+            f"paper campaign, 2 workers: {what} in {wall_s:.1f} s = {wall_s / 60:.2f} min "
             f"({len(rows) / wall_s * 60:.1f} episodes/min)"
         )
+        if args.sample:
+            print(f"  extrapolated to all {total}: {wall_s / len(rows) * total / 60:.1f} min at this rate")
         print(breakdown(wall_s, 2, rows))
         return 0
     with tempfile.TemporaryDirectory(prefix="ego-bench-spec-") as tmp:
