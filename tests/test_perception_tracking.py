@@ -119,6 +119,20 @@ def test_cluster_is_deterministic_for_a_seed() -> None:
     assert tracking.cluster(np.zeros((0, 3)), 0).shape == (0, 2)
 
 
+def test_kmeans_refines_groups_deterministically() -> None:
+    """A long face and a short one 1.2 m beyond it: Lloyd's first step moves points, so scikit-learn runs."""
+    rng = np.random.default_rng(0)
+    long_face = np.column_stack([np.linspace(10.0, 14.4, 40), rng.normal(0.0, 0.02, 40)])
+    short_face = np.column_stack([np.linspace(15.6, 15.8, 10), np.zeros(10)])
+    pts = np.vstack([long_face, short_face])
+    labels = [tracking.cluster_labels(pts, seed) for seed in (0, 0, 5)]
+    np.testing.assert_array_equal(labels[0], labels[1])
+    np.testing.assert_array_equal(labels[0], labels[2])  # the start is the groups' means, not random
+    counts = np.bincount(labels[0])
+    assert len(counts) == 2
+    assert counts.tolist() != [40, 10]  # K-means moved the boundary off the gap (both parts still fit a car)
+
+
 def test_cluster_ignores_stray_points() -> None:
     kept = np.array([[12.0, -3.0, 0.8], [30.0, 8.0, 1.0]])
     assert tracking.cluster(kept, 0).shape == (0, 2)

@@ -59,6 +59,9 @@ _MIN_FRAC = 0.1
 """Edge pixels closer to the horizon than this fraction of the way to the bottom row
 do not refine a line: there every road line is within a few px of the others."""
 
+_REFINE_PASSES = 2
+"""Fits per refinement (the second recentres the band on the first fit)."""
+
 WHEELBASE_M = 2.7
 """Distance from the rear to the front axle of the ego car (the paper's ``l``) [m]."""
 
@@ -477,7 +480,7 @@ def _rough_lines(
     """The blurred gray image, the distinct Hough lines (strongest first, unrefined), the bottom row's scale [px/m].
 
     Steps: grayscale; Gaussian blur; Canny; the triangular ROI; ``cv2.HoughLines``
-    (1 px, 0.5 deg bins); keep lines steeper than 10 deg from horizontal that
+    (1 px, 1 deg bins); keep lines steeper than 10 deg from horizontal that
     vanish near the horizon's centre; in vote order, suppress every line that
     comes within ``nms_half_width_m`` of road of a stronger one or crosses it in
     the lower image (the other edge of the same stripe, neighbouring bins, chords
@@ -497,7 +500,7 @@ def _rough_lines(
     edges = np.asarray(cv2.Canny(blur, params.canny_low, params.canny_high), dtype=np.uint8)
     edges &= _roi_mask(spec, params.roi_half_width_m, apex_margin_px=4.0)
     votes = params.hough_votes if params.hough_votes is not None else max(10, int(0.08 * h))
-    raw = cv2.HoughLines(edges, 1.0, math.pi / 360.0, votes)
+    raw = cv2.HoughLines(edges, 1.0, math.pi / 180.0, votes)
     px_per_m = _px_per_m_at_bottom(spec)
     if raw is None:
         return blur, [], px_per_m
@@ -602,7 +605,7 @@ def _refine(
 ) -> tuple[Line, int]:
     """Weighted least-squares line ``u = a + b v`` through the stripe along ``line``; also its pixel count."""
     count = 0
-    for _ in range(2):
+    for _ in range(_REFINE_PASSES):
         u, v, wt = _band_pixels(line, blur, spec, vh, half_band_m=half_band_m, px_per_m=px_per_m)
         if len(u) < 8 or np.ptp(v) < 4:
             break
@@ -626,7 +629,7 @@ def _refit_through(
     px_per_m: float,
 ) -> Line:
     """Weighted least-squares line through the vanishing point ``vp`` = (u, v) [px] and the stripe along ``line``."""
-    for _ in range(2):
+    for _ in range(_REFINE_PASSES):
         u, v, wt = _band_pixels(line, blur, spec, vh, half_band_m=half_band_m, px_per_m=px_per_m)
         if len(u) < 4:
             break

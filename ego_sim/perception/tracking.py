@@ -29,7 +29,9 @@ adjacent lanes (3.2 m apart, 1.4 m of gap) never link. Then
 So k = the number of car-sized groups, and K-means (scikit-learn) then
 clusters the whole cloud with that k, started from the groups' means
 (``n_init = 1``, ``random_state`` from the caller's seed: the same input gives
-the same labels). K-means' labels are kept if every cluster still fits a car;
+the same labels; when Lloyd's first assignment step from those means already
+reproduces the groups, K-means has converged and scikit-learn is not called).
+K-means' labels are kept if every cluster still fits a car;
 otherwise (K-means' Voronoi cells can steal the end of a long side face from
 a car near another) the groups' labels are. With k = 1 the K-means solution
 is the mean and scikit-learn is not called.
@@ -74,13 +76,14 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
+import sklearn
 from filterpy.kalman import KalmanFilter
-from scipy.optimize import linear_sum_assignment
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
-from scipy.spatial import cKDTree
+from scipy.optimize import linear_sum_assignment  # type: ignore[import-untyped]
+from scipy.sparse import coo_matrix  # type: ignore[import-untyped]
+from scipy.sparse.csgraph import connected_components  # type: ignore[import-untyped]
+from scipy.spatial import cKDTree  # type: ignore[import-untyped]
 from sklearn.cluster import KMeans
-from threadpoolctl import ThreadpoolController
+from threadpoolctl import ThreadpoolController  # type: ignore[import-untyped]
 
 from ego_sim.errors import UserError
 from ego_sim.types import FloatArray, Track
@@ -196,8 +199,10 @@ def cluster_labels(
     # Two points link if closer than the larger of their link radii.
     # Link on a 0.25 m grid (cell means) rather than point pairs: a near car's dense
     # side face has hundreds of points on a few dozen cells.
-    cell_keys, inverse = np.unique(np.floor(xy / _GRID_M).astype(np.int64), axis=0, return_inverse=True)
-    inverse = inverse.reshape(-1)
+    ij = np.floor(xy / _GRID_M).astype(np.int64)
+    # One integer per cell (cells within +-2**20 * 0.25 m of the ego).
+    key = (ij[:, 0] + (1 << 20)) * (1 << 21) + (ij[:, 1] + (1 << 20))
+    cell_keys, inverse = np.unique(key, return_inverse=True)
     m = len(cell_keys)
     counts = np.bincount(inverse, minlength=m).astype(np.float64)
     cells = np.column_stack([np.bincount(inverse, weights=xy[:, i], minlength=m) / counts for i in (0, 1)])
@@ -228,7 +233,12 @@ def cluster_labels(
     # K-means over the whole cloud, started from the groups' means (so n_init = 1 and the
     # result is deterministic); kept only if every cluster still fits a car.
     init = np.array([xy[g].mean(axis=0) for g in parts])
-    with _single_thread():
+    # Lloyd's first assignment step from these means: if it reproduces the groups,
+    # the means do not move and K-means has converged on the groups already.
+    d2 = ((xy[:, None, :] - init[None, :, :]) ** 2).sum(axis=2)
+    if np.array_equal(np.argmin(d2, axis=1), labels):
+        return labels
+    with _single_thread(), sklearn.config_context(assume_finite=True, skip_parameter_validation=True):
         km = KMeans(n_clusters=k, init=init, n_init=1, max_iter=20, random_state=seed).fit(xy)
     km_labels = np.asarray(km.labels_, dtype=np.int64)
     members = [np.flatnonzero(km_labels == c) for c in range(k)]
