@@ -67,8 +67,8 @@ def timed_run(spec_path: Path, workers: int, sample: int = 0) -> tuple[float, li
         f"(less means other processes on the machine took the rest); {cpu_s / max(len(rows), 1):.2f} CPU-s per episode"
     )
     if failed:
-        failed = [r for r in rows if r["status"] != "ok"]
-        print(f"  warning: {len(failed)} episodes failed, e.g. {failed[0]['error']}")
+        bad = [r for r in rows if r["status"] != "ok"]
+        print(f"  warning: {len(bad)} episodes failed, e.g. {bad[0]['error']}")
     return wall_s, rows
 
 
