@@ -190,3 +190,23 @@ def test_gamma_and_epsilon_options_reach_the_solver(capsys: pytest.CaptureFixtur
     reference = solve(DEFAULT_RULES, gamma=0.5, epsilon=0.01)
     assert document["iterations"] == reference.iterations
     assert document["iterations"] < solve(DEFAULT_RULES, gamma=0.5).iterations
+
+
+def test_importing_the_package_and_command_loads_no_problog() -> None:
+    """problog is imported when a program is solved, not when ego_sim.policy or the CLI is imported."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, ego_sim.policy, ego_sim.policy.command, ego_sim.cli; ego_sim.cli.build_parser(); "
+        "print(sorted(m for m in sys.modules if m.split('.')[0] in ('problog', 'mdpproblog', 'pysdd')))"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert done.stdout.strip() == "[]"
+
+
+def test_the_package_never_imports_mdpproblog() -> None:
+    package = Path(__file__).resolve().parent.parent / "ego_sim"
+    offenders = [p.name for p in package.rglob("*.py") if "import mdpproblog" in p.read_text()]
+    offenders += [p.name for p in package.rglob("*.py") if "from mdpproblog" in p.read_text()]
+    assert offenders == []
