@@ -67,6 +67,9 @@ class Observer(Protocol):
 FIRST_DECISION_S = 1.0
 """When the policy is first consulted [s]; its action is the episode's chosen action."""
 
+SETTLE_S = 5.0
+"""Lane-keeping error is scored only on straight driving: at least this long after a lane change [s]."""
+
 END_OF_ROAD_MARGIN_M = 40.0
 """The episode ends when the ego's centre is this close to the road's end [m]."""
 
@@ -322,6 +325,7 @@ class _Episode:
         speed_sum, min_ttc = 0.0, math.inf
         occ_hits = occ_total = 0
         lane_err_sq, lane_err_n = 0.0, 0
+        last_manoeuvre_s = -math.inf
         self._sumo_collisions = 0
         pose = world.ego_pose()
         t = 0.0
@@ -386,7 +390,9 @@ class _Episode:
                 gap, ttc = _gap_and_ttc(pose, vehicles, road)
                 min_ttc = min(min_ttc, ttc)
                 true_lane = road.lane_of(pose.y_m)
-                if sensors and true_lane >= 0 and command.phase == "lane_follow":
+                if command.phase != "lane_follow":
+                    last_manoeuvre_s = t
+                if sensors and true_lane >= 0 and t - last_manoeuvre_s >= SETTLE_S:
                     lane_err_sq += (pose.y_m - road.lane_center_y_m[true_lane]) ** 2
                     lane_err_n += 1
                 if spec.trace_path is not None:

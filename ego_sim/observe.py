@@ -73,18 +73,28 @@ def surroundings(
 
 
 def to_ego_frame(pose: EgoPose, vehicles: Sequence[VehicleState]) -> list[Track]:
-    """The other cars as exact tracks in the ego frame (centre; velocity relative to the ego, ego axes)."""
+    """The other cars as exact tracks in the ego frame.
+
+    Position: the car's centre in ego axes [m]. Velocity: its velocity over the
+    ground expressed in ego axes, minus the ego's own forward speed (the
+    convention of :class:`~ego_sim.types.Track` and of the lidar tracker); the
+    rotation of the ego frame itself does not enter it.
+    """
     c, s = math.cos(pose.heading_rad), math.sin(pose.heading_rad)
     out = []
     for v in vehicles:
         dx, dy = v.x_m - pose.x_m, v.y_m - pose.y_m
-        vx = v.speed_mps * math.cos(v.heading_rad) - pose.speed_mps * c
-        vy = v.speed_mps * math.sin(v.heading_rad) - pose.speed_mps * s
-        # Relative velocity in rotating ego axes: minus the ego's yaw rate cross the position.
-        rx, ry = c * dx + s * dy, -s * dx + c * dy
-        rvx = c * vx + s * vy + pose.yaw_rate_radps * ry
-        rvy = -s * vx + c * vy - pose.yaw_rate_radps * rx
-        out.append(Track(id=zlib.crc32(v.id.encode()), x_m=rx, y_m=ry, vx_mps=rvx, vy_mps=rvy, age_s=0.0))
+        gx, gy = v.speed_mps * math.cos(v.heading_rad), v.speed_mps * math.sin(v.heading_rad)
+        out.append(
+            Track(
+                id=zlib.crc32(v.id.encode()),
+                x_m=c * dx + s * dy,
+                y_m=-s * dx + c * dy,
+                vx_mps=c * gx + s * gy - pose.speed_mps,
+                vy_mps=-s * gx + c * gy,
+                age_s=0.0,
+            )
+        )
     return out
 
 

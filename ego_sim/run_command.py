@@ -71,6 +71,9 @@ def summary_json(r: EpisodeResult) -> dict[str, object]:
         "overtakes_started": r.overtakes_started,
         "overtakes_completed": r.overtakes_completed,
         "occupancy_accuracy": r.occupancy_accuracy,
+        "velocity_rmse_mps": r.velocity_rmse_mps,
+        "lane_offset_rms_m": r.lane_offset_rms_m,
+        "min_ttc_s": r.min_ttc_s,
         "timeline": [[t, b] for t, b in r.timeline],
     }
 
