@@ -88,9 +88,14 @@ def breakdown(wall_s: float, workers: int, rows: list[dict[str, str]]) -> str:
         f"  simulated {sim_s:.0f} s in {episode_s:.1f} s of episode wall time: "
         f"{sim_s / max(episode_s, 1e-9):.1f}x real time",
     ]
-    for name, seconds in sorted(stages.items(), key=lambda kv: -kv[1]):
-        lines.append(f"    {name:<12} {seconds:8.1f} s  {100 * seconds / max(episode_s, 1e-9):5.1f}% of episode time")
-    rest = episode_s - sum(stages.values())
+    # A dotted stage ("perception.render") is a part of its parent ("perception").
+    top = {k: v for k, v in stages.items() if "." not in k}
+    for name, seconds in sorted(top.items(), key=lambda kv: -kv[1]):
+        lines.append(f"    {name:<22} {seconds:8.1f} s  {100 * seconds / max(episode_s, 1e-9):5.1f}% of episode time")
+        parts = {k: v for k, v in stages.items() if k.startswith(name + ".")}
+        for part, part_s in sorted(parts.items(), key=lambda kv: -kv[1]):
+            lines.append(f"      {part:<20} {part_s:8.1f} s  {100 * part_s / max(episode_s, 1e-9):5.1f}%")
+    rest = episode_s - sum(top.values())
     lines.append(
         f"    {'(untimed)':<12} {rest:8.1f} s  {100 * rest / max(episode_s, 1e-9):5.1f}% (set-up, SUMO start, ...)"
     )
