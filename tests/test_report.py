@@ -313,3 +313,29 @@ def test_paper_and_density_reports_load_cleanly_and_draw(tmp_path: Path) -> None
         assert 'id="episodes" class="sortable" data-sortable="ready"' in dom
         assert 'aria-sort="none"' in dom
         assert "<script>alert" not in dom
+
+
+@pytest.mark.browser
+@browser
+def test_clicking_a_header_sorts_the_episode_table(tmp_path: Path) -> None:
+    write_campaign(tmp_path, papers_outcomes("slow")[::16])
+    page = build_report(tmp_path).report.read_text()
+    # A copy of the page with one more script, run after the page's own: click "seed" twice.
+    probe = """<script>
+      var th = Array.prototype.find.call(document.querySelectorAll("#episodes th"),
+                                         function (h) { return h.textContent === "seed"; });
+      var col = th.cellIndex;
+      function seeds() { return Array.prototype.map.call(document.querySelectorAll("#episodes tbody tr"),
+                                                         function (r) { return r.cells[col].textContent; }).join(","); }
+      th.click(); document.body.setAttribute("data-up", seeds());
+      th.click(); document.body.setAttribute("data-down", seeds());
+      document.body.setAttribute("data-aria", th.getAttribute("aria-sort"));
+    </script></body>"""
+    clicked = tmp_path / "clicked.html"
+    clicked.write_text(page.replace("</body>", probe))
+    dom, console = load_in_chromium(clicked, tmp_path / "profile")
+    assert console == []
+    seeds = sorted(int(r.seed) for r in papers_outcomes("slow")[::16])
+    assert re.search(r'data-up="([0-9,]+)"', dom).group(1) == ",".join(map(str, seeds))  # type: ignore[union-attr]
+    assert re.search(r'data-down="([0-9,]+)"', dom).group(1) == ",".join(map(str, seeds[::-1]))  # type: ignore[union-attr]
+    assert 'data-aria="descending"' in dom
