@@ -70,10 +70,13 @@ def tabulate(program: Program) -> Tabulation:
     n, m = len(program.fluents), len(program.actions)
     current = [at_time(f, 0) for f in program.fluents]
     following = [at_time(f, 1) for f in program.fluents]
-    database = program.database
+    database = program.database.extend()  # a layer over the program's clauses: the Program stays reusable
     for term in (*current, *program.actions):
         database.add_fact(term.with_probability(Constant(_PLACEHOLDER)))
-    utility_terms = [term for term, _ in program.utilities]
+    # A utility of an action or of a current fluent needs no inference: its probability is the given 0 or 1.
+    given_terms = {*current, *program.actions}
+    inferred = [(term, u) for term, u in program.utilities if term not in given_terms]
+    utility_terms = [term for term, _ in inferred]
     queries = list(dict.fromkeys([*following, *utility_terms]))
 
     with problog_errors(locate):
@@ -131,13 +134,20 @@ def tabulate(program: Program) -> Tabulation:
     values = _evaluate(roots, pos, neg, n_pairs)
     z = values[0]
     if np.any(z <= 0.0):
-        raise UserError("the program is inconsistent for some state and action (probability of all worlds is 0)")
+        raise UserError(
+            "the program is inconsistent for some state and action (its worlds have probability 0)",
+            where=program.path,
+        )
     marginals = [v / z for v in values[1:]]
 
-    next_true = np.stack(marginals[:n], axis=-1).reshape(2**n, m, n) if n else np.zeros((1, m, 0))
+    next_true = np.stack(marginals[:n], axis=-1).reshape(2**n, m, n)
     reward = np.zeros(n_pairs)
-    for (_, utility), p in zip(program.utilities, marginals[n:], strict=True):
+    for (_, utility), p in zip(inferred, marginals[n:], strict=True):
         reward += utility * p
+    indicator = dict(given)
+    for term, utility in program.utilities:
+        if term in given_terms:
+            reward += utility * indicator[term]
     return Tabulation(
         fluents=tuple(str(f) for f in program.fluents),
         actions=tuple(str(a) for a in program.actions),

@@ -139,7 +139,7 @@ def load(path: Path, *, allow_unsafe: bool = False) -> Program:
     if not path.is_file():
         raise UserError("not a file", where=path)
     try:
-        path.read_text(encoding="utf-8")
+        path.read_text(encoding="utf-8")  # ProbLog's own read reports an unreadable file less clearly
     except (OSError, UnicodeDecodeError) as exc:
         raise UserError(f"cannot read the rules file: {exc}", where=path) from None
 
@@ -153,7 +153,7 @@ def load(path: Path, *, allow_unsafe: bool = False) -> Program:
     for clause in clauses:
         heads, _ = clause_parts(clause)
         for head in heads:
-            if head.functor == "evidence" and not is_directive(clause):
+            if head.functor == "evidence":
                 raise UserError(
                     "evidence has no meaning in an MDP-ProbLog program (the current state is given)",
                     where=locate(head, clause),
@@ -207,13 +207,15 @@ def _declared(engine: Any, database: Any, functor: str, clauses: list[Term], loc
         )
     found: list[Term] = []
     for (term,) in engine.query(database, Term(functor, None)):
-        where = _line_of(clauses, locate, functor, term)
+        problem = None
         if not term.is_ground():
-            raise UserError(f"{functor}({term}) is not ground", where=where)
-        if not isinstance(term, Term) or isinstance(term, Constant) or is_variable(term):
-            raise UserError(f"{functor}({term}): expected an atom or a compound term", where=where)
-        if term in found:
-            raise UserError(f"{functor}({term}) is declared twice", where=where)
+            problem = "is not ground"
+        elif not isinstance(term, Term) or isinstance(term, Constant) or is_variable(term):
+            problem = "names no atom or compound term"
+        elif term in found:
+            problem = "is declared twice"
+        if problem is not None:
+            raise UserError(f"{functor}({term}) {problem}", where=_line_of(clauses, locate, functor, term))
         found.append(term)
     if not found:
         raise UserError(f"the program declares no {functor}/1", where=locate.path)
@@ -242,15 +244,17 @@ def _utilities(engine: Any, database: Any, clauses: list[Term], locate: _Locator
         return ()
     out: dict[Term, float] = {}
     for term, value in engine.query(database, Term("utility", None, None)):
-        where = _line_of(clauses, locate, "utility", term)
-        if not term.is_ground():
-            raise UserError(f"utility({term}, {value}): the term is not ground", where=where)
         number = _number(value)
-        if number is None:
-            raise UserError(f"utility({term}, {value}): the utility {value} is not a number", where=where)
-        if term in out:
-            raise UserError(f"utility({term}, ...) is given twice", where=where, hint="give one utility per term")
-        out[term] = number
+        if not term.is_ground():
+            problem = f"utility({term}, {value}): the term is not ground"
+        elif number is None:
+            problem = f"utility({term}, {value}): the utility {value} is not a number"
+        elif term in out:
+            problem = f"utility({term}, ...) is given twice: give one utility per term"
+        else:
+            out[term] = number
+            continue
+        raise UserError(problem, where=_line_of(clauses, locate, "utility", term))
     return tuple(out.items())
 
 
