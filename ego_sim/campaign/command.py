@@ -29,6 +29,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scheduler", default=None, help="Dask scheduler address (default: a local cluster)")
 
 
+def _cores() -> int:
+    """Cores this process may run on (a container or taskset may allow fewer than the machine has)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
 def _terminate(signum: int, frame: FrameType | None) -> None:
     raise KeyboardInterrupt
 
@@ -43,7 +51,7 @@ def main(args: argparse.Namespace) -> int:
         raise UserError("--retry-failed needs --resume", where="--retry-failed")
     spec = load_spec(args.spec)
     out = args.out if args.out is not None else REPORTS_DIR / spec.name
-    workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
+    workers = args.workers if args.workers is not None else _cores()
     executor = make_executor(
         args.executor, workers=workers, scheduler=args.scheduler, episode_timeout_s=spec.episode_timeout_s
     )
