@@ -182,40 +182,57 @@ def _disjunction_variables(sdd: Any) -> set[int]:
 def _evaluate(roots: list[Any], pos: dict[int, Any], neg: dict[int, Any], n_pairs: int) -> list[FloatArray]:
     """Weighted model counts of SDD ``roots`` for all pairs, in one bottom-up pass.
 
-    Each node's value is a scalar (the same for every pair) or an
-    (n_pairs,) vector; the probability semiring's + and * act elementwise.
+    Each node's value is a scalar (the same for every pair) or an (n_pairs,)
+    vector; the probability semiring's + and * act elementwise. A node's
+    value is dropped once every parent has used it, so memory follows the
+    circuit's width, not its size.
     """
-    cache: dict[int, Any] = {}
+    order: list[Any] = []  # children before parents
+    elements: dict[int, list[tuple[Any, Any]]] = {}
+    uses: dict[int, int] = {}
+    expanded_ids: set[int] = set()
     for root in roots:
-        if root is None or root.id in cache:
+        if root is None:
             continue
         stack: list[tuple[Any, bool]] = [(root, False)]
         while stack:
-            node, expanded = stack.pop()
-            nid = node.id
-            if nid in cache:
+            node, done = stack.pop()
+            if done:
+                order.append(node)
                 continue
-            if node.is_true():
-                cache[nid] = 1.0
-            elif node.is_false():
-                cache[nid] = 0.0
-            elif node.is_literal():
-                literal = node.literal
-                cache[nid] = pos[literal] if literal > 0 else neg[-literal]
-            elif not expanded:
-                stack.append((node, True))
-                for prime, sub in node.elements():
-                    if prime.id not in cache:
-                        stack.append((prime, False))
-                    if sub.id not in cache:
-                        stack.append((sub, False))
-            else:
-                total: Any = 0.0
-                for prime, sub in node.elements():
-                    total = total + cache[prime.id] * cache[sub.id]
-                cache[nid] = total
+            if node.id in expanded_ids:
+                continue
+            expanded_ids.add(node.id)
+            stack.append((node, True))
+            if node.is_decision():
+                pairs = elements[node.id] = list(node.elements())
+                for child in (c for pair in pairs for c in pair):
+                    uses[child.id] = uses.get(child.id, 0) + 1
+                    if child.id not in expanded_ids:
+                        stack.append((child, False))
+
+    keep = {root.id for root in roots if root is not None}
+    value: dict[int, Any] = {}
+    for node in order:
+        nid = node.id
+        if node.is_true():
+            value[nid] = 1.0
+        elif node.is_false():
+            value[nid] = 0.0
+        elif node.is_literal():
+            literal = node.literal
+            value[nid] = pos[literal] if literal > 0 else neg[-literal]
+        else:
+            total: Any = 0.0
+            for prime, sub in elements.pop(nid):
+                total = total + value[prime.id] * value[sub.id]
+                for child in (prime.id, sub.id):
+                    uses[child] -= 1
+                    if uses[child] == 0 and child not in keep:
+                        del value[child]
+            value[nid] = total
     out: list[FloatArray] = []
     for root in roots:
-        value = 0.0 if root is None else cache[root.id]
-        out.append(np.broadcast_to(np.asarray(value, dtype=np.float64), (n_pairs,)).copy())
+        result = 0.0 if root is None else value[root.id]
+        out.append(np.broadcast_to(np.asarray(result, dtype=np.float64), (n_pairs,)).copy())
     return out
