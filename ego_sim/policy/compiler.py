@@ -28,14 +28,12 @@ from typing import Any
 
 import numpy as np
 from problog.evaluator import SemiringProbability
-from problog.logic import Constant, Term
+from problog.logic import Term
 from problog.sdd_formula import SDD
 
 from ego_sim.errors import UserError
 from ego_sim.policy.program import Program, _Locator, at_time, problog_errors
 from ego_sim.types import FloatArray
-
-_PLACEHOLDER = 0.5  # prior of the added F(0) and action facts; every evaluation overrides it
 
 
 @dataclass(frozen=True)
@@ -70,9 +68,7 @@ def tabulate(program: Program) -> Tabulation:
     n, m = len(program.fluents), len(program.actions)
     current = [at_time(f, 0) for f in program.fluents]
     following = [at_time(f, 1) for f in program.fluents]
-    database = program.database.extend()  # a layer over the program's clauses: the Program stays reusable
-    for term in (*current, *program.actions):
-        database.add_fact(term.with_probability(Constant(_PLACEHOLDER)))
+    database = program.database
     # A utility of an action or of a current fluent needs no inference: its probability is the given 0 or 1.
     given_terms = {*current, *program.actions}
     inferred = [(term, u) for term, u in program.utilities if term not in given_terms]

@@ -36,6 +36,8 @@ from problog.program import PrologFile
 from ego_sim.errors import UserError
 from ego_sim.policy.safety import GuardedEngine, RefusedBuiltin, body_goals, clause_parts, is_directive, vet_clauses
 
+_GIVEN_PRIOR = 0.5
+
 MAX_FLUENTS = 16
 """The tabulated solver enumerates all 2^n states; beyond 2^16 it stops being the right tool."""
 
@@ -46,7 +48,10 @@ class Program:
 
     Attributes:
         path: the rules file.
-        engine, database: ProbLog's grounding engine and clause database.
+        engine, database: ProbLog's grounding engine and clause database. The
+            database also holds one probabilistic fact per current-state
+            fluent ``F(0)`` and per action, as in ``mdpproblog``; their prior
+            (0.5) is a placeholder that tabulation replaces by 0/1 per (state, action).
         fluents: the state fluents' terms, in declaration order (without time argument).
         actions: the action terms, in declaration order.
         utilities: (term, reward) pairs, in the order the program gives them.
@@ -166,6 +171,8 @@ def load(path: Path, *, allow_unsafe: bool = False) -> Program:
         actions = _declared(engine, database, "action", clauses, locate)
         utilities = _utilities(engine, database, clauses, locate)
     _check_time_structure(clauses, fluents, actions, utilities, locate)
+    for term in (*(at_time(f, 0) for f in fluents), *actions):
+        database.add_fact(term.with_probability(Constant(_GIVEN_PRIOR)))
     return Program(path, engine, database, fluents, actions, utilities)
 
 
