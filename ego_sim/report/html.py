@@ -126,6 +126,7 @@ def render(rows: Sequence[Row], campaign: dict[str, Any], policy: dict[str, Any]
     if any(r.get("kind") == "density" for r in rows):
         body.append(_density(rows))
     body.append(_policy(policy))
+    body.append(_speed(rows))
     body.append(_episodes(rows))
     return (
         '<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'
@@ -283,6 +284,45 @@ def _policy(policy: dict[str, Any] | None) -> str:
         "T = free, F = occupied; config is the paper's code (N, NW, SW, W); "
         "the highlighted Q-value is the chosen action.</p>"
         f'<table id="policy" class="sortable"><thead>{head}</thead><tbody>{"".join(lines)}</tbody></table>'
+    )
+
+
+def _speed(rows: Sequence[Row]) -> str:
+    """Where the episodes' wall time went, from the ``timings_s`` column (dotted stages are parts)."""
+    stages: dict[str, float] = {}
+    for r in rows:
+        for item in filter(None, (r.get("timings_s") or "").split(";")):
+            name, _, value = item.partition("=")
+            try:
+                stages[name] = stages.get(name, 0.0) + float(value)
+            except ValueError:
+                continue
+    wall = sum(float(r.get("wall_time_s") or 0.0) for r in rows)
+    sim = sum(float(r.get("sim_time_s") or 0.0) for r in rows)
+    if not stages or wall <= 0:
+        return ""
+    top = sum(v for k, v in stages.items() if "." not in k)
+    order = sorted((k for k in stages if "." not in k), key=lambda k: -stages[k])
+    names = [
+        n for k in order for n in (k, *sorted((p for p in stages if p.startswith(k + ".")), key=lambda p: -stages[p]))
+    ]
+    names += [k for k in stages if k not in names]
+    body = "".join(
+        f"<tr><td class=l>{'&nbsp;&nbsp;' if '.' in k else ''}{_e(k)}</td><td>{stages[k]:.1f}</td>"
+        f"<td>{100 * stages[k] / wall:.1f}%</td></tr>"
+        for k in names
+    )
+    rest = wall - top
+    body += (
+        f"<tr><td class=l>(untimed: set-up, SUMO start, ...)</td><td>{rest:.1f}</td>"
+        f"<td>{100 * rest / wall:.1f}%</td></tr>"
+    )
+    return (
+        f'<h2>Where the time went</h2><p class="muted">{len(rows)} episodes simulated {sim:.0f} s in {wall:.1f} s '
+        f"of episode wall time ({sim / wall:.1f}× real time per episode), summed over episodes; wall-clock figures "
+        "differ from run to run.</p>"
+        f'<table id="timings"><thead><tr><th class=l>stage</th><th>wall [s]</th><th>share</th></tr></thead>'
+        f"<tbody>{body}</tbody></table>"
     )
 
 
