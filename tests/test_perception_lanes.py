@@ -131,6 +131,25 @@ def test_detect_lanes_after_crossing_reports_the_new_lane() -> None:
     assert lanes.lane_switch(1.4, lanes.lateral_offset_from_lines(est, SPEC, W), W) == 1
 
 
+@pytest.mark.parametrize("gap_x_m", [6.5, 8.0, 10.0, 18.0])
+def test_car_ahead_hiding_the_dashed_line_never_gives_a_wrong_border(gap_x_m: float) -> None:
+    """A car close ahead hides the dashed line; the road's far edge must not stand in for it."""
+    for seed in range(3):
+        img = render_road(SPEC, np.random.default_rng(seed), dash_phase_m=1.0 * seed, cars_xy_m=[(gap_x_m, 0.0)])
+        est = lanes.detect_lanes(img, SPEC, 0.0)
+        assert est.right is not None
+        assert lanes.lateral_offset_from_lines(est, SPEC, W) == pytest.approx(0.0, abs=0.08)
+        if est.left is not None:
+            assert est.left[0] == pytest.approx(true_borders(0.0, 0.0)[0][0], abs=3.0)
+
+
+def test_cars_beside_do_not_disturb_the_borders() -> None:
+    img = render_road(SPEC, np.random.default_rng(2), cars_xy_m=[(8.0, W), (18.0, W), (18.0, 0.0)])
+    est = lanes.detect_lanes(img, SPEC, 0.0)
+    assert lanes.lateral_offset_from_lines(est, SPEC, W) == pytest.approx(0.0, abs=0.08)
+    assert lanes.heading_error_from_lines(est, SPEC) == pytest.approx(0.0, abs=0.01)
+
+
 def test_detect_lanes_on_noise_only_finds_nothing() -> None:
     rng = np.random.default_rng(7)
     img = np.clip(rng.normal(55.0, 0.05 * 255, (SPEC.height_px, SPEC.width_px, 3)), 0, 255).astype(np.uint8)

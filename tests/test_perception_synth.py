@@ -53,8 +53,14 @@ def render_road(
     ego_lane: int = 0,
     dash_phase_m: float = 0.0,
     noise_std_frac: float = 0.05,
+    cars_xy_m: npt.ArrayLike = (),
+    car_rgb: tuple[int, int, int] = (40, 70, 200),
 ) -> npt.NDArray[np.uint8]:
-    """An RGB frame seen by an ego at ``ego_offset_m`` left of its lane centre, yawed ``heading_rad`` left."""
+    """An RGB frame seen by an ego at ``ego_offset_m`` left of its lane centre, yawed ``heading_rad`` left.
+
+    ``cars_xy_m``: centres of other cars in the lane frame (x ahead of the ego, y from the
+    ego lane's centre) [m], drawn as boxes aligned with the road, nearest last.
+    """
     h, w = spec.height_px, spec.width_px
     img = np.empty((h, w, 3), dtype=np.uint8)
     img[:] = ASPHALT_RGB
@@ -87,6 +93,17 @@ def render_road(
                 uv = project_ground_points(ego, spec)
                 # OpenCV's fillPoly puts integer coordinates at pixel centres, as project_ground_points does.
                 cv2.fillPoly(img, [np.round(uv * 16).astype(np.int32)], PAINT_RGB, lineType=cv2.LINE_AA, shift=4)
+    cars = np.asarray(cars_xy_m, dtype=float).reshape(-1, 2)
+    for cx, cy in sorted(cars.tolist(), key=lambda c: -c[0]):
+        corners = np.array(
+            [[cx + sx * CAR_L_M / 2, cy + sy * CAR_W_M / 2] for sx in (-1, 1) for sy in (-1, 1)], dtype=float
+        )
+        ego_xy = _lane_to_ego(corners, ego_offset_m, heading_rad)
+        if np.any(ego_xy[:, 0] < spec.x_m + 0.3):
+            continue
+        pts3 = np.vstack([np.column_stack([ego_xy, np.full(4, z)]) for z in (0.0, CAR_H_M)])
+        hull = cv2.convexHull(np.round(project_ground_points(pts3, spec) * 16).astype(np.int32))
+        cv2.fillPoly(img, [hull], car_rgb, lineType=cv2.LINE_AA, shift=4)
     if rng is not None and noise_std_frac > 0:
         noisy = img.astype(np.float64) + rng.normal(0.0, noise_std_frac * 255.0, img.shape)
         img = np.clip(np.rint(noisy), 0, 255).astype(np.uint8)

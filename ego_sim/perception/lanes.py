@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
@@ -462,6 +463,8 @@ class LaneDetectorParams:
         nms_half_width_m: a weaker line within this much road of a stronger one, or
             crossing it, below the horizon is the same stripe [m].
         refine_half_band_m: pixels within this much road of a line refine it [m].
+        lane_width_m: the road's lane width [m]; two borders found farther from one
+            lane apart than 25% of it are not one lane's (the farther one is dropped).
     """
 
     roi_half_width_m: float = 4.2
@@ -472,6 +475,7 @@ class LaneDetectorParams:
     max_heading_deg: float = 12.0
     nms_half_width_m: float = 0.6
     refine_half_band_m: float = 0.2
+    lane_width_m: float = 3.2
 
 
 def _rough_lines(
@@ -600,6 +604,16 @@ def _band_pixels(
     return uu[keep], vv[keep], weight[keep]
 
 
+def _is_paint(weight: FloatArray) -> bool:
+    """Whether any paint is in view along a line: at least 8 pixels brighter than the asphalt.
+
+    Lines the Hough transform finds along a boundary between two surfaces
+    (asphalt and grass, a dark car and the road) carry no paint and are passed
+    over.
+    """
+    return len(weight) >= 8
+
+
 def _refine(
     line: Line, blur: npt.NDArray[np.uint8], spec: CameraSpec, vh: float, *, half_band_m: float, px_per_m: float
 ) -> tuple[Line, int]:
@@ -650,27 +664,50 @@ def _px_per_m_at_bottom(spec: CameraSpec) -> float:
     return abs(cu - float(uv[0, 0]))
 
 
-def select_ego_lane(lines: list[Line], spec: CameraSpec) -> tuple[Line | None, Line | None]:
+def _check_width(left: Line, right: Line, spec: CameraSpec, lane_width_m: float) -> tuple[Line | None, Line | None]:
+    """Keep both borders only if they are about one lane apart on the road (within 25%).
+
+    Otherwise one of them is another line (the far edge of the road when the
+    lane line is hidden behind a car ahead, say): the one nearer the ego's axis
+    is kept.
+    """
+    gl, gr = ground_line_from_image_line(left, spec), ground_line_from_image_line(right, spec)
+    if gl is None or gr is None:
+        return left, right
+    width = (gl[0] - gr[0]) * math.cos(0.5 * (gl[1] + gr[1]))
+    if abs(width - lane_width_m) <= 0.25 * lane_width_m:
+        return left, right
+    return (left, None) if abs(gl[0]) <= abs(gr[0]) else (None, right)
+
+
+def select_ego_lane(
+    lines: list[Line], spec: CameraSpec, accept: Callable[[Line], bool] | None = None
+) -> tuple[Line | None, Line | None]:
     """The ego lane's (left, right) borders among ``lines``.
 
     Every road point left of the ego's axis projects left of the image's centre
     column, whatever the heading; so the left border is the line crossing the
     bottom row (about 2 m ahead of the ego for the default camera) closest to
     the centre column on its left, the right border the closest on its right.
+    With ``accept``, lines it refuses are passed over for the next one out.
     """
     cu = (spec.width_px - 1) / 2.0
     v_bot = float(spec.height_px - 1)
-    left: tuple[float, Line] | None = None
-    right: tuple[float, Line] | None = None
+    left: list[tuple[float, Line]] = []
+    right: list[tuple[float, Line]] = []
     for line in lines:
         du = u_at_row(line, v_bot, spec) - cu
         if not math.isfinite(du):
             continue
-        if du < 0 and (left is None or du > left[0]):
-            left = (du, line)
-        elif du >= 0 and (right is None or du < right[0]):
-            right = (du, line)
-    return (None if left is None else left[1]), (None if right is None else right[1])
+        (left if du < 0 else right).append((abs(du), line))
+
+    def nearest(side: list[tuple[float, Line]]) -> Line | None:
+        for _, line in sorted(side, key=lambda t: t[0]):
+            if accept is None or accept(line):
+                return line
+        return None
+
+    return nearest(left), nearest(right)
 
 
 def candidate_lines(
@@ -698,7 +735,9 @@ def detect_lanes(
         ``LaneEstimate(time_s, left, right)`` with ``(rho [px], theta [rad])`` in this
         module's convention (origin at the bottom-row centre, theta in (-pi/2, pi/2]);
         a border not found is None. The borders are chosen among the Hough lines
-        (:func:`select_ego_lane`), then refined by least squares on their edge pixels
+        (:func:`select_ego_lane`), passing over lines with no paint in view along
+        them and dropping the farther border when the two are not about one lane
+        apart (``lane_width_m``), then refined by least squares on their edge pixels
         (``refine_half_band_m``): a weighted least-squares fit to the brightness of the
         stripe along each (the Hough bins alone are off by a few px and about
         0.05 rad under the paper's noise). With both borders found, the less
@@ -707,11 +746,17 @@ def detect_lanes(
     """
     p = params or LaneDetectorParams()
     blur, rough, px_per_m = _rough_lines(image, spec, p)
-    left, right = select_ego_lane(rough, spec)
-    if left is None and right is None:
-        return LaneEstimate(time_s=float(time_s), left=None, right=None)
     vh = horizon_row(spec)
     kw = {"half_band_m": p.refine_half_band_m, "px_per_m": px_per_m}
+
+    def painted(line: Line) -> bool:
+        return _is_paint(_band_pixels(line, blur, spec, vh, **kw)[2])
+
+    left, right = select_ego_lane(rough, spec, painted)
+    if left is None and right is None:
+        return LaneEstimate(time_s=float(time_s), left=None, right=None)
+    if left is not None and right is not None:
+        left, right = _check_width(left, right, spec, p.lane_width_m)
     fit_l = None if left is None else _refine(left, blur, spec, vh, **kw)
     fit_r = None if right is None else _refine(right, blur, spec, vh, **kw)
     lines: list[Line | None] = [None if fit_l is None else fit_l[0], None if fit_r is None else fit_r[0]]
