@@ -73,6 +73,9 @@ SETTLE_S = 5.0
 END_OF_ROAD_MARGIN_M = 40.0
 """The episode ends when the ego's centre is this close to the road's end [m]."""
 
+VIEW_RANGE_M = 120.0
+"""Density episodes read and mirror only the SUMO cars within this range of the ego [m] (lidar: 60 m)."""
+
 DENSITY_EGO_START_M = 150.0
 """Where the ego starts in a density episode, from the road's start [m]."""
 
@@ -234,7 +237,11 @@ class _Episode:
         spec, result = self.spec, self.result
         dt = spec.step_length_s
         lookup: behavior.PolicyLookup = self.policy.action
-        with Traffic(ensure_net(), seed=spec.seed, step_length_s=dt, output_dir=spec.sumo_output_dir) as traffic:
+        # Only cars near the ego matter to it; in dense traffic reading all ~200 costs more than SUMO's step.
+        view_m = VIEW_RANGE_M if spec.kind == "density" else None
+        with Traffic(
+            ensure_net(), seed=spec.seed, step_length_s=dt, output_dir=spec.sumo_output_dir, view_range_m=view_m
+        ) as traffic:
             road = traffic.road
             if spec.kind == "paper":
                 scenario = paper_scenario(
