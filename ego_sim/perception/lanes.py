@@ -570,7 +570,8 @@ def _band_pixels(
     does (``half_band_m`` of road, at least 2 px). Rows near the horizon
     (``_MIN_FRAC``), where every road line is within a few px of the others, and
     rows where the band leaves the image do not count. A pixel's weight is its
-    brightness above the row's band median (the asphalt) minus 25 gray levels,
+    brightness above the row's darkest band pixel (the asphalt) minus 30 gray
+    levels (the blurred noise spans about +-7),
     so the weighted centre of each row is the stripe's centre whatever its width
     in pixels (Canny's edges are not: far away a stripe is one or two pixels wide
     and only one of its edges survives).
@@ -596,9 +597,8 @@ def _band_pixels(
     uu = np.rint(u_c)[:, None] + k[None, :]
     inside = (np.abs(uu - u_c[:, None]) <= half[:, None]) & (uu >= 0) & (uu <= w - 1)
     vals = blur[rows.astype(np.int64)[:, None], np.clip(uu, 0, w - 1).astype(np.int64)].astype(np.float64)
-    ordered = np.sort(np.where(inside, vals, np.inf), axis=1)
-    bg = ordered[np.arange(len(rows)), inside.sum(axis=1) // 2]
-    weight = np.where(inside, vals - bg[:, None] - 25.0, 0.0).clip(min=0.0)
+    bg = np.where(inside, vals, np.inf).min(axis=1)
+    weight = np.where(inside, vals - bg[:, None] - 30.0, 0.0).clip(min=0.0)
     keep = weight > 0
     vv = np.broadcast_to(rows[:, None], uu.shape)
     return uu[keep], vv[keep], weight[keep]
@@ -615,12 +615,25 @@ def _is_paint(weight: FloatArray) -> bool:
 
 
 def _refine(
-    line: Line, blur: npt.NDArray[np.uint8], spec: CameraSpec, vh: float, *, half_band_m: float, px_per_m: float
+    line: Line,
+    blur: npt.NDArray[np.uint8],
+    spec: CameraSpec,
+    vh: float,
+    *,
+    half_band_m: float,
+    px_per_m: float,
+    first: tuple[FloatArray, FloatArray, FloatArray] | None = None,
 ) -> tuple[Line, int]:
-    """Weighted least-squares line ``u = a + b v`` through the stripe along ``line``; also its pixel count."""
+    """Weighted least-squares line ``u = a + b v`` through the stripe along ``line``; also its pixel count.
+
+    ``first``: :func:`_band_pixels` of ``line`` if already computed.
+    """
     count = 0
-    for _ in range(_REFINE_PASSES):
-        u, v, wt = _band_pixels(line, blur, spec, vh, half_band_m=half_band_m, px_per_m=px_per_m)
+    for k in range(_REFINE_PASSES):
+        if k == 0 and first is not None:
+            u, v, wt = first
+        else:
+            u, v, wt = _band_pixels(line, blur, spec, vh, half_band_m=half_band_m, px_per_m=px_per_m)
         if len(u) < 8 or np.ptp(v) < 4:
             break
         count = len(u)
@@ -643,7 +656,7 @@ def _refit_through(
     px_per_m: float,
 ) -> Line:
     """Weighted least-squares line through the vanishing point ``vp`` = (u, v) [px] and the stripe along ``line``."""
-    for _ in range(_REFINE_PASSES):
+    for _ in range(1):
         u, v, wt = _band_pixels(line, blur, spec, vh, half_band_m=half_band_m, px_per_m=px_per_m)
         if len(u) < 4:
             break
@@ -749,16 +762,19 @@ def detect_lanes(
     vh = horizon_row(spec)
     kw = {"half_band_m": p.refine_half_band_m, "px_per_m": px_per_m}
 
+    seen: dict[Line, tuple[FloatArray, FloatArray, FloatArray]] = {}
+
     def painted(line: Line) -> bool:
-        return _is_paint(_band_pixels(line, blur, spec, vh, **kw)[2])
+        seen[line] = _band_pixels(line, blur, spec, vh, **kw)
+        return _is_paint(seen[line][2])
 
     left, right = select_ego_lane(rough, spec, painted)
     if left is None and right is None:
         return LaneEstimate(time_s=float(time_s), left=None, right=None)
     if left is not None and right is not None:
         left, right = _check_width(left, right, spec, p.lane_width_m)
-    fit_l = None if left is None else _refine(left, blur, spec, vh, **kw)
-    fit_r = None if right is None else _refine(right, blur, spec, vh, **kw)
+    fit_l = None if left is None else _refine(left, blur, spec, vh, first=seen.get(left), **kw)
+    fit_r = None if right is None else _refine(right, blur, spec, vh, first=seen.get(right), **kw)
     lines: list[Line | None] = [None if fit_l is None else fit_l[0], None if fit_r is None else fit_r[0]]
     if fit_l is not None and fit_r is not None:
         # Both borders vanish at one point of the horizon row. The better supported

@@ -217,7 +217,9 @@ def cluster_labels(
     else:
         cell_comp = np.arange(m)
     comp = np.asarray(cell_comp, dtype=np.int64)[inverse]
-    groups = [g for g in (np.flatnonzero(comp == c) for c in range(int(comp.max()) + 1)) if len(g)]
+    order = np.argsort(comp, kind="stable")
+    bounds = np.flatnonzero(np.diff(comp[order])) + 1
+    groups = [np.sort(g) for g in np.split(order, bounds)]
     groups = _merge_fitting(groups, xy, car_length_m, car_width_m, slack_m)
     parts: list[IntArray] = []
     for g in groups:
@@ -263,19 +265,25 @@ def _merge_fitting(
 ) -> list[IntArray]:
     """Merge, nearest pairs first, groups whose union fits one car's footprint."""
     groups = list(groups)
+    if len(groups) < 2:
+        return groups
+    lo = np.array([xy[g].min(axis=0) for g in groups])
+    hi = np.array([xy[g].max(axis=0) for g in groups])
     while len(groups) > 1:
-        lo = np.array([xy[g].min(axis=0) for g in groups])
-        hi = np.array([xy[g].max(axis=0) for g in groups])
         ext = np.maximum(hi[:, None, :], hi[None, :, :]) - np.minimum(lo[:, None, :], lo[None, :, :])
         fit = (ext[:, :, 0] <= length_m + slack_m) & (ext[:, :, 1] <= width_m + slack_m)
         np.fill_diagonal(fit, False)
         if not fit.any():
             break
         size = np.where(fit, ext[:, :, 0] + ext[:, :, 1], np.inf)
-        i, j = np.unravel_index(int(np.argmin(size)), size.shape)
-        i, j = min(i, j), max(i, j)
+        a, b = np.unravel_index(int(np.argmin(size)), size.shape)
+        i, j = int(min(a, b)), int(max(a, b))
         groups[i] = np.concatenate([groups[i], groups[j]])
+        lo[i] = np.minimum(lo[i], lo[j])
+        hi[i] = np.maximum(hi[i], hi[j])
         del groups[j]
+        lo = np.delete(lo, j, axis=0)
+        hi = np.delete(hi, j, axis=0)
     return groups
 
 
