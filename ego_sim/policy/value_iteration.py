@@ -46,7 +46,7 @@ DEPENDENCY_TOLERANCE = 1e-12
 MAX_INTERMEDIATE = 2**24
 """Largest array (elements) a contraction may build before the solver switches to chunks."""
 
-MAX_DENSE_MATRIX = 2**22
+MAX_DENSE_MATRIX = 2**18
 """Transition matrices up to this many entries (2^n * m * 2^n) are built outright: a backup is then one
 matrix product, cheaper than any contraction for small state spaces."""
 
