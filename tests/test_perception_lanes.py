@@ -217,11 +217,20 @@ def test_steering_sign_from_real_frames(offset_m: float, heading_rad: float, sig
 
 
 def _drive(
-    speed_mps: float, y0_m: float, psi0_rad: float, distance_m: float, target_lane: int = 0
+    speed_mps: float,
+    y0_m: float,
+    psi0_rad: float,
+    distance_m: float,
+    target_lane: int = 0,
+    rng: np.random.Generator | None = None,
+    ys: list[float] | None = None,
 ) -> tuple[float, float, float]:
-    """Close the loop on the paper's kinematic model (eqs. 4-6) with exact camera lines at 10 Hz.
+    """Close the loop on the paper's kinematic model (eqs. 4-6) with the camera at 10 Hz.
 
-    Road: lanes 0 (centre y = 0) and 1 (y = W). Returns the final (y, heading, max |steer|).
+    Road: lanes 0 (centre y = 0) and 1 (y = W). With ``rng`` every frame is rendered with
+    the paper's noise and goes through :func:`lanes.detect_lanes`; without, the exact
+    image lines of the borders are used. ``ys`` collects y at every frame.
+    Returns the final (y, heading, max |steer|).
     """
     gains = lanes.lateral_gains(SPEC, W)
     road_y = [-W / 2, W / 2, 1.5 * W]
@@ -234,9 +243,19 @@ def _drive(
     while x < distance_m:
         if t >= t_cam - 1e-9:
             t_cam += cam_dt
-            seen = [lanes.image_line_of_ground_line((yl - y) / math.cos(psi), SPEC, heading_rad=psi) for yl in road_y]
-            left, right = lanes.select_ego_lane(seen, SPEC)
-            est = LaneEstimate(t, left, right)
+            if rng is None:
+                seen = [
+                    lanes.image_line_of_ground_line((yl - y) / math.cos(psi), SPEC, heading_rad=psi) for yl in road_y
+                ]
+                est = LaneEstimate(t, *lanes.select_ego_lane(seen, SPEC))
+            else:
+                lane_now = 0 if y < W / 2 else 1
+                img = render_road(
+                    SPEC, rng, ego_offset_m=y - lane_now * W, heading_rad=psi, ego_lane=lane_now, dash_phase_m=x % 9.0
+                )
+                est = lanes.detect_lanes(img, SPEC, t)
+            if ys is not None:
+                ys.append(y)
             off = lanes.lateral_offset_from_lines(est, SPEC, W)
             if offset_target is None:
                 lane_now = 0 if y < W / 2 else 1
@@ -274,3 +293,16 @@ def test_lane_switch_counts_lanes() -> None:
     assert lanes.lane_switch(-1.5, 1.6, W) == -1
     assert lanes.lane_switch(0.2, 0.25, W) == 0
     assert lanes.lane_switch(None, 0.25, W) == 0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("speed_mps", [4.0, 11.0])
+def test_closed_loop_on_noisy_frames_keeps_and_changes_lanes(speed_mps: float) -> None:
+    """The whole camera pipeline in the loop: keeping (RMS offset < 0.15 m), then a lane change to the left."""
+    ys: list[float] = []
+    y, _, _ = _drive(speed_mps, y0_m=0.3, psi0_rad=0.0, distance_m=60.0, rng=np.random.default_rng(1), ys=ys)
+    settled = np.array(ys[len(ys) // 2 :])
+    assert math.sqrt(float(np.mean(settled**2))) < 0.15
+    y, psi, _ = _drive(speed_mps, y0_m=0.0, psi0_rad=0.0, distance_m=70.0, target_lane=1, rng=np.random.default_rng(2))
+    assert y == pytest.approx(W, abs=0.1)
+    assert abs(psi) < 0.02
