@@ -198,8 +198,13 @@ def variants(n: int) -> None:
         ("mujoco.Renderer on the built scene", base, True),
         ("MuJoCo defaults: 10x10 plane, shadow light, 4x MSAA", lead, False),
     ]  # fmt: skip
+    variant_ms(base, 10)  # warm-up: the first GL context of a process is slower for a while
     print("render variants (scene update + draw + read-back of the ego camera's view):")
     for label, xml, high in rows:
+        if high and os.environ.get("MUJOCO_GL", "").lower() not in ("egl", "osmesa"):
+            # mujoco.Renderer picks its GL backend from MUJOCO_GL when mujoco is imported (GLFW when unset).
+            print(f"  {label:<56}  skipped: run with MUJOCO_GL=egl")
+            continue
         print(f"  {label:<56} {variant_ms(xml, n, high_level=high):7.2f}")
 
 
