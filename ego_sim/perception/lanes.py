@@ -25,13 +25,27 @@ with the origin ``(u0, v0) = ((W-1)/2, H-1)``, the centre of the image's bottom
 row, and ``theta`` in ``(-pi/2, pi/2]`` (the normal points to the right half
 plane). Lane borders are never horizontal in the image, so this range never
 wraps for them, even when a border passes under the camera during a lane
-change and turns vertical (theta = 0); OpenCV's ``[0, pi)`` wraps there. With
-the bottom-centre origin ``rho`` is, to first order, the border's horizontal
-pixel offset from the ego's axis at the bottom of the image, which measures
-the lateral offset, and ``theta`` mostly measures the heading: the 2x2 map from
-(lateral offset, heading error) to (e_rho, e_theta) is far better conditioned
-than with OpenCV's top-left origin. The left border of the ego's lane has
-``theta > 0``, the right border ``theta < 0``.
+change and turns vertical (theta = 0); OpenCV's ``[0, pi)`` wraps there. The
+left border of the ego's lane has ``theta > 0``, the right border ``theta < 0``.
+
+Why the bottom-centre origin. Near the lane centre the origin hardly matters:
+``e_theta`` mostly measures the lateral offset (0.31 rad/m for the default
+camera), ``e_rho`` mostly the heading (-148 px/rad), and the row-normalised
+condition number of that 2x2 map is 1.1 (top-left origin) to 1.6
+(bottom-centre). Far from it, it does: the left and right borders then sit
+symmetrically about the origin, so eq. 8 stays symmetric and of the right sign
+for errors as large as a lane change. Asked to move one lane (3.2 m) left with
+the gains of :func:`lateral_gains`, the law steers +0.23 rad (left, as it must;
+the linear design gives +0.12) with this origin, but -0.04 rad (right: wrong)
+with OpenCV's top-left origin, whose law is also lopsided (-0.02 vs +0.07 rad
+for 1.6 m right vs left).
+
+Detection details (:func:`detect_lanes`): each border is chosen among the
+Hough lines as the nearest one with paint along it on its side of the ego's
+axis; a pair that is not about one lane wide loses its farther member (a car
+ahead hiding the dashed line must not let the road's far edge stand in for
+it); each chosen line is then refined on the brightness of its stripe, and
+the weaker of two is refitted through the stronger one's vanishing point.
 
 Control (eq. 8): ``delta = K_rho * e_rho + K_theta * e_theta`` with
 ``e_rho = (rho_ld - rho_l + rho_rd - rho_r) / 2`` and
