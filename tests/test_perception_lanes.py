@@ -306,3 +306,16 @@ def test_closed_loop_on_noisy_frames_keeps_and_changes_lanes(speed_mps: float) -
     y, psi, _ = _drive(speed_mps, y0_m=0.0, psi0_rad=0.0, distance_m=70.0, target_lane=1, rng=np.random.default_rng(2))
     assert y == pytest.approx(W, abs=0.1)
     assert abs(psi) < 0.02
+
+
+@pytest.mark.parametrize("target_m", [-3.2, -1.6, -0.8, -0.2, 0.2, 0.8, 1.6, 3.2])
+def test_eq8_keeps_its_sign_and_symmetry_for_lane_change_sized_errors(target_m: float) -> None:
+    gains = lanes.lateral_gains(SPEC, W)
+    centred = LaneEstimate(0.0, *true_borders(0.0, 0.0))
+    delta = lanes.steering(centred, lanes.desired_lines(SPEC, W, target_m), *gains, max_steer_rad=10.0)
+    mirrored = lanes.steering(centred, lanes.desired_lines(SPEC, W, -target_m), *gains, max_steer_rad=10.0)
+    assert np.sign(delta) == np.sign(target_m)
+    assert delta == pytest.approx(-mirrored)
+    # Never weaker than the linear design, at most about twice as strong.
+    linear = 2.7 * 0.12**2 * target_m
+    assert 0.95 <= delta / linear <= 2.2
