@@ -205,6 +205,24 @@ def _line_of(clauses: list[Term], locate: _Locator, functor: str, first_arg: Ter
     return str(locate.path)
 
 
+def _answers(engine: Any, database: Any, clauses: list[Term], functor: str, arity: int) -> list[tuple[Term, ...]]:
+    """The argument tuples for which ``functor/arity`` holds, in program order.
+
+    Declarations are almost always plain facts; those are read off the parsed
+    program, which is quicker than a ProbLog query and gives the same answers.
+    """
+    facts: list[tuple[Term, ...]] = []
+    for clause in clauses:
+        heads, body = clause_parts(clause)
+        for head in heads:
+            if head.functor != functor or head.arity != arity:
+                continue
+            if body is not None or head.probability is not None or not head.is_ground() or len(heads) > 1:
+                return [tuple(answer) for answer in engine.query(database, Term(functor, *([None] * arity)))]
+            facts.append(tuple(head.args))
+    return facts
+
+
 def _declared(engine: Any, database: Any, functor: str, clauses: list[Term], locate: _Locator) -> tuple[Term, ...]:
     if database.find(Term(functor, None)) is None:
         raise UserError(
@@ -213,7 +231,7 @@ def _declared(engine: Any, database: Any, functor: str, clauses: list[Term], loc
             hint=f"an MDP-ProbLog program needs at least one {functor}(...) fact",
         )
     found: list[Term] = []
-    for (term,) in engine.query(database, Term(functor, None)):
+    for (term,) in _answers(engine, database, clauses, functor, 1):
         problem = None
         if not term.is_ground():
             problem = "is not ground"
@@ -250,7 +268,7 @@ def _utilities(engine: Any, database: Any, clauses: list[Term], locate: _Locator
     if database.find(Term("utility", None, None)) is None:
         return ()
     out: dict[Term, float] = {}
-    for term, value in engine.query(database, Term("utility", None, None)):
+    for term, value in _answers(engine, database, clauses, "utility", 2):
         number = _number(value)
         if not term.is_ground():
             problem = f"utility({term}, {value}): the term is not ground"
