@@ -16,15 +16,17 @@ Choosing k (:func:`cluster_labels`). Points closer than a link distance
 (default 1.0 m, growing with range to 1.5 lidar azimuth steps so a far car's
 sparse points stay linked; measured between the means of 0.25 m grid cells)
 belong to the same object: the connected components of that radius graph are
-the candidate objects. Two cars side by side in
-adjacent lanes (3.2 m apart, 1.4 m of gap) never link. Then
+the candidate objects. Two cars side by side in adjacent lanes (3.2 m apart,
+1.4 m of gap) never link. Then
 
 * components whose union fits one car's footprint (axis-aligned with the ego:
   x extent <= length + 0.6 m, y extent <= width + 0.6 m) are merged: a car whose
   visible faces came apart (a gap at a corner, a far car's sparse columns);
 * a component that does not fit a car is cut at its widest empty interval along
   its oversize axis, recursively, until every part fits (cars queued, or side by
-  side, closer than the link distance).
+  side, closer than the link distance); parts that then fit together are merged
+  again (a far car's sparse side face can hold wider gaps than the gap between
+  two cars).
 
 So k = the number of car-sized groups, and K-means (scikit-learn) then
 clusters the whole cloud with that k, started from the groups' means
@@ -55,7 +57,11 @@ motion between scans (speed ``v_e``, yaw rate ``w_e``, from odometry) enters
 as a known input: ``p' = R(-w_e dt) (p + v dt - (v_e dt, 0))``,
 ``v' = R(-w_e dt) v``. :class:`ego_sim.types.Track` reports the velocity
 *relative to the ego*, in ego axes: ``vx_rel = vx - v_e``, ``vy_rel = vy``; the
-absolute speed of a car ahead is ``vx_rel + v_e``.
+absolute speed of a car ahead is ``vx_rel + v_e``. (``vx_rel`` leaves out the
+apparent motion ``-w_e x p`` that the ego's own rotation gives everything.)
+Cars are assumed parallel to the ego for the centre rule; while the ego is
+yawed by psi (a lane change) a centre can be off by up to ``length/2 * sin(psi)``
+laterally (0.2 m at 0.1 rad).
 
 Association: the Hungarian algorithm (``scipy.optimize.linear_sum_assignment``)
 on the Euclidean distance between predicted track positions and the new
