@@ -74,10 +74,14 @@ def test_noise_is_zero_mean_with_five_percent_std(camera: Camera) -> None:
     assert noise.std() == pytest.approx(0.05 * 255, rel=0.02)
 
 
-def test_lane_markings_appear_where_the_pinhole_model_puts_them(camera: Camera) -> None:
-    image = camera.render()
-    spec = camera.spec
-    pose = camera.world.ego_pose()
+OTHER_CAMERA = CameraSpec(width_px=400, height_px=200, fovy_deg=45.0, x_m=1.2, z_m=1.25, pitch_down_rad=0.12)
+
+
+@pytest.mark.parametrize("spec", [CameraSpec(), OTHER_CAMERA], ids=["default", "other"])
+def test_lane_markings_appear_where_the_pinhole_model_puts_them(world: World, spec: CameraSpec) -> None:
+    with Camera(world, spec, np.random.default_rng(0)) as camera:
+        image = camera.render()
+    pose = world.ego_pose()
     checked = 0
     # The solid edge lines (right edge of lane 0, left edge of lane 1) in the ego frame. A straight
     # road line projects to a straight image line; compare it with the paint on rows across the image.
@@ -244,6 +248,27 @@ def test_lidar_points_are_in_the_ego_frame_when_the_ego_turns() -> None:
     points = Lidar(world, LidarSpec(noise_std_m=0.0), np.random.default_rng(0)).scan(0.0).points_m
     face = points[(points[:, 2] > 0.05) & (points[:, 0] > 5.0) & (np.abs(points[:, 1]) < 0.85)]
     assert face[:, 0] == pytest.approx(ahead - 2.25, abs=0.01)
+
+
+@pytest.mark.parametrize(
+    "spec",
+    [
+        LidarSpec(channels=1, elevation_min_deg=-10.0, elevation_max_deg=-10.0),
+        LidarSpec(channels=32, azimuth_step_deg=2.0, max_range_m=30.0, z_m=1.7),
+        LidarSpec(azimuth_step_deg=0.5, noise_std_m=0.0),
+    ],
+    ids=["one-channel", "32-channels", "half-degree"],
+)
+def test_lidar_contract_over_patterns(world: World, spec: LidarSpec) -> None:
+    lidar = Lidar(world, spec, np.random.default_rng(0))
+    n_az = round(360 / spec.azimuth_step_deg)
+    assert lidar.n_rays == spec.channels * n_az
+    points = lidar.scan(0.0).points_m
+    assert points.dtype == np.float64
+    assert points.shape[1] == 3
+    assert 0 < len(points) <= lidar.n_rays
+    ranges = np.linalg.norm(points - [0.0, 0.0, spec.z_m], axis=1)
+    assert ranges.max() <= spec.max_range_m + 6 * spec.noise_std_m + 1e-9
 
 
 def test_same_seed_same_scans(world: World) -> None:

@@ -23,7 +23,7 @@ Noise: each channel of each pixel gets ``round(N(0, sigma^2))`` with
 Because the rendered value is an integer, ``round(p + sigma z) = p + round(sigma z)``:
 the integer noise is drawn from its exact discrete distribution by inverse CDF on
 16-bit uniforms (probabilities resolved to 2^-16; tails beyond about 4.3 sigma,
-a probability of 2e-5, are cut). That is 4x cheaper than drawing floats.
+a probability of 2e-5, are cut). That is about 5x cheaper than drawing floats.
 
 Rendering headless needs an OpenGL context: ``MUJOCO_GL=egl`` (the default
 here when unset) uses EGL with Mesa's CPU rasteriser (llvmpipe). The scene is
@@ -170,7 +170,8 @@ class Camera:
     """The ego's RGB camera.
 
     Args:
-        world: the world whose ego car carries the camera (one Camera per World).
+        world: the world whose ego car carries the camera. Several cameras may share a world:
+            each mounts the world's one ego camera from its own spec before it renders.
         spec: size, field of view, mount and noise.
         rng: the episode's camera stream; each frame draws from it.
 
@@ -186,6 +187,7 @@ class Camera:
         self._rng = rng
         self._sigma = spec.noise_std_frac * 255.0
         self._table = _noise_table(round(self._sigma, 9)) if self._sigma > 0 else None
+        self._quat = _camera_quat(spec.pitch_down_rad)
         self._view: _Offscreen | None = None
         self._topdown: dict[tuple[int, int], _Offscreen] = {}
         self._open()
@@ -197,15 +199,11 @@ class Camera:
 
     def _open(self) -> tuple[MjHandles, _Offscreen]:
         h = self.world._mj()
-        m, s = h.model, self.spec
-        cid = h.ego_camera_id
-        m.cam_pos[cid] = (s.x_m, 0.0, s.z_m)
-        m.cam_quat[cid] = _camera_quat(s.pitch_down_rad)
-        m.cam_fovy[cid] = s.fovy_deg
-        mujoco.mj_camlight(m, h.data)
         if self._view is not None:
             self._view.close()
-        self._view = _Offscreen(h, s.width_px, s.height_px, cid, (GROUP_GROUND, GROUP_MARKING, GROUP_TRAFFIC))
+        s = self.spec
+        groups = (GROUP_GROUND, GROUP_MARKING, GROUP_TRAFFIC)
+        self._view = _Offscreen(h, s.width_px, s.height_px, h.ego_camera_id, groups)
         return h, self._view
 
     def _handles(self) -> tuple[MjHandles, _Offscreen]:
@@ -219,14 +217,24 @@ class Camera:
             return self._open()
         return h, view
 
+    def _mount(self, h: MjHandles) -> None:
+        """Put the model's ego camera where this spec says (another Camera on the world may have moved it)."""
+        m, s, cid = h.model, self.spec, h.ego_camera_id
+        m.cam_pos[cid] = (s.x_m, 0.0, s.z_m)
+        m.cam_quat[cid] = self._quat
+        m.cam_fovy[cid] = s.fovy_deg
+        mujoco.mj_camlight(m, h.data)
+
     def render(self) -> npt.NDArray[np.uint8]:
         """The noiseless frame now, (height, width, 3) uint8 (a fresh array)."""
         h, view = self._handles()
+        self._mount(h)
         return view.render(h.data).copy()
 
     def capture(self, time_s: float) -> CameraFrame:
         """A frame with the paper's noise, stamped ``time_s`` [s]."""
         h, view = self._handles()
+        self._mount(h)
         clean = view.render(h.data)
         if self._table is None:
             return CameraFrame(time_s=time_s, image=clean.copy())

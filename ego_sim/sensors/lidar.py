@@ -11,7 +11,7 @@ Geometry of a scan (all of it from :class:`~ego_sim.types.LidarSpec`):
   are dropped. Every drawn geom can be hit, the road and its paint included
   (ground points are returned) and the ego car's own chassis and wheels (the
   paper filters them with a bounding box); only the invisible tyre spheres
-  that carry the car are not seen.
+  that carry the car and the unused (parked) traffic pool are not seen.
 
 Noise: each returned range gets ``N(0, noise_std_m^2)`` added along its ray
 (one draw per ray of the pattern, hit or not, so the stream's use does not
