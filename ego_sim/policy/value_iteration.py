@@ -8,19 +8,27 @@ next-state fluents are independent, so
 with p_i(s, a) = ``next_true[s, a, i]``. A Bellman backup needs, for every
 (s, a), the expectation of V under that product, which is a tensor
 contraction: V (one axis per next-state fluent) times one factor per fluent.
-A factor depends only on the current fluents p_i really varies with (its
-*parents*, read off the table), so for the sparse dependencies of a typical
-factored program ``numpy.einsum`` contracts it in about n * 2^(n + parents)
-operations instead of 4^n. A program where every fluent depends on all
-others, whose contraction would need a large intermediate, is contracted
-chunk by chunk instead (:func:`_expect_dense`).
+Three ways to compute it, all exact:
 
-Stopping rule: starting from V_0 = 0, iterate V_{k+1} = max_a Q_k with
-Q_k = R + gamma * E[V_k]. Stop at the first k with
-max_s |V_{k+1}(s) - V_k(s)| < epsilon * (1 - gamma) / (2 * gamma). Then
-||V_{k+1} - V*|| < epsilon / 2 and the greedy policy of Q_k is
-epsilon-optimal (Puterman 1994, Thm. 6.3.1). The returned V is V_{k+1}, so
-``V[s] == Q[s, policy[s]]`` exactly.
+* small state spaces (2^n * m * 2^n <= ``MAX_DENSE_MATRIX``) build the
+  transition matrix once; a backup is one matrix product;
+* otherwise the next-state fluents are summed out one at a time (variable
+  elimination, one ``numpy.einsum`` per fluent). A factor depends only on the
+  current fluents p_i really varies with (its *parents*, read off the table),
+  so for the sparse dependencies of a factored program a backup costs about
+  n * 2^(n + parents) operations instead of 4^n;
+* a program whose elimination would need an array larger than
+  ``MAX_INTERMEDIATE`` (every fluent depending on all others, large n) is
+  contracted chunk by chunk instead (:func:`_expect_dense`).
+
+Stopping rule: starting from V_0 = 0, iterate V_{k+1} = max_a (R + gamma *
+E[V_k]). Stop at the first k with max_s |V_{k+1}(s) - V_k(s)| < epsilon *
+(1 - gamma) / (2 * gamma). Then ||V_{k+1} - V*|| < epsilon / 2 and the policy
+greedy with respect to V_{k+1} is epsilon-optimal (Puterman 1994, Thm.
+6.3.1). One more backup gives that policy's Q-table Q = R + gamma *
+E[V_{k+1}]; the returned V is the Q-value of the chosen action, so
+``V[s] == Q[s, policy[s]]`` exactly and ||V - V*|| < gamma * epsilon / 2.
+``iterations`` counts every backup, this last one included.
 
 Tie-break: in each state, the first action in declaration order whose
 Q-value is within ``TIE_TOLERANCE`` of the best one.
@@ -196,14 +204,21 @@ def solve_tabulated(next_true: FloatArray, reward: FloatArray, *, gamma: float, 
     # |V_{k+1} - V_k| <= gamma^k * max|R|: the rule stops by this many backups, barring rounding.
     bound = 1 if span <= threshold or gamma == 0.0 else math.ceil(math.log(threshold / span) / math.log(gamma)) + 2
     limit = bound + 1000
+    rows = np.arange(n_states)
+    if gamma == 0.0:  # Q is the immediate reward; one backup is exact
+        q = reward.copy()
+        choice = greedy(q)
+        return Solution(values=q[rows, choice], q=q, choice=choice, iterations=1)
     values = np.zeros(n_states)
     for iteration in range(1, limit + 1):
-        q = backup(values)
-        updated = q.max(axis=1)
+        updated = backup(values).max(axis=1)
         residual = float(np.max(np.abs(updated - values)))
         values = updated
         if residual < threshold:
-            return Solution(values=values, q=q, choice=greedy(q), iterations=iteration)
+            # The policy greedy with respect to V_{k+1} is the epsilon-optimal one: one more backup.
+            q = backup(values)
+            choice = greedy(q)
+            return Solution(values=q[rows, choice], q=q, choice=choice, iterations=iteration + 1)
     raise UserError(
         f"value iteration did not reach epsilon = {epsilon:g} in {limit} iterations"
         " (the tolerance is below the floating-point resolution of the values)",
