@@ -277,3 +277,17 @@ def test_same_seed_same_scans(world: World) -> None:
     c = Lidar(world, LidarSpec(), np.random.default_rng(10)).scan(0.0).points_m
     assert np.array_equal(a, b)
     assert not np.array_equal(a, c)
+
+
+@pytest.mark.parametrize(
+    "spec", [LidarSpec(channels=0), LidarSpec(noise_std_m=-0.1), LidarSpec(elevation_min_deg=5, elevation_max_deg=-5)]
+)
+def test_bad_lidar_spec_is_a_user_error(world: World, spec: LidarSpec) -> None:
+    with pytest.raises(UserError, match="lidar"):
+        Lidar(world, spec, np.random.default_rng(0))
+
+
+@pytest.mark.parametrize("spec", [CameraSpec(width_px=0), CameraSpec(fovy_deg=180.0), CameraSpec(noise_std_frac=-1)])
+def test_bad_camera_spec_is_a_user_error(world: World, spec: CameraSpec) -> None:
+    with pytest.raises(UserError, match="camera"):
+        Camera(world, spec, np.random.default_rng(0))

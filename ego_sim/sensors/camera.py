@@ -182,6 +182,8 @@ class Camera:
     def __init__(self, world: World, spec: CameraSpec, rng: np.random.Generator) -> None:
         if spec.width_px < 1 or spec.height_px < 1 or not 0 < spec.fovy_deg < 180:
             raise UserError(f"bad camera size or field of view {spec}", where="camera")
+        if not spec.noise_std_frac >= 0:
+            raise UserError(f"camera noise std {spec.noise_std_frac} must be >= 0", where="camera")
         self.world = world
         self.spec = spec
         self._rng = rng

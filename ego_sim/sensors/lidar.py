@@ -63,6 +63,8 @@ class Lidar:
             raise UserError(f"bad lidar pattern {spec}", where="lidar")
         if spec.elevation_min_deg > spec.elevation_max_deg:
             raise UserError("the lowest channel is above the highest", where="lidar")
+        if not spec.noise_std_m >= 0:
+            raise UserError(f"lidar noise std {spec.noise_std_m} m must be >= 0", where="lidar")
         self.world = world
         self.spec = spec
         self._rng = rng
