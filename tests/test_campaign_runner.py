@@ -215,3 +215,25 @@ def test_executor_choices_are_checked() -> None:
         make_executor("local", workers=0)
     with pytest.raises(UserError, match="unknown executor 'ray'"):
         make_executor("ray", workers=1)
+
+
+@pytest.mark.slow
+def test_an_episode_past_its_timeout_is_killed_and_recorded(tmp_path: Path) -> None:
+    episodes = [
+        EpisodeSpec(
+            config="FTFT",
+            band="slow",
+            duration_s=600.0,
+            perception="ground_truth",
+            rules=DEFAULT_RULES,
+            labels=(("campaign", "t"), ("episode_id", name), ("repetition", "0")),
+        )
+        for name in ("a", "b")
+    ]
+    executor = LocalExecutor(workers=1, episode_timeout_s=0.5)
+    stats = run_episodes(episodes, tmp_path, executor)
+    rows = read_rows(tmp_path / "episodes.csv")
+    assert [r["error"] for r in rows] == ["timed out after 0.5 s wall time"] * 2
+    assert stats.failed == 2
+    assert len(executor.worker_pids) == 2  # the killed worker was replaced for the second episode
+    assert not any(Path(f"/proc/{pid}").exists() for pid in executor.worker_pids)

@@ -128,8 +128,10 @@ class LocalExecutor:
                 with contextlib.suppress(BrokenPipeError, OSError):
                     slot.conn.send(slot.task)
 
-        def retire(slot: _Slot) -> None:
+        def retire(slot: _Slot, *, kill: bool) -> None:
             slots.remove(slot)
+            if kill and slot.process.is_alive():
+                slot.process.kill()
             _stop(slot)
 
         try:
@@ -147,7 +149,7 @@ class LocalExecutor:
                         continue
                     index, spec = slot.task
                     row: Row | None = None
-                    replace = False
+                    replace = kill = False
                     if slot.conn in ready or slot.process.sentinel in ready:
                         try:
                             if slot.conn.poll():
@@ -159,12 +161,12 @@ class LocalExecutor:
                             row = failed_row(
                                 spec, f"worker process died ({_exit_text(slot.process.exitcode)})", now - slot.started_s
                             )
-                            replace = True
+                            replace = kill = True
                     elif now - slot.started_s > self.episode_timeout_s:
                         row = failed_row(
                             spec, f"timed out after {self.episode_timeout_s:g} s wall time", now - slot.started_s
                         )
-                        replace = True
+                        replace = kill = True
                     if row is None:
                         continue
                     slot.task = None
@@ -172,7 +174,7 @@ class LocalExecutor:
                     if self.max_episodes_per_worker and slot.done >= self.max_episodes_per_worker:
                         replace = True
                     if replace:
-                        retire(slot)
+                        retire(slot, kill=kill)
                         if pending:
                             slot = start()
                             slots.append(slot)
