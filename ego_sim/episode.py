@@ -277,6 +277,10 @@ class _Episode:
             finally:
                 if video is not None:
                     video.close()
+                for owner in (video.camera if video is not None else None, observer):
+                    close = getattr(owner, "close", None)
+                    if close is not None:
+                        close()
             result.sumo_collisions = self._sumo_collisions
         c = driver.counters
         result.decisions = c.decisions

@@ -106,6 +106,10 @@ class SensorObserver:
             self._vel_sq_sum += (t.vx_mps - best.vx_mps) ** 2 + (t.vy_mps - best.vy_mps) ** 2
             self._vel_n += 1
 
+    def close(self) -> None:
+        """Free the camera's GL context: MuJoCo renders garbage from a second context while one is open."""
+        self.camera.close()
+
     def velocity_rmse_mps(self) -> float | None:
         """RMS velocity error of tracks at least 1 s old against the true cars [m/s]."""
         return math.sqrt(self._vel_sq_sum / self._vel_n) if self._vel_n else None
