@@ -48,6 +48,11 @@ def floor(config: str, band: str, duration_s: float, dt_s: float) -> tuple[float
     return sumo_s, mujoco_s
 
 
+def _loop_s(timings_s: dict[str, float]) -> float:
+    """The step loop's wall time: the top-level stages (``perception.*`` are parts of ``perception``)."""
+    return sum(v for k, v in timings_s.items() if "." not in k)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--perception", default="ground_truth", choices=("ground_truth", "sensors"))
@@ -61,11 +66,10 @@ def main() -> None:
     best = None
     for _ in range(args.repeats):
         r = run_episode(spec)
-        loop_s = sum(r.timings_s.values())
-        if best is None or loop_s < sum(best.timings_s.values()):
+        if best is None or _loop_s(r.timings_s) < _loop_s(best.timings_s):
             best = r
     assert best is not None
-    loop_s = sum(best.timings_s.values())
+    loop_s = _loop_s(best.timings_s)
     print(f"episode {args.config} {args.band} {args.perception}: {best.sim_time_s:.1f} s simulated")
     print(f"  whole episode wall {best.wall_time_s:.3f} s  -> {best.sim_time_s / best.wall_time_s:6.1f}x real time")
     print(f"  step loop wall     {loop_s:.3f} s  -> {best.sim_time_s / loop_s:6.1f}x real time")
@@ -73,7 +77,8 @@ def main() -> None:
     steps = best.sim_time_s / spec.step_length_s
     print(f"  per step ({steps:.0f} steps):")
     for stage, sec in sorted(best.timings_s.items(), key=lambda kv: -kv[1]):
-        print(f"    {stage:12} {1e6 * sec / steps:8.1f} us  {100 * sec / loop_s:5.1f} %")
+        name = f"  {stage.split('.')[1]} (in perception)" if "." in stage else stage
+        print(f"    {name:28} {1e6 * sec / steps:8.1f} us  {100 * sec / loop_s:5.1f} %")
     sumo_s, mujoco_s = floor(args.config, args.band, best.sim_time_s, spec.step_length_s)
     total_s = sumo_s + mujoco_s
     print(f"  floor: SUMO alone {sumo_s:.3f} s + MuJoCo alone {mujoco_s:.3f} s = {total_s:.3f} s", end=" ")
