@@ -68,7 +68,8 @@ def _gl_context_class() -> Any:
             raise UserError(
                 f"MUJOCO_GL={backend} cannot render the camera offscreen", where="camera", hint=_INSTALL_HINT
             )
-    except ImportError as exc:
+    except (ImportError, AttributeError, OSError) as exc:
+        # PyOpenGL reports a missing GL library as any of these, at import time.
         raise UserError(
             f"cannot load MuJoCo's {backend} rendering backend ({_first_line(exc)})", where="camera", hint=_INSTALL_HINT
         ) from None

@@ -34,13 +34,23 @@ from __future__ import annotations
 
 import heapq
 import math
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-import mujoco
 import numpy as np
 
 from ego_sim.errors import EpisodeError, UserError
+
+try:
+    import mujoco
+except (ImportError, AttributeError, OSError) as _exc:
+    # ``import mujoco`` loads the GL backend MUJOCO_GL names; PyOpenGL reports a missing
+    # library as any of these exceptions.
+    raise UserError(
+        f"cannot import MuJoCo with MUJOCO_GL={os.environ.get('MUJOCO_GL', '')!r} ({type(_exc).__name__}: {_exc})",
+        hint="set MUJOCO_GL=egl (headless) and install EGL with Mesa: apt-get install libegl1 libgl1-mesa-dri",
+    ) from None
 from ego_sim.types import CameraSpec, Contact, Controls, EgoPose, LidarSpec, RoadGeometry, VehicleState
 from ego_sim.world import scene
 from ego_sim.world.scene import CarParams

@@ -1,0 +1,90 @@
+"""Whole episodes on the ego's own camera and lidar (real MuJoCo rendering and ray casting)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import pytest
+
+from ego_sim.cli import main
+from ego_sim.episode import run_episode
+from ego_sim.paths import DEFAULT_RULES
+from ego_sim.spec import EpisodeSpec
+
+pytestmark = pytest.mark.slow
+
+
+def _spec(config: str, band: str, seed: int, **kw: object) -> EpisodeSpec:
+    return EpisodeSpec(config=config, band=band, seed=seed, perception="sensors", rules=DEFAULT_RULES, **kw)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(
+    ("config", "band", "ideal"), [("FTFT", "slow", "overtaking"), ("FFTT", "fast", "keep_distance")]
+)
+def test_sensors_choose_table_1_and_drive_safely(config: str, band: str, ideal: str, tmp_path: Path) -> None:
+    trace = tmp_path / "trace.csv"
+    r = run_episode(_spec(config, band, seed=4, duration_s=14.0, trace_path=trace))
+    assert r.chosen_action == ideal
+    assert r.crash is None
+    assert r.end_reason == "duration"
+    assert r.occupancy_accuracy is not None
+    assert r.occupancy_accuracy >= 0.99
+    assert r.velocity_rmse_mps is not None
+    assert r.velocity_rmse_mps < 0.5
+    header = trace.read_text().splitlines()[0].split(",")
+    assert {"perceived_state", "e_rho_px", "e_theta_rad", "tracks"} <= set(header)
+
+
+def test_sensors_same_seed_same_trace(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    outs, traces = [], []
+    for i in range(2):
+        trace = tmp_path / f"t{i}.csv"
+        argv = [
+            "run",
+            "--config",
+            "FTTT",
+            "--band",
+            "fast",
+            "--seed",
+            "5",
+            "--duration",
+            "3",
+            "--json",
+            "--trace",
+            str(trace),
+        ]
+        assert main(argv) == 0
+        out = json.loads(capsys.readouterr().out)
+        out.pop("wall_time")
+        outs.append(out)
+        traces.append(trace.read_bytes())
+    assert outs[0] == outs[1]
+    assert traces[0] == traces[1]
+
+
+def test_video_has_one_frame_per_camera_frame(tmp_path: Path) -> None:
+    video = tmp_path / "v.mp4"
+    run_episode(_spec("FTFT", "fast", seed=1, duration_s=2.0, video_path=video))
+    cap = cv2.VideoCapture(str(video))
+    frames = 0
+    while cap.read()[0]:
+        frames += 1
+    assert frames == 20  # 2 s of a 10 Hz camera
+    assert cap.get(cv2.CAP_PROP_FRAME_WIDTH) == 3 * 320
+
+
+def test_no_gl_is_one_clear_line() -> None:
+    env = {**os.environ, "MUJOCO_GL": "osmesa", "PYOPENGL_PLATFORM": "osmesa"}
+    proc = subprocess.run(
+        [sys.executable, "-m", "ego_sim", "run", "--config", "TTTT", "--duration", "1"],
+        env=env, capture_output=True, text=True, timeout=120, check=False,
+    )  # fmt: skip
+    assert proc.returncode == 2
+    assert "MUJOCO_GL" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+    assert "Traceback" not in proc.stderr
