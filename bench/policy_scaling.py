@@ -9,8 +9,9 @@ solves each with ego_sim and with mdpproblog, each in its own subprocess on
 one core (BLAS threads pinned to 1) with mdpproblog given at most --timeout
 seconds, and prints n, states, both times, their ratio and the largest value
 difference. The first row is the paper's program (rules/driving.pl), end to
-end: parse, ground, compile, tabulate and value iteration, best of 5 runs.
-Times exclude interpreter start and imports, for both. Both solvers run to
+end: parse, ground, compile, tabulate and value iteration, best of 5 runs for
+both. ego_sim's times are the best of 5 runs (3 for n = 12), mdpproblog's of
+one run on generated programs. Times exclude interpreter start and imports. Both solvers run to
 the same epsilon (mdpproblog's own stopping rule is 4x looser at equal epsilon).
 """
 
@@ -125,12 +126,12 @@ def main() -> int:
             m = 3 if n <= 6 else 4
             path = Path(folder) / f"factored_{n}.pl"
             path.write_text(generate(n, m))
-            jobs.append(("generated", n, m, path, 3 if n <= 8 else 1))
+            jobs.append(("generated", n, m, path, 5 if n <= 10 else 3))
         for label, n, m, path, repeat in jobs:
             ours = run_worker("ego_sim", path, args.epsilon, repeat, None)
             if ours is None:
                 raise RuntimeError("ego_sim timed out")
-            theirs = run_worker("mdpproblog", path, args.epsilon, repeat if label == "paper" else 1, args.timeout)
+            theirs = run_worker("mdpproblog", path, args.epsilon, 5 if label == "paper" else 1, args.timeout)
             ours_s = float(ours["seconds"])
             if theirs is None:
                 theirs_text, ratio_text, diff_text = f"> {args.timeout:g}", f"> {args.timeout / ours_s:.0f}x", "-"

@@ -188,10 +188,11 @@ def solve_tabulated(next_true: FloatArray, reward: FloatArray, *, gamma: float, 
     """
     n_states, m = reward.shape
     if n_states * m * n_states <= MAX_DENSE_MATRIX:
-        matrix = transition_matrix(next_true)
+        discounted = gamma * transition_matrix(next_true)
+        flat_reward = reward.reshape(-1)
 
         def backup(values: FloatArray) -> FloatArray:
-            return reward + gamma * (matrix @ values).reshape(n_states, m)
+            return (discounted @ values + flat_reward).reshape(n_states, m)
 
     else:
         expectations = [_Expectation(next_true[:, a, :]) for a in range(m)]
