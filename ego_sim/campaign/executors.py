@@ -41,14 +41,16 @@ class Executor(Protocol):
 
 # A campaign gets its parallelism from processes, one per core. Left alone, each worker's
 # native libraries would start a thread per core as well (OpenMP in scikit-learn's K-means,
-# OpenBLAS, and Mesa's llvmpipe rasteriser behind MuJoCo's EGL rendering, which reads
-# LP_NUM_THREADS), and the workers would fight over the cores. A variable the user has set wins.
+# OpenBLAS, OpenCV's parallel_for, which reads OPENCV_FOR_THREADS_NUM, and Mesa's llvmpipe
+# rasteriser behind MuJoCo's EGL rendering, which reads LP_NUM_THREADS), and the workers would
+# fight over the cores. A variable the user has set wins.
 SINGLE_THREADED_ENV: dict[str, str] = {
     "OMP_NUM_THREADS": "1",
     "OPENBLAS_NUM_THREADS": "1",
     "MKL_NUM_THREADS": "1",
     "NUMEXPR_NUM_THREADS": "1",
     "LP_NUM_THREADS": "1",
+    "OPENCV_FOR_THREADS_NUM": "1",
 }
 
 
