@@ -45,7 +45,7 @@ class VideoRecorder:
         self.cam_w, self.cam_h = spec.width_px, spec.height_px
         self.top_w, self.top_h = 2 * spec.width_px, spec.height_px
         size = (self.cam_w + self.top_w, self.cam_h)
-        self._writer = cv2.VideoWriter(str(self.path), cv2.VideoWriter_fourcc(*"mp4v"), float(fps), size)
+        self._writer = cv2.VideoWriter(str(self.path), cv2.VideoWriter.fourcc(*"mp4v"), float(fps), size)
         if not self._writer.isOpened():
             raise UserError("OpenCV cannot write this video file", where=self.path, hint="use a .mp4 path")
         self.frames = 0
