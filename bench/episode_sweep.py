@@ -33,6 +33,8 @@ def main() -> None:
         n = correct = 0
         crashes: collections.Counter[str] = collections.Counter()
         occ, vel, lane = [], [], []
+        started = completed = 0
+        end_offsets: list[float] = []
         for config in ALL_CONFIGS:
             for seed in range(args.seeds):
                 spec = EpisodeSpec(config=config, band=band, seed=seed, perception=args.perception,
@@ -40,6 +42,10 @@ def main() -> None:
                 r = run_episode(spec)
                 n += 1
                 correct += r.correct
+                started += r.overtakes_started
+                completed += r.overtakes_completed
+                if r.overtakes_completed and r.end_lane == 0:
+                    end_offsets.append(abs(r.end_offset_m))
                 if r.crash:
                     crashes[r.crash] += 1
                 for acc, value in (
@@ -62,6 +68,9 @@ def main() -> None:
             f"{band:5} {n:8d} {correct:8d} {sum(crashes.values()):8d}  {types:16}",
             f"{fmt(occ):>8} {fmt(vel):>9} {fmt(lane):>9}",
         )
+        worst = max(end_offsets, default=float("nan"))
+        print(f"      overtakes started {started}, completed {completed}; after them, ended in the right lane")
+        print(f"      {len(end_offsets)} times, worst |offset from its centre| {worst:.3f} m")
     for b in bad:
         print("  not clean:", *b)
     print(f"wall time {time.perf_counter() - t0:.1f} s")

@@ -437,6 +437,9 @@ class _Episode:
         times[behavior_now] += t - behavior_since
         result.sim_time_s = round(t, 6)
         result.distance_m = pose.x_m - ego_start.x_m
+        result.end_lane = road.lane_of(pose.y_m)
+        if result.end_lane >= 0:
+            result.end_offset_m = round(pose.y_m - road.lane_center_y_m[result.end_lane], 4)
         steps = max(round(t / dt), 1)
         result.mean_speed_mps = speed_sum / steps
         result.steady_motion_time_s = round(times[behavior.STEADY], 6)

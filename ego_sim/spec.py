@@ -96,6 +96,8 @@ class EpisodeResult:
         correct: chosen_action == ideal_action.
         crash: None, or the ego's first crash type: "rear", "side", "other".
         end_reason: "duration", "crash", "off_road", "end_of_road", or "error: ...".
+        end_lane, end_offset_m: the ego's true lane at the end and its offset from that
+            lane's centre, left positive [m].
     """
 
     kind: str
@@ -127,6 +129,8 @@ class EpisodeResult:
     occupancy_accuracy: float | None = None
     velocity_rmse_mps: float | None = None
     lane_offset_rms_m: float | None = None
+    end_lane: int = 0
+    end_offset_m: float = 0.0
     timeline: list[tuple[float, str]] = field(default_factory=list)
     labels: dict[str, str] = field(default_factory=dict)
     timings_s: dict[str, float] = field(default_factory=dict)
