@@ -36,7 +36,7 @@ perception = "{perception}"
 duration_s = {duration}
 seed = 3
 repetitions = 1
-configs = ["TTTT", "FTFT", "FFFF", "FTTF", "TFTF", "FTTT", "FFTT", "TTFF"]
+configs = "all"
 bands = ["slow", "fast"]
 """
 
@@ -107,7 +107,7 @@ def main() -> int:
     parser.add_argument("--paper", action="store_true", help="time campaigns/paper.toml on 2 workers")
     parser.add_argument("--sample", type=int, default=0, help="with --paper: run only this many of its episodes")
     parser.add_argument("--perception", choices=("sensors", "ground_truth"), default="sensors")
-    parser.add_argument("--duration", type=float, default=6.0, help="episode duration of the small spec [s]")
+    parser.add_argument("--duration", type=float, default=8.0, help="episode duration of the small spec [s]")
     args = parser.parse_args()
     print(f"cores: {os.cpu_count()}")
     if args.paper:
