@@ -162,12 +162,17 @@ def image_line_of_ground_line(y_m: float, spec: CameraSpec, *, heading_rad: floa
     ego's centre (left positive) [m] and ``heading_rad`` is the ego's heading relative
     to the line (left positive) [rad], so the line appears turned by ``-heading_rad``.
     """
+    # Scalar arithmetic: this runs several times per camera frame in the control loop, where
+    # numpy's per-call overhead on 3-vectors costs more than the geometry.
     f_px, cu, cv = intrinsics(spec)
-    right, down, forward = _camera_axes(spec)
-    a = np.array([0.0, y_m, 0.0]) - np.array([spec.x_m, 0.0, spec.z_m])
-    d = np.array([math.cos(-heading_rad), math.sin(-heading_rad), 0.0])
-    n = np.cross(a, d)  # normal of the plane through the camera centre and the road line
-    nx, ny, nz = float(n @ right), float(n @ down), float(n @ forward)
+    p = spec.pitch_down_rad
+    sp, cp = math.sin(p), math.cos(p)
+    ax, ay, az = -spec.x_m, y_m, -spec.z_m  # from the camera centre to the line's point
+    dx, dy = math.cos(-heading_rad), math.sin(-heading_rad)
+    # n = a x d (d has no z): the normal of the plane through the camera centre and the road line.
+    n0, n1, n2 = -az * dy, az * dx, ax * dy - ay * dx
+    # Camera axes in the ego frame: right (0, -1, 0), down (-sp, 0, -cp), forward (cp, 0, -sp).
+    nx, ny, nz = -n1, -sp * n0 - cp * n2, cp * n0 - sp * n2
     norm = math.hypot(nx, ny)
     # nx (u - cu) + ny (v - cv) + nz f = 0 ; move the origin to the bottom-centre (u0, v0).
     u0, v0 = line_origin(spec)
@@ -202,12 +207,14 @@ def u_at_row(line: Line, v_px: float, spec: CameraSpec) -> float:
 def _ray_to_ground(u_px: float, v_px: float, spec: CameraSpec) -> tuple[float, float] | None:
     """Ego-frame road point ``(x, y)`` [m] seen at pixel ``(u, v)``, None above the horizon."""
     f_px, cu, cv = intrinsics(spec)
-    right, down, forward = _camera_axes(spec)
-    ray = forward + right * (u_px - cu) / f_px + down * (v_px - cv) / f_px
-    if ray[2] >= -1e-9:
+    sp, cp = math.sin(spec.pitch_down_rad), math.cos(spec.pitch_down_rad)
+    a, b = (u_px - cu) / f_px, (v_px - cv) / f_px
+    # ray = forward + a * right + b * down, with the axes of _camera_axes written out.
+    rx, ry, rz = cp - b * sp, -a, -sp - b * cp
+    if rz >= -1e-9:
         return None
-    t = spec.z_m / -ray[2]
-    return spec.x_m + t * float(ray[0]), t * float(ray[1])
+    t = spec.z_m / -rz
+    return spec.x_m + t * rx, t * ry
 
 
 def ground_line_from_image_line(line: Line, spec: CameraSpec) -> tuple[float, float] | None:
