@@ -34,8 +34,10 @@ make Mesa slow (see ``bench/sensors_render.py``).
 from __future__ import annotations
 
 import functools
+import gc
 import math
 import os
+import sys
 from typing import Any
 
 import mujoco
@@ -76,6 +78,10 @@ def _gl_context_class() -> Any:
     return GLContext
 
 
+def _ignore_unraisable(_: Any) -> None:
+    """A ``sys.unraisablehook`` that drops the report."""
+
+
 def _first_line(exc: BaseException) -> str:
     text = str(exc).strip().splitlines()
     return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
@@ -87,20 +93,30 @@ class _Offscreen:
     def __init__(self, handles: MjHandles, width_px: int, height_px: int, camera_id: int, groups: tuple[int, ...]):
         gl_class = _gl_context_class()
         m = handles.model
+        failure = None
+        hook, sys.unraisablehook = sys.unraisablehook, _ignore_unraisable
         try:
-            self._gl = gl_class(width_px, height_px)
-            self._gl.make_current()
-            # MuJoCo sizes the offscreen framebuffer from these when it makes the context.
-            m.vis.global_.offwidth = width_px
-            m.vis.global_.offheight = height_px
-            self._con = mujoco.MjrContext(m, mujoco.mjtFontScale.mjFONTSCALE_50)
-            mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._con)
-        except UserError:
-            raise
-        except Exception as exc:  # EGL/GL failures come as several exception types from PyOpenGL and MuJoCo
-            raise UserError(
-                f"cannot start MuJoCo's offscreen renderer ({_first_line(exc)})", where="camera", hint=_INSTALL_HINT
-            ) from None
+            try:
+                self._gl = gl_class(width_px, height_px)
+                self._gl.make_current()
+                # MuJoCo sizes the offscreen framebuffer from these when it makes the context.
+                m.vis.global_.offwidth = width_px
+                m.vis.global_.offheight = height_px
+                self._con = mujoco.MjrContext(m, mujoco.mjtFontScale.mjFONTSCALE_50)
+                mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._con)
+            except UserError:
+                raise
+            except Exception as exc:  # EGL/GL failures come as several exception types from PyOpenGL and MuJoCo
+                failure = _first_line(exc)
+            if failure is not None:
+                # A GL context whose constructor failed raises again from its __del__ (mujoco 3.x's
+                # osmesa and egl GLContext.free read an attribute __init__ never set): collect it now,
+                # while that second, meaningless error is muted.
+                gc.collect()
+        finally:
+            sys.unraisablehook = hook
+        if failure is not None:
+            raise UserError(f"cannot start MuJoCo's offscreen renderer ({failure})", where="camera", hint=_INSTALL_HINT)
         self.generation = handles.generation
         self._model = m
         self._scene = mujoco.MjvScene(m, maxgeom=m.ngeom + 16)
