@@ -10,7 +10,7 @@ Every SUMO step::
     command = driver.step(...)             behavior FSM -> speed; keeper -> steering (eq. 8)
     world.step(controls, dt)               MuJoCo integrates the ego car
     traffic.move_ego(world.ego_pose())     SUMO's drivers see the ego
-    record                                 trace row, crash and end checks
+    recorder.step(...)                     trace row, scores, crash and end checks
 
 The *chosen action* of an episode (what the paper's protocol compares with
 Table 1) is the action of the first decision, taken at ``first_decision_s``
@@ -24,9 +24,7 @@ timeline.
 
 from __future__ import annotations
 
-import csv
 import dataclasses
-import math
 import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
@@ -37,21 +35,12 @@ from typing import TYPE_CHECKING, Protocol
 from ego_sim import behavior, seeding
 from ego_sim.errors import EpisodeError, UserError
 from ego_sim.lateral import LaneKeeper
-from ego_sim.observe import GroundTruthObserver, Observation, surroundings, true_surroundings
+from ego_sim.observe import GroundTruthObserver, Observation, surroundings
+from ego_sim.record import Recorder
 from ego_sim.regions import RegionGeometry
 from ego_sim.scenario import EGO_CRUISE_MPS, EGO_LENGTH_M, EGO_WIDTH_M, paper_scenario
 from ego_sim.spec import BANDS, EpisodeResult, EpisodeSpec, check_band, check_config
-from ego_sim.types import (
-    CameraSpec,
-    Contact,
-    Controls,
-    EgoPose,
-    LidarSpec,
-    Occupancy,
-    RoadGeometry,
-    Track,
-    VehicleState,
-)
+from ego_sim.types import CameraSpec, Controls, EgoPose, LidarSpec, Occupancy, RoadGeometry, VehicleState
 
 if TYPE_CHECKING:
     from ego_sim.policy import Policy
@@ -66,12 +55,6 @@ class Observer(Protocol):
 
 FIRST_DECISION_S = 1.0
 """When the policy is first consulted [s]; its action is the episode's chosen action."""
-
-SETTLE_S = 5.0
-"""Lane-keeping error is scored only on straight driving: at least this long after a lane change [s]."""
-
-END_OF_ROAD_MARGIN_M = 40.0
-"""The episode ends when the ego's centre is this close to the road's end [m]."""
 
 VIEW_RANGE_M = 120.0
 """Density episodes read and mirror only the SUMO cars within this range of the ego [m] (lidar: 60 m)."""
@@ -130,21 +113,6 @@ def check_spec(spec: EpisodeSpec) -> None:
         raise UserError("rules file not found", where=spec.rules, hint="pass an existing MDP-ProbLog file")
 
 
-def classify_crash(pose: EgoPose, contact: Contact, other: VehicleState | None) -> str:
-    """``rear``: the ego's front runs into a car ahead; ``rear_struck``: a car runs into the ego's back;
-    ``side``: lateral contact (typically during a lane change)."""
-    c, s = math.cos(pose.heading_rad), math.sin(pose.heading_rad)
-    dx, dy = contact.x_m - pose.x_m, contact.y_m - pose.y_m
-    along, across = c * dx + s * dy, -s * dx + c * dy
-    front, side = pose.length_m / 2 - 0.4, pose.width_m / 2 - 0.25
-    if abs(across) < side or other is None:
-        if along >= front:
-            return "rear"
-        if along <= -front:
-            return "rear_struck"
-    return "side"
-
-
 class _Timer:
     __slots__ = ("seconds",)
 
@@ -158,39 +126,6 @@ class _Timer:
             yield
         finally:
             self.seconds[stage] = self.seconds.get(stage, 0.0) + time.perf_counter() - t0
-
-
-def _trace_header(sensors: bool) -> list[str]:
-    head = [
-        "time_s", "x_m", "y_m", "heading_rad", "speed_mps", "lane", "behavior", "phase",
-        "true_N", "true_NW", "true_SW", "true_W", "policy_state", "gap_ahead_m", "speed_cmd_mps", "steer_rad",
-    ]  # fmt: skip
-    if sensors:
-        head += ["perceived_state", "e_rho_px", "e_theta_rad", "tracks"]
-    return head
-
-
-def _gap_and_ttc(pose: EgoPose, vehicles: Sequence[VehicleState], road: RoadGeometry) -> tuple[float, float]:
-    """Bumper-to-bumper gap to the nearest car ahead in the ego's lane [m] and the time to collision [s]."""
-    lane = road.lane_of(pose.y_m)
-    best_gap, ttc = math.inf, math.inf
-    for v in vehicles:
-        if v.lane != lane or v.x_m <= pose.x_m:
-            continue
-        gap = v.x_m - pose.x_m - (v.length_m + pose.length_m) / 2
-        if gap < best_gap:
-            best_gap = gap
-            closing = pose.speed_mps - v.speed_mps
-            ttc = gap / closing if closing > 1e-6 else math.inf
-    return best_gap, ttc
-
-
-def _fmt(x: float) -> str:
-    return "" if not math.isfinite(x) else f"{x:.4f}"
-
-
-def _tf(free: bool) -> str:
-    return "T" if free else "F"
 
 
 def run_episode(spec: EpisodeSpec, *, progress: Callable[[float], None] | None = None) -> EpisodeResult:
@@ -234,61 +169,58 @@ class _Episode:
         from ego_sim.traffic import Traffic, ensure_net
         from ego_sim.world import World
 
-        spec, result = self.spec, self.result
-        dt = spec.step_length_s
-        lookup: behavior.PolicyLookup = self.policy.action
+        spec = self.spec
         # Only cars near the ego matter to it; in dense traffic reading all ~200 costs more than SUMO's step.
         view_m = VIEW_RANGE_M if spec.kind == "density" else None
         with Traffic(
-            ensure_net(), seed=spec.seed, step_length_s=dt, output_dir=spec.sumo_output_dir, view_range_m=view_m
-        ) as traffic:
+            ensure_net(), seed=spec.seed, step_length_s=spec.step_length_s, output_dir=spec.sumo_output_dir,
+            view_range_m=view_m,
+        ) as traffic:  # fmt: skip
             road = traffic.road
-            if spec.kind == "paper":
-                scenario = paper_scenario(
-                    spec.config or "", spec.band, road, seeding.stream(spec.seed, "scenario"), geometry=self.geometry,
-                    first_decision_s=FIRST_DECISION_S,
-                )  # fmt: skip
-                ego_start, cruise = scenario.ego_start, scenario.ego_cruise_mps
-                result.ideal_action = lookup(Occupancy(**_free_from_config(spec.config or "")).fluents())
-                traffic.add_ego(ego_start)
-                for car in scenario.cars:
-                    traffic.add_car(car.id, lane=car.lane, x_m=car.x_m, speed_mps=car.speed_mps, keep_lane=True)
-                scenario_ids = {car.id for car in scenario.cars}
-            else:
-                cruise = EGO_CRUISE_MPS[spec.band]
-                ego_start = EgoPose(
-                    road.x_start_m + DENSITY_EGO_START_M, road.lane_center_y_m[0], 0.0, cruise, 0.0,
-                    EGO_LENGTH_M, EGO_WIDTH_M,
-                )  # fmt: skip
-                traffic.add_ego(ego_start)
-                traffic.add_flows(
-                    float(spec.density_veh_per_km_per_lane or 0.0), BANDS[spec.band], seeding.stream(spec.seed, "flows")
-                )
-                scenario_ids = set()
-            world = World(road, ego_start=ego_start, camera=self.camera_spec, lidar=self.lidar_spec)
+            start, cruise, scenario_ids = self._populate(traffic, road)
+            world = World(road, ego_start=start, camera=self.camera_spec, lidar=self.lidar_spec)
             observer = self._observer(world, road)
-            keeper = LaneKeeper(
-                self.camera_spec, road.lane_width_m, n_lanes=road.n_lanes, lane=max(road.lane_of(ego_start.y_m), 0)
-            )
-            driver = behavior.Driver(lookup, behavior.DriverConfig(cruise_mps=cruise), n_lanes=road.n_lanes)
+            keeper = LaneKeeper(self.camera_spec, road.lane_width_m, n_lanes=road.n_lanes, lane=road.lane_of(start.y_m))
+            driver = behavior.Driver(self.policy.action, behavior.DriverConfig(cruise_mps=cruise), n_lanes=road.n_lanes)
+            recorder = Recorder(
+                self.result, road, self.geometry, sensors=spec.perception == "sensors", trace_path=spec.trace_path,
+                start=start, first_behavior=driver.behavior,
+            )  # fmt: skip
             video = self._video(world, observer, road)
             try:
-                self._loop(traffic, world, observer, keeper, driver, road, ego_start, scenario_ids, progress, video)
+                t, pose = self._loop(traffic, world, observer, keeper, driver, recorder, scenario_ids, video, progress)
             finally:
-                if video is not None:
-                    video.close()
-                for owner in (video.camera if video is not None else None, observer):
+                for owner in (video, video.camera if video is not None else None, observer):
                     close = getattr(owner, "close", None)
                     if close is not None:
                         close()
-            result.sumo_collisions = self._sumo_collisions
-        c = driver.counters
-        result.decisions = c.decisions
-        result.overtakes_started, result.overtakes_completed = c.overtakes_started, c.overtakes_completed
-        result.overtakes_aborted = c.overtakes_aborted
-        result.timings_s = {k: round(v, 6) for k, v in self.timer.seconds.items()}
-        for k, v in getattr(self, "_observer_timings", {}).items():
-            result.timings_s[f"perception.{k}"] = round(v, 6)
+            recorder.finish(t, pose, driver.counters, getattr(observer, "velocity_rmse_mps", lambda: None)())
+        timings = {k: round(v, 6) for k, v in self.timer.seconds.items()}
+        timings.update({f"perception.{k}": round(v, 6) for k, v in getattr(observer, "timings_s", {}).items()})
+        self.result.timings_s = timings
+
+    def _populate(self, traffic: Traffic, road: RoadGeometry) -> tuple[EgoPose, float, set[str]]:
+        """Put the ego's twin and the other cars into SUMO: (ego start, cruise speed, scenario car ids)."""
+        spec = self.spec
+        if spec.kind == "paper":
+            config = spec.config or ""
+            scenario = paper_scenario(
+                config, spec.band, road, seeding.stream(spec.seed, "scenario"), geometry=self.geometry,
+                first_decision_s=FIRST_DECISION_S,
+            )  # fmt: skip
+            self.result.ideal_action = self.policy.action(Occupancy(**_free_from_config(config)).fluents())
+            traffic.add_ego(scenario.ego_start)
+            for car in scenario.cars:
+                traffic.add_car(car.id, lane=car.lane, x_m=car.x_m, speed_mps=car.speed_mps, keep_lane=True)
+            return scenario.ego_start, scenario.ego_cruise_mps, {car.id for car in scenario.cars}
+        cruise = EGO_CRUISE_MPS[spec.band]
+        start = EgoPose(
+            road.x_start_m + DENSITY_EGO_START_M, road.lane_center_y_m[0], 0.0, cruise, 0.0, EGO_LENGTH_M, EGO_WIDTH_M
+        )
+        traffic.add_ego(start)
+        density = float(spec.density_veh_per_km_per_lane or 0.0)
+        traffic.add_flows(density, BANDS[spec.band], seeding.stream(spec.seed, "flows"))
+        return start, cruise, set()
 
     def _video(self, world: World, observer: Observer, road: RoadGeometry) -> VideoRecorder | None:
         if self.spec.video_path is None:
@@ -316,44 +248,29 @@ class _Episode:
         observer: Observer,
         keeper: LaneKeeper,
         driver: behavior.Driver,
-        road: RoadGeometry,
-        ego_start: EgoPose,
+        recorder: Recorder,
         scenario_ids: set[str],
-        progress: Callable[[float], None] | None,
         video: VideoRecorder | None,
-    ) -> None:
-        spec, result, timer = self.spec, self.result, self.timer
+        progress: Callable[[float], None] | None,
+    ) -> tuple[float, EgoPose]:
+        """The step loop; returns the time reached [s] and the ego's last pose."""
+        spec, timer, road = self.spec, self.timer, traffic.road
         dt = spec.step_length_s
-        n_steps = round(spec.duration_s / dt)
-        sensors = spec.perception == "sensors"
-        trace_rows: list[list[object]] = []
-        decision_period_s = 1.0 / spec.decision_hz
+        camera_period_s = 1.0 / self.camera_spec.rate_hz
         next_decision_s = FIRST_DECISION_S
-        steer_rad, last_state = 0.0, ""
-        behavior_now, behavior_since = driver.behavior, 0.0
-        result.timeline.append((0.0, driver.behavior))
-        times = {b: 0.0 for b in behavior.BEHAVIORS}
-        speed_sum, min_ttc = 0.0, math.inf
-        occ_hits = occ_total = 0
-        lane_err_sq, lane_err_n = 0.0, 0
-        last_manoeuvre_s = -math.inf
-        self._sumo_collisions = 0
-        pose = world.ego_pose()
-        t = 0.0
-        for k in range(n_steps):
+        steer_rad, t, pose = 0.0, 0.0, world.ego_pose()
+        for k in range(round(spec.duration_s / dt)):
             with timer(Stage.SUMO):
-                vehicles = traffic.step()
-                lost = traffic.lost_vehicles()
-                self._sumo_collisions += len(traffic.collisions())
-            with timer(Stage.SYNC):
-                world.mirror(vehicles)
-            lost_scenario = [(vid, why) for vid, why in lost if vid in scenario_ids]
-            if lost_scenario:
-                vid, why = lost_scenario[0]
-                result.end_reason = f"sumo: vehicle {vid} {why}"
+                vehicles = traffic.step()  # SUMO moves the other cars
+                recorder.sumo(len(traffic.collisions()))
+                lost = [(vid, why) for vid, why in traffic.lost_vehicles() if vid in scenario_ids]
+            if lost:
+                self.result.end_reason = f"sumo: vehicle {lost[0][0]} {lost[0][1]}"
                 break
+            with timer(Stage.SYNC):
+                world.mirror(vehicles)  # ... and they appear in MuJoCo
             with timer(Stage.PERCEPTION):
-                obs: Observation = observer.observe(t, pose, vehicles)
+                obs = observer.observe(t, pose, vehicles)  # sense + perceive, when a sensor is due
                 keeper.predict(pose.speed_mps, dt)
                 if obs.lanes_new:
                     keeper.observe(obs.lane_estimate)
@@ -363,112 +280,33 @@ class _Episode:
                         ego_speed_mps=pose.speed_mps, road=road, geometry=self.geometry,
                     )  # fmt: skip
             with timer(Stage.DECISION):
-                decided = None
-                if t + 1e-9 >= next_decision_s:
-                    next_decision_s += decision_period_s
-                    decided = driver.decide(s)
-                    if decided is not None:
-                        last_state = s.occupancy.config()
-                        if not result.chosen_action:
-                            result.chosen_action = decided
-                            result.correct = decided == result.ideal_action
-                        if sensors:
-                            truth = true_surroundings(pose, vehicles, road, self.geometry).occupancy
-                            occ_total += 4
-                            occ_hits += sum(a == b for a, b in zip(truth.config(), last_state, strict=True))
-                command = driver.step(s, dt)
+                if t + 1e-9 >= next_decision_s:  # the policy, when a decision is due
+                    next_decision_s += 1.0 / spec.decision_hz
+                    action = driver.decide(s)
+                    if action is not None:
+                        recorder.decision(action, s, pose, vehicles)
+                command = driver.step(s, dt)  # the behavior FSM: speed and target lane
                 if obs.lanes_new:
-                    steer_rad = keeper.steer(command.target_lane, 1.0 / self.camera_spec.rate_hz)
+                    steer_rad = keeper.steer(command.target_lane, camera_period_s)  # eq. 8
             if video is not None and obs.lanes_new:
-                frame = getattr(observer, "last_frame", None)
-                video.add(
-                    None if frame is None else frame.image, obs.lane_estimate, keeper.desired_lines(), pose,
-                    obs.tracks, f"t={t:5.1f}s  {command.behavior} ({command.phase})  state {s.occupancy.config()}",
-                )  # fmt: skip
-            if command.behavior != behavior_now:
-                times[behavior_now] += t - behavior_since
-                behavior_now, behavior_since = command.behavior, t
-                result.timeline.append((round(t, 3), command.behavior))
+                caption = f"t={t:5.1f}s  {command.behavior} ({command.phase})  state {s.occupancy.config()}"
+                video.add(obs, keeper.desired_lines(), pose, getattr(observer, "last_frame", None), caption)
             with timer(Stage.MUJOCO):
-                world.step(Controls(command.speed_mps, steer_rad), dt)
+                world.step(Controls(command.speed_mps, steer_rad), dt)  # MuJoCo integrates the ego car
                 pose = world.ego_pose()
-                contacts = world.ego_contacts()
             with timer(Stage.SYNC):
-                traffic.move_ego(pose)
+                traffic.move_ego(pose)  # SUMO's drivers see the ego
             t = (k + 1) * dt
             with timer(Stage.RECORD):
-                speed_sum += pose.speed_mps
-                gap, ttc = _gap_and_ttc(pose, vehicles, road)
-                min_ttc = min(min_ttc, ttc)
-                true_lane = road.lane_of(pose.y_m)
-                if command.phase != "lane_follow":
-                    last_manoeuvre_s = t
-                if sensors and true_lane >= 0 and t - last_manoeuvre_s >= SETTLE_S:
-                    lane_err_sq += (pose.y_m - road.lane_center_y_m[true_lane]) ** 2
-                    lane_err_n += 1
-                if spec.trace_path is not None:
-                    truth = true_surroundings(pose, vehicles, road, self.geometry).occupancy
-                    row: list[object] = [
-                        f"{t:.3f}", f"{pose.x_m:.4f}", f"{pose.y_m:.4f}", f"{pose.heading_rad:.5f}",
-                        f"{pose.speed_mps:.4f}", true_lane, command.behavior, command.phase,
-                        _tf(truth.free_N), _tf(truth.free_NW), _tf(truth.free_SW), _tf(truth.free_W),
-                        last_state, _fmt(gap), f"{command.speed_mps:.4f}", f"{steer_rad:.5f}",
-                    ]  # fmt: skip
-                    if sensors:
-                        e_rho, e_theta = keeper.errors
-                        row += [s.occupancy.config(), _fmt(e_rho), _fmt(e_theta), _format_tracks(obs.tracks, pose)]
-                    trace_rows.append(row)
-            if contacts:
-                others = {v.id: v for v in vehicles}
-                first = contacts[0]
-                result.crash = classify_crash(pose, first, others.get(first.other_id))
-                result.crash_time_s = round(t, 3)
-                result.crash_other = first.other_id
-                result.end_reason = "crash"
-                break
-            if not road.right_edge_y_m <= pose.y_m <= road.left_edge_y_m:
-                result.end_reason = "off_road"
-                break
-            if pose.x_m >= road.x_end_m - END_OF_ROAD_MARGIN_M:
-                result.end_reason = "end_of_road"
+                end = recorder.step(t, pose, vehicles, command, steer_rad, s, obs, keeper.errors, world.ego_contacts())
+            if end is not None:
+                self.result.end_reason = end
                 break
             if progress is not None and k % 20 == 0:
                 progress(t)
-        times[behavior_now] += t - behavior_since
-        result.sim_time_s = round(t, 6)
-        result.distance_m = pose.x_m - ego_start.x_m
-        result.end_lane = road.lane_of(pose.y_m)
-        if result.end_lane >= 0:
-            result.end_offset_m = round(pose.y_m - road.lane_center_y_m[result.end_lane], 4)
-        steps = max(round(t / dt), 1)
-        result.mean_speed_mps = speed_sum / steps
-        result.steady_motion_time_s = round(times[behavior.STEADY], 6)
-        result.keep_distance_time_s = round(times[behavior.KEEP], 6)
-        result.overtaking_time_s = round(times[behavior.OVERTAKE], 6)
-        result.min_ttc_s = None if not math.isfinite(min_ttc) else round(min_ttc, 4)
-        if sensors:
-            result.occupancy_accuracy = occ_hits / occ_total if occ_total else None
-            result.lane_offset_rms_m = math.sqrt(lane_err_sq / lane_err_n) if lane_err_n else None
-            result.velocity_rmse_mps = getattr(observer, "velocity_rmse_mps", lambda: None)()
-        self._observer_timings = getattr(observer, "timings_s", {})
-        if spec.trace_path is not None:
-            _write_trace(spec.trace_path, _trace_header(sensors), trace_rows)
-
-
-def _format_tracks(tracks: Sequence[Track], pose: EgoPose) -> str:
-    """``id:x:y:vx:vy`` per track (ego frame [m]; vx as absolute speed along the ego's axis [m/s])."""
-    return ";".join(f"{t.id}:{t.x_m:.2f}:{t.y_m:.2f}:{t.vx_mps + pose.speed_mps:.2f}:{t.vy_mps:.2f}" for t in tracks)
+        return t, pose
 
 
 def _free_from_config(config: str) -> dict[str, bool]:
     letters = dict(zip(("N", "NW", "SW", "W"), config, strict=True))
     return {f"free_{r}": letters[r] == "T" for r in ("N", "NW", "W", "SW")}
-
-
-def _write_trace(path: Path, header: list[str], rows: list[list[object]]) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with path.open("w", newline="") as fh:
-        writer = csv.writer(fh)
-        writer.writerow(header)
-        writer.writerows(rows)

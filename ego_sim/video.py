@@ -18,9 +18,10 @@ import numpy as np
 import numpy.typing as npt
 
 from ego_sim.errors import UserError
+from ego_sim.observe import Observation
 from ego_sim.perception import lanes
 from ego_sim.sensors.camera import Camera
-from ego_sim.types import CameraSpec, EgoPose, LaneEstimate, RoadGeometry, Track
+from ego_sim.types import CameraFrame, CameraSpec, EgoPose, RoadGeometry
 
 TOPDOWN_SPAN_M = 60.0
 """Road length the top-down view covers [m]."""
@@ -51,15 +52,11 @@ class VideoRecorder:
         self.frames = 0
 
     def add(
-        self,
-        image: npt.NDArray[np.uint8] | None,
-        estimate: LaneEstimate,
-        desired: Sequence[lanes.Line],
-        pose: EgoPose,
-        tracks: Sequence[Track],
-        text: str,
+        self, obs: Observation, desired: Sequence[lanes.Line], pose: EgoPose, frame: CameraFrame | None, text: str
     ) -> None:
-        """One video frame: ``image`` is the camera frame (None: render a clean one now)."""
+        """One video frame: the camera ``frame`` the lanes came from (None: render a clean one now)."""
+        estimate, tracks = obs.lane_estimate, obs.tracks
+        image = None if frame is None else frame.image
         spec = self.camera.spec
         cam = (self.camera.render() if image is None else image).copy()
         for line, colour in ((estimate.left, (0, 255, 0)), (estimate.right, (0, 255, 0))):
@@ -88,8 +85,8 @@ class VideoRecorder:
                 top, (u, v), (u + round(vx_abs * scale * 0.5), v - round(t.vy_mps * scale * 0.5)), (255, 140, 0), 1
             )
         cv2.putText(top, text, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
-        frame = np.concatenate([cam, top], axis=1)
-        self._writer.write(cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
+        side_by_side = np.concatenate([cam, top], axis=1)
+        self._writer.write(cv2.cvtColor(side_by_side, cv2.COLOR_RGB2BGR))
         self.frames += 1
 
     def close(self) -> None:

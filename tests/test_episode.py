@@ -9,8 +9,9 @@ from pathlib import Path
 import pytest
 
 from ego_sim.cli import main
-from ego_sim.episode import classify_crash, run_episode
+from ego_sim.episode import run_episode
 from ego_sim.paths import DEFAULT_RULES
+from ego_sim.record import classify_crash
 from ego_sim.spec import EpisodeSpec
 from ego_sim.types import Contact, EgoPose
 

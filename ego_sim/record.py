@@ -1,0 +1,208 @@
+"""What an episode keeps: its figures, its trace, and the checks that end it.
+
+:class:`Recorder` is the last line of the step loop. Every step it scores the
+ego against ground truth (gap and time to collision to the car ahead, lane
+error on straight driving, behavior times), writes a trace row when asked,
+and says whether the episode is over: the ego's first crash (a MuJoCo
+contact with another car), the ego off the road, or at the road's end. At
+each decision it scores perceived against true occupancy. :meth:`finish`
+fills the :class:`~ego_sim.spec.EpisodeResult`.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections.abc import Sequence
+from pathlib import Path
+
+from ego_sim import behavior
+from ego_sim.behavior import Command, Surroundings
+from ego_sim.observe import Observation, true_surroundings
+from ego_sim.regions import RegionGeometry
+from ego_sim.spec import EpisodeResult
+from ego_sim.types import Contact, EgoPose, RoadGeometry, Track, VehicleState
+
+SETTLE_S = 5.0
+"""Lane-keeping error is scored only on straight driving: at least this long after a lane change [s]."""
+
+END_OF_ROAD_MARGIN_M = 40.0
+"""The episode ends when the ego's centre is this close to the road's end [m]."""
+
+TRACE_HEADER = [
+    "time_s", "x_m", "y_m", "heading_rad", "speed_mps", "lane", "behavior", "phase",
+    "true_N", "true_NW", "true_SW", "true_W", "policy_state", "gap_ahead_m", "speed_cmd_mps", "steer_rad",
+]  # fmt: skip
+TRACE_SENSOR_HEADER = ["perceived_state", "e_rho_px", "e_theta_rad", "tracks"]
+
+
+def classify_crash(pose: EgoPose, contact: Contact, other: VehicleState | None) -> str:
+    """``rear``: the ego's front runs into a car ahead; ``rear_struck``: a car runs into the ego's back;
+    ``side``: lateral contact (typically during a lane change)."""
+    c, s = math.cos(pose.heading_rad), math.sin(pose.heading_rad)
+    dx, dy = contact.x_m - pose.x_m, contact.y_m - pose.y_m
+    along, across = c * dx + s * dy, -s * dx + c * dy
+    front, side = pose.length_m / 2 - 0.4, pose.width_m / 2 - 0.25
+    if abs(across) < side or other is None:
+        if along >= front:
+            return "rear"
+        if along <= -front:
+            return "rear_struck"
+    return "side"
+
+
+def gap_and_ttc(pose: EgoPose, vehicles: Sequence[VehicleState], road: RoadGeometry) -> tuple[float, float]:
+    """Bumper-to-bumper gap to the nearest car ahead in the ego's lane [m] and the time to collision [s]."""
+    lane = road.lane_of(pose.y_m)
+    best_gap, ttc = math.inf, math.inf
+    for v in vehicles:
+        if v.lane != lane or v.x_m <= pose.x_m:
+            continue
+        gap = v.x_m - pose.x_m - (v.length_m + pose.length_m) / 2
+        if gap < best_gap:
+            best_gap = gap
+            closing = pose.speed_mps - v.speed_mps
+            ttc = gap / closing if closing > 1e-6 else math.inf
+    return best_gap, ttc
+
+
+def _fmt(x: float) -> str:
+    return "" if not math.isfinite(x) else f"{x:.4f}"
+
+
+def _tf(free: bool) -> str:
+    return "T" if free else "F"
+
+
+def _format_tracks(tracks: Sequence[Track], pose: EgoPose) -> str:
+    """``id:x:y:vx:vy`` per track (ego frame [m]; vx as absolute speed along the ego's axis [m/s])."""
+    return ";".join(f"{t.id}:{t.x_m:.2f}:{t.y_m:.2f}:{t.vx_mps + pose.speed_mps:.2f}:{t.vy_mps:.2f}" for t in tracks)
+
+
+class Recorder:
+    """Scores, traces and ends one episode (see the module docstring)."""
+
+    def __init__(
+        self,
+        result: EpisodeResult,
+        road: RoadGeometry,
+        geometry: RegionGeometry,
+        *,
+        sensors: bool,
+        trace_path: Path | None,
+        start: EgoPose,
+        first_behavior: str,
+    ) -> None:
+        self.result = result
+        self.road = road
+        self.geometry = geometry
+        self.sensors = sensors
+        self.trace_path = trace_path
+        self.start = start
+        self._rows: list[list[object]] = []
+        self._times = dict.fromkeys(behavior.BEHAVIORS, 0.0)
+        self._behavior, self._since = first_behavior, 0.0
+        result.timeline.append((0.0, first_behavior))
+        self._policy_state = ""
+        self._speed_sum, self._steps, self._min_ttc = 0.0, 0, math.inf
+        self._occ_hits = self._occ_total = 0
+        self._lane_sq, self._lane_n = 0.0, 0
+        self._last_manoeuvre_s = -math.inf
+        self._sumo_collisions = 0
+
+    def sumo(self, collisions: int) -> None:
+        """Collisions SUMO reported among its own cars in the last step."""
+        self._sumo_collisions += collisions
+
+    def decision(self, action: str, s: Surroundings, pose: EgoPose, vehicles: Sequence[VehicleState]) -> None:
+        """The policy was consulted on ``s`` and answered ``action``."""
+        r = self.result
+        self._policy_state = s.occupancy.config()
+        if not r.chosen_action:  # the first decision is the episode's chosen action
+            r.chosen_action = action
+            r.correct = action == r.ideal_action
+        if self.sensors:
+            truth = true_surroundings(pose, vehicles, self.road, self.geometry).occupancy.config()
+            self._occ_total += 4
+            self._occ_hits += sum(a == b for a, b in zip(truth, self._policy_state, strict=True))
+
+    def step(
+        self,
+        t: float,
+        pose: EgoPose,
+        vehicles: Sequence[VehicleState],
+        command: Command,
+        steer_rad: float,
+        s: Surroundings,
+        obs: Observation,
+        errors: tuple[float, float],
+        contacts: Sequence[Contact],
+    ) -> str | None:
+        """Record the state after the step that ended at ``t`` [s]; return why the episode ends, if it does."""
+        road, r = self.road, self.result
+        if command.behavior != self._behavior:
+            self._times[self._behavior] += t - self._since
+            self._behavior, self._since = command.behavior, t
+            r.timeline.append((round(t, 3), command.behavior))
+        self._steps += 1
+        self._speed_sum += pose.speed_mps
+        gap, ttc = gap_and_ttc(pose, vehicles, road)
+        self._min_ttc = min(self._min_ttc, ttc)
+        lane = road.lane_of(pose.y_m)
+        if command.phase != "lane_follow":
+            self._last_manoeuvre_s = t
+        if self.sensors and lane >= 0 and t - self._last_manoeuvre_s >= SETTLE_S:
+            self._lane_sq += (pose.y_m - road.lane_center_y_m[lane]) ** 2
+            self._lane_n += 1
+        if self.trace_path is not None:
+            truth = true_surroundings(pose, vehicles, road, self.geometry).occupancy
+            row: list[object] = [
+                f"{t:.3f}", f"{pose.x_m:.4f}", f"{pose.y_m:.4f}", f"{pose.heading_rad:.5f}", f"{pose.speed_mps:.4f}",
+                lane, command.behavior, command.phase,
+                _tf(truth.free_N), _tf(truth.free_NW), _tf(truth.free_SW), _tf(truth.free_W),
+                self._policy_state, _fmt(gap), f"{command.speed_mps:.4f}", f"{steer_rad:.5f}",
+            ]  # fmt: skip
+            if self.sensors:
+                row += [s.occupancy.config(), _fmt(errors[0]), _fmt(errors[1]), _format_tracks(obs.tracks, pose)]
+            self._rows.append(row)
+        if contacts:
+            first = contacts[0]
+            others = {v.id: v for v in vehicles}
+            r.crash = classify_crash(pose, first, others.get(first.other_id))
+            r.crash_time_s, r.crash_other = round(t, 3), first.other_id
+            return "crash"
+        if not road.right_edge_y_m <= pose.y_m <= road.left_edge_y_m:
+            return "off_road"
+        if pose.x_m >= road.x_end_m - END_OF_ROAD_MARGIN_M:
+            return "end_of_road"
+        return None
+
+    def finish(self, t: float, pose: EgoPose, counters: behavior.Counters, velocity_rmse_mps: float | None) -> None:
+        """Fill the result's figures; write the trace."""
+        r, road = self.result, self.road
+        self._times[self._behavior] += t - self._since
+        r.sim_time_s = round(t, 6)
+        r.distance_m = pose.x_m - self.start.x_m
+        r.end_lane = road.lane_of(pose.y_m)
+        if r.end_lane >= 0:
+            r.end_offset_m = round(pose.y_m - road.lane_center_y_m[r.end_lane], 4)
+        r.mean_speed_mps = self._speed_sum / max(self._steps, 1)
+        r.steady_motion_time_s = round(self._times[behavior.STEADY], 6)
+        r.keep_distance_time_s = round(self._times[behavior.KEEP], 6)
+        r.overtaking_time_s = round(self._times[behavior.OVERTAKE], 6)
+        r.min_ttc_s = None if not math.isfinite(self._min_ttc) else round(self._min_ttc, 4)
+        r.sumo_collisions = self._sumo_collisions
+        r.decisions = counters.decisions
+        r.overtakes_started, r.overtakes_completed = counters.overtakes_started, counters.overtakes_completed
+        r.overtakes_aborted = counters.overtakes_aborted
+        if self.sensors:
+            r.occupancy_accuracy = self._occ_hits / self._occ_total if self._occ_total else None
+            r.lane_offset_rms_m = math.sqrt(self._lane_sq / self._lane_n) if self._lane_n else None
+            r.velocity_rmse_mps = velocity_rmse_mps
+        if self.trace_path is not None:
+            path = Path(self.trace_path)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            with path.open("w", newline="") as fh:
+                writer = csv.writer(fh)
+                writer.writerow(TRACE_HEADER + (TRACE_SENSOR_HEADER if self.sensors else []))
+                writer.writerows(self._rows)
