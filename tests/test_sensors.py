@@ -210,7 +210,7 @@ def test_noiseless_lidar_hits_a_box_at_its_known_distance(world: World) -> None:
     assert len(on_car) > 20
     assert on_car[:, 0] == pytest.approx(12.75, abs=1e-3)
     ground = points[points[:, 2] < 0.05]
-    assert np.abs(ground[:, 2]).max() < MARKING_HEIGHT_M + 1e-3  # the road, or paint on it
+    assert np.abs(ground[:, 2]).max() < 1e-6  # the road plane: to the lidar, paint lies flush on it
     # the paper's self points: rays from the roof mount hit the ego's own chassis
     own = points[(np.abs(points[:, 0]) < 2.3) & (np.abs(points[:, 1]) < 0.95) & (points[:, 2] > 0.05)]
     assert len(own) > 0

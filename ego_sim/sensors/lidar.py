@@ -8,10 +8,14 @@ Geometry of a scan (all of it from :class:`~ego_sim.types.LidarSpec`):
   ``elevation_max_deg``; azimuths ``0, step, 2 step, ... < 360`` deg,
   counter-clockwise from the chassis' forward axis;
 * a ray returns the nearest surface within ``max_range_m``; rays with no hit
-  are dropped. Every drawn geom can be hit, the road and its paint included
-  (ground points are returned) and the ego car's own chassis and wheels (the
-  paper filters them with a bounding box); only the invisible tyre spheres
-  that carry the car and the unused (parked) traffic pool are not seen.
+  are dropped. The road and grass planes return ground points, the other cars
+  and the ego car's own chassis and wheels return points too (the paper filters
+  the ego's with a bounding box). Not seen: the invisible tyre spheres that
+  carry the car, the unused (parked) traffic pool, and the lane paint, which
+  a lidar sees as the road it lies flush on (its boxes are 2 mm thick only so
+  the camera does not z-fight them with the asphalt; leaving their 40-odd
+  boxes out of ``mj_multiRay`` saves about a quarter of a scan's cost,
+  measured with ``bench/sensors_render.py``).
 
 Noise: each returned range gets ``N(0, noise_std_m^2)`` added along its ray
 (one draw per ray of the pattern, hit or not, so the stream's use does not
@@ -29,7 +33,7 @@ import numpy as np
 
 from ego_sim.errors import UserError
 from ego_sim.types import FloatArray, LidarScan, LidarSpec
-from ego_sim.world.scene import GROUP_EGO, GROUP_GROUND, GROUP_MARKING, GROUP_TRAFFIC
+from ego_sim.world.scene import GROUP_EGO, GROUP_GROUND, GROUP_TRAFFIC
 from ego_sim.world.world import World
 
 
@@ -73,7 +77,7 @@ class Lidar:
         self._geomid = np.empty(n, dtype=np.int32)
         self._dist = np.empty(n, dtype=np.float64)
         self._groups = np.zeros(6, dtype=np.uint8)
-        for g in (GROUP_GROUND, GROUP_MARKING, GROUP_TRAFFIC, GROUP_EGO):
+        for g in (GROUP_GROUND, GROUP_TRAFFIC, GROUP_EGO):
             self._groups[g] = 1
 
     @property
@@ -94,7 +98,7 @@ class Lidar:
             origin,
             world_dirs.reshape(-1),
             self._groups,
-            1,  # static geoms (road, paint) count
+            1,  # static geoms (the road) count
             -1,  # no body excluded: the ego's own chassis returns points too
             self._geomid,
             self._dist,
