@@ -1,11 +1,16 @@
 """Campaign throughput: episodes per minute on 1 and on 2 local workers, and the full paper campaign.
 
-    python bench/campaign_scaling.py                  # small fixed spec on 1 then 2 workers, and the ratio
+    python bench/campaign_scaling.py                  # 32 paper episodes on 1 then 2 workers, and the ratio
+    python bench/campaign_scaling.py --duration 8     # the same with shorter episodes
     python bench/campaign_scaling.py --perception ground_truth
     python bench/campaign_scaling.py --paper          # campaigns/paper.toml on 2 workers (320 episodes)
     python bench/campaign_scaling.py --paper --sample 16   # 16 of its episodes (every 20th), extrapolated
 
-Each run goes into a fresh temporary folder. Besides the wall time it prints where the time
+The small spec is one repetition of every configuration in both bands, each episode as long as
+the paper campaign's (``duration_s`` of campaigns/paper.toml): the episodes users run. A worker
+process's start-up (importing scikit-learn, SciPy, MuJoCo and libsumo: about 1-2 s) is paid once
+per worker and in parallel, so it weighs less the longer the campaign; with short episodes it
+is a visible part of the 2-worker run. Each run goes into a fresh temporary folder. Besides the wall time it prints where the time
 went: the episodes' own per-stage timings (``timings_s`` in episodes.csv, summed over
 episodes) and the rest (worker start-up, imports, the policy solve, SUMO start, the runner).
 Target: >= 1.8x from 1 to 2 workers on 2 cores; the paper campaign under 5 minutes.
@@ -107,8 +112,10 @@ def main() -> int:
     parser.add_argument("--paper", action="store_true", help="time campaigns/paper.toml on 2 workers")
     parser.add_argument("--sample", type=int, default=0, help="with --paper: run only this many of its episodes")
     parser.add_argument("--perception", choices=("sensors", "ground_truth"), default="sensors")
-    parser.add_argument("--duration", type=float, default=8.0, help="episode duration of the small spec [s]")
+    parser.add_argument("--duration", type=float, default=None, help="episode duration of the small spec [s]")
     args = parser.parse_args()
+    if args.duration is None:
+        args.duration = load_spec(CAMPAIGNS_DIR / "paper.toml").duration_s
     print(f"cores: {os.cpu_count()}")
     if args.paper:
         spec = CAMPAIGNS_DIR / "paper.toml"
