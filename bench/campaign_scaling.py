@@ -10,9 +10,11 @@ The small spec is one repetition of every configuration in both bands, each epis
 the paper campaign's (``duration_s`` of campaigns/paper.toml): the episodes users run. A worker
 process's start-up (importing scikit-learn, SciPy, MuJoCo and libsumo: about 1-2 s) is paid once
 per worker and in parallel, so it weighs less the longer the campaign; with short episodes it
-is a visible part of the 2-worker run. Each run goes into a fresh temporary folder. Besides the wall time it prints where the time
-went: the episodes' own per-stage timings (``timings_s`` in episodes.csv, summed over
-episodes) and the rest (worker start-up, imports, the policy solve, SUMO start, the runner).
+is a visible part of the 2-worker run. Each run goes into a fresh temporary folder.
+
+Besides the wall time it prints where the time went: the episodes' own per-stage timings
+(``timings_s`` in episodes.csv, summed over episodes) and the rest (worker start-up, imports,
+the policy solve, SUMO start, the runner).
 Target: >= 1.8x from 1 to 2 workers on 2 cores; the paper campaign under 5 minutes.
 """
 

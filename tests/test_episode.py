@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
 import pytest
+from conftest import RunTwice
 
 from ego_sim.cli import main
 from ego_sim.episode import run_episode
@@ -71,17 +71,10 @@ def test_keep_distance_follows_without_touching(tmp_path: Path) -> None:
     assert 3.0 < gaps[-1] < 15.0
 
 
-def test_same_seed_same_everything(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    outs, traces = [], []
-    for i in range(2):
-        trace = tmp_path / f"t{i}.csv"
-        code = main(["run", "--config", "FTFT", "--band", "fast", "--seed", "11", "--perception", "ground_truth",
-                     "--duration", "8", "--json", "--trace", str(trace)])  # fmt: skip
-        assert code == 0
-        out = json.loads(capsys.readouterr().out)
-        out.pop("wall_time")
-        outs.append(out)
-        traces.append(trace.read_bytes())
+def test_same_seed_same_everything(run_twice: RunTwice) -> None:
+    outs, traces = run_twice(
+        ["--config", "FTFT", "--band", "fast", "--seed", "11", "--perception", "ground_truth", "--duration", "8"]
+    )
     assert outs[0] == outs[1]
     assert traces[0] == traces[1]
     assert set(outs[0]) >= {"config", "band", "seed", "ideal_action", "chosen_action", "correct", "crash",

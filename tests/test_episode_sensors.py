@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import subprocess
 import sys
@@ -10,8 +9,8 @@ from pathlib import Path
 
 import cv2
 import pytest
+from conftest import RunTwice
 
-from ego_sim.cli import main
 from ego_sim.episode import run_episode
 from ego_sim.paths import DEFAULT_RULES
 from ego_sim.spec import EpisodeSpec
@@ -40,29 +39,8 @@ def test_sensors_choose_table_1_and_drive_safely(config: str, band: str, ideal: 
     assert {"perceived_state", "e_rho_px", "e_theta_rad", "tracks"} <= set(header)
 
 
-def test_sensors_same_seed_same_trace(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    outs, traces = [], []
-    for i in range(2):
-        trace = tmp_path / f"t{i}.csv"
-        argv = [
-            "run",
-            "--config",
-            "FTTT",
-            "--band",
-            "fast",
-            "--seed",
-            "5",
-            "--duration",
-            "3",
-            "--json",
-            "--trace",
-            str(trace),
-        ]
-        assert main(argv) == 0
-        out = json.loads(capsys.readouterr().out)
-        out.pop("wall_time")
-        outs.append(out)
-        traces.append(trace.read_bytes())
+def test_sensors_same_seed_same_trace(run_twice: RunTwice) -> None:
+    outs, traces = run_twice(["--config", "FTTT", "--band", "fast", "--seed", "5", "--duration", "3"])
     assert outs[0] == outs[1]
     assert traces[0] == traces[1]
 
