@@ -6,14 +6,21 @@ out. Behaviors and their manoeuvre phases:
 * ``steady_motion``: follow the current lane at the cruise speed.
 * ``keep_distance``: follow the current lane behind the car ahead at a safe
   gap (constant time-gap law), whatever its speed.
-* ``overtaking``: a committed manoeuvre in three phases, ``change_left`` to
-  the left lane, ``pass`` the slower car, ``change_right`` back to the right
-  lane once it is clear behind. It aborts back to the right lane if the left
-  lane fills up beside the ego while it is still changing lanes.
+* ``overtaking``: a manoeuvre in four phases: ``prepare``, keeping distance
+  in the right lane until a decision finds the left lane safe to enter (free
+  beside the ego, nobody behind in it closing in within 3 s), as a driver
+  waits for a gap before indicating; ``change_left`` to the left lane; ``pass`` the slower
+  car; ``change_right`` back to the right lane once it is clear behind. It
+  aborts back to the right lane if the left lane fills up while the ego is
+  still crossing into it.
 
-The policy is consulted only while lane-following in the right lane; during an
-overtaking manoeuvre the decision is already made (the paper's policy has no
-state for "in the left lane").
+The policy is consulted only while lane-following in the right lane, which
+includes ``prepare`` (the ego is still in its lane; the policy may call the
+overtake off when the scene changes). From ``change_left`` on the decision is
+made: the paper's policy has no state for "in the left lane". An overtake
+counts as *started* when the ego starts to change lanes, *aborted* when it
+turns back before reaching the left lane, *completed* when it is back in the
+right lane after passing.
 
 Perceived cars arrive as :class:`~ego_sim.types.Track` records in the ego
 frame (x forward, y left; velocities relative to the ego) whether they come
@@ -31,6 +38,9 @@ STEADY = "steady_motion"
 KEEP = "keep_distance"
 OVERTAKE = "overtaking"
 BEHAVIORS = (STEADY, KEEP, OVERTAKE)
+
+LANE_FOLLOWING = ("lane_follow", "prepare")
+"""Phases in which the ego follows its lane (no lane change under way)."""
 
 PolicyLookup = Callable[[Mapping[str, bool]], str]
 
@@ -130,20 +140,21 @@ class Driver:
 
     def decide(self, s: Surroundings) -> str | None:
         """Consult the policy if the FSM is lane-following in the right lane; return the action or None."""
-        if self.phase != "lane_follow" or s.lane != 0:
+        if self.phase not in LANE_FOLLOWING or s.lane != 0:
             return None
         action = self.policy(s.occupancy.fluents())
         self.counters.decisions += 1
         self.last_decision = action
         if action == OVERTAKE and self.n_lanes > 1:
-            self.behavior, self.phase, self.target_lane = OVERTAKE, "change_left", 1
-            self.counters.overtakes_started += 1
-        elif action == KEEP:
-            self.behavior = KEEP
-        elif action == STEADY:
-            self.behavior = STEADY
-        else:  # an action the FSM has no behavior for: keep a safe gap
-            self.behavior = KEEP
+            self.behavior = OVERTAKE
+            if s.occupancy.free_W and _closing_ok(s):
+                self.phase, self.target_lane = "change_left", s.lane + 1
+                self.counters.overtakes_started += 1
+            else:
+                self.phase = "prepare"
+        else:
+            # An action the FSM has no behavior for keeps a safe gap.
+            self.behavior, self.phase = (action if action in (KEEP, STEADY) else KEEP), "lane_follow"
         return action
 
     def step(self, s: Surroundings, dt_s: float) -> Command:

@@ -149,7 +149,7 @@ class Recorder:
         gap, ttc = gap_and_ttc(pose, vehicles, road)
         self._min_ttc = min(self._min_ttc, ttc)
         lane = road.lane_of(pose.y_m)
-        if command.phase != "lane_follow":
+        if command.phase not in behavior.LANE_FOLLOWING:
             self._last_manoeuvre_s = t
         if self.sensors and lane >= 0 and t - self._last_manoeuvre_s >= SETTLE_S:
             self._lane_sq += (pose.y_m - road.lane_center_y_m[lane]) ** 2

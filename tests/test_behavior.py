@@ -1,0 +1,96 @@
+"""The behavior FSM on hand-made surroundings, with the paper's policy solved from rules/driving.pl."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+
+import pytest
+
+from ego_sim import behavior
+from ego_sim.behavior import Driver, DriverConfig, Surroundings
+from ego_sim.paths import DEFAULT_RULES
+from ego_sim.policy import Policy, solve
+from ego_sim.types import Occupancy, Track
+
+LANE_M = 3.2
+EGO_MPS = 13.0
+
+
+@pytest.fixture(scope="module")
+def policy() -> Policy:
+    return solve(DEFAULT_RULES)
+
+
+def _around(tracks: Sequence[Track], *, lane: int = 0, offset_m: float = 0.0, **free: bool) -> Surroundings:
+    return Surroundings(Occupancy(**free), tracks, EGO_MPS, lane, offset_m, LANE_M)
+
+
+LEADER = Track(id=1, x_m=20.0, y_m=0.0, vx_mps=-6.0, vy_mps=0.0, age_s=2.0)  # 7 m/s, in the ego's lane
+# A car behind in the left lane, 15 m back at 20 m/s: it reaches the ego in about 1.5 s.
+CLOSING = Track(id=2, x_m=-15.0, y_m=LANE_M, vx_mps=7.0, vy_mps=0.0, age_s=2.0)
+
+
+def test_overtake_starts_when_the_left_lane_is_safe(policy: Policy) -> None:
+    d = Driver(policy.action, DriverConfig(cruise_mps=EGO_MPS))
+    s = _around([LEADER], free_N=False)  # FTTT: Table 1 says overtake
+    assert d.decide(s) == behavior.OVERTAKE
+    command = d.step(s, 0.05)
+    assert (command.behavior, command.phase, command.target_lane) == (behavior.OVERTAKE, "change_left", 1)
+    assert d.counters.overtakes_started == 1
+
+
+def test_overtake_waits_in_lane_for_a_car_closing_behind_left(policy: Policy) -> None:
+    d = Driver(policy.action, DriverConfig(cruise_mps=EGO_MPS))
+    waiting = _around([LEADER, CLOSING], free_N=False, free_SW=False)  # FTFT: Table 1 says overtake
+    for _ in range(5):  # decisions at 10 Hz, steps at 20 Hz
+        assert d.decide(waiting) == behavior.OVERTAKE
+        for _ in range(2):
+            command = d.step(waiting, 0.05)
+            assert (command.behavior, command.phase, command.target_lane) == (behavior.OVERTAKE, "prepare", 0)
+    assert d.counters.overtakes_started == 0
+    assert command.speed_mps < EGO_MPS  # keeping distance behind the slower car meanwhile
+    # The car goes by; while it is ahead-left (NW) the policy says keep distance ...
+    beside_ahead = dataclasses.replace(CLOSING, x_m=12.0)
+    assert d.decide(_around([LEADER, beside_ahead], free_N=False, free_NW=False)) == behavior.KEEP
+    assert (d.behavior, d.phase) == (behavior.KEEP, "lane_follow")
+    # ... and once it is gone, overtake, now at once.
+    gone = dataclasses.replace(CLOSING, x_m=45.0)
+    assert d.decide(_around([LEADER, gone], free_N=False)) == behavior.OVERTAKE
+    assert d.step(_around([LEADER, gone], free_N=False), 0.05).phase == "change_left"
+    assert d.counters.overtakes_started == 1
+
+
+def test_policy_calls_a_waiting_overtake_off(policy: Policy) -> None:
+    d = Driver(policy.action, DriverConfig(cruise_mps=EGO_MPS))
+    d.decide(_around([LEADER, CLOSING], free_N=False, free_SW=False))
+    d.step(_around([LEADER, CLOSING], free_N=False, free_SW=False), 0.05)
+    assert d.phase == "prepare"
+    assert d.decide(_around([], free_N=True)) == behavior.STEADY  # TTTT: the car ahead turned off
+    assert (d.behavior, d.phase) == (behavior.STEADY, "lane_follow")
+    assert d.counters.overtakes_started == 0
+
+
+def test_abort_when_the_left_lane_fills_while_crossing(policy: Policy) -> None:
+    d = Driver(policy.action, DriverConfig(cruise_mps=EGO_MPS))
+    s = _around([LEADER], free_N=False)
+    d.decide(s)
+    d.step(s, 0.05)
+    assert d.phase == "change_left"
+    # Half-way across, still believed in lane 0, a car appears beside in the left lane.
+    beside = Track(id=3, x_m=0.5, y_m=LANE_M - 1.0, vx_mps=0.0, vy_mps=0.0, age_s=0.5)
+    command = d.step(_around([LEADER, beside], offset_m=1.0, free_N=False, free_W=False), 0.05)
+    assert (command.phase, command.target_lane) == ("change_right", 0)
+    assert d.counters.overtakes_aborted == 1
+    d.step(_around([LEADER, beside], free_N=False, free_W=False), 0.05)  # back, centred
+    assert d.phase == "lane_follow"
+    assert (d.counters.overtakes_started, d.counters.overtakes_completed) == (1, 0)
+
+
+def test_the_policy_is_not_consulted_while_changing_lanes(policy: Policy) -> None:
+    d = Driver(policy.action, DriverConfig(cruise_mps=EGO_MPS))
+    s = _around([LEADER], free_N=False)
+    d.decide(s)
+    d.step(s, 0.05)
+    assert d.decide(_around([], offset_m=1.0)) is None
+    assert d.counters.decisions == 1
