@@ -9,10 +9,10 @@ out. Behaviors and their manoeuvre phases:
 * ``overtaking``: a manoeuvre in four phases: ``prepare``, keeping distance
   in the right lane until a decision finds the left lane safe to enter (free
   beside the ego, nobody behind in it closing in within 3 s), as a driver
-  waits for a gap before indicating; ``change_left`` to the left lane; ``pass`` the slower
-  car; ``change_right`` back to the right lane once it is clear behind. It
-  aborts back to the right lane if the left lane fills up while the ego is
-  still crossing into it.
+  waits for a gap before indicating; ``change_left`` to the left lane;
+  ``pass`` the slower car; ``change_right`` back to the right lane once it is
+  clear behind. It aborts back to the right lane if the left lane fills up
+  while the ego is still crossing into it.
 
 The policy is consulted only while lane-following in the right lane, which
 includes ``prepare`` (the ego is still in its lane; the policy may call the

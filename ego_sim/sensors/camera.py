@@ -109,9 +109,9 @@ class _Offscreen:
             except Exception as exc:  # EGL/GL failures come as several exception types from PyOpenGL and MuJoCo
                 failure = _first_line(exc)
             if failure is not None:
-                # A GL context whose constructor failed raises again from its __del__ (mujoco 3.x's
-                # osmesa and egl GLContext.free read an attribute __init__ never set): collect it now,
-                # while that second, meaningless error is muted.
+                # A GL context whose constructor failed raises again from its __del__ (seen with
+                # mujoco 4.1's osmesa GLContext: free() reads an attribute __init__ never set):
+                # collect it now, while that second, meaningless report is muted.
                 gc.collect()
         finally:
             sys.unraisablehook = hook
