@@ -3,8 +3,10 @@
     python bench/episode_sweep.py [--perception ground_truth|sensors] [--seeds 5] [--duration 20]
 
 Prints, per band, how many episodes chose Table 1's action, how many crashed
-(by type), and, for sensors, the perception figures; then every episode that
-was wrong or crashed. Episodes run one after another in this process.
+(by type), and, for sensors, the perception figures against ground truth
+(occupancy accuracy at the decisions, overall and per region; RMS velocity
+error of tracks at least 1 s old; RMS lateral offset on straight driving),
+then every episode that was wrong or crashed. Episodes run one after another in this process.
 """
 
 from __future__ import annotations
@@ -17,6 +19,8 @@ import time
 from ego_sim.episode import run_episode
 from ego_sim.paths import DEFAULT_RULES
 from ego_sim.spec import ALL_CONFIGS, BANDS, EpisodeSpec
+
+REGIONS = ("N", "NW", "SW", "W")
 
 
 def main() -> None:
@@ -33,6 +37,7 @@ def main() -> None:
         n = correct = 0
         crashes: collections.Counter[str] = collections.Counter()
         occ, vel, lane = [], [], []
+        by_region: dict[str, list[float]] = {region: [] for region in REGIONS}
         started = completed = 0
         end_offsets: list[float] = []
         for config in ALL_CONFIGS:
@@ -55,6 +60,10 @@ def main() -> None:
                 ):
                     if value is not None:
                         acc.append(value)
+                for region in REGIONS:
+                    value = getattr(r, f"occupancy_accuracy_{region}")
+                    if value is not None:
+                        by_region[region].append(value)
                 if not r.correct or r.crash or r.end_reason not in ("duration", "end_of_road"):
                     bad.append(
                         (config, band, seed, r.ideal_action, r.chosen_action, r.crash, r.crash_time_s, r.end_reason)
@@ -68,6 +77,8 @@ def main() -> None:
             f"{band:5} {n:8d} {correct:8d} {sum(crashes.values()):8d}  {types:16}",
             f"{fmt(occ):>8} {fmt(vel):>9} {fmt(lane):>9}",
         )
+        if occ:
+            print("      occupancy accuracy per region:", ", ".join(f"{k} {fmt(v)}" for k, v in by_region.items()))
         worst = max(end_offsets, default=float("nan"))
         print(f"      overtakes started {started}, completed {completed}; after them, ended in the right lane")
         print(f"      {len(end_offsets)} times, worst |offset from its centre| {worst:.3f} m")

@@ -105,7 +105,8 @@ class Recorder:
         result.timeline.append((0.0, first_behavior))
         self._policy_state = ""
         self._speed_sum, self._steps, self._min_ttc = 0.0, 0, math.inf
-        self._occ_hits = self._occ_total = 0
+        self._occ_hits = [0, 0, 0, 0]  # per region, in the config's order N, NW, SW, W
+        self._occ_decisions = 0
         self._lane_sq, self._lane_n = 0.0, 0
         self._last_manoeuvre_s = -math.inf
         self._sumo_collisions = 0
@@ -123,8 +124,9 @@ class Recorder:
             r.correct = action == r.ideal_action
         if self.sensors:
             truth = true_surroundings(pose, vehicles, self.road, self.geometry).occupancy.config()
-            self._occ_total += 4
-            self._occ_hits += sum(a == b for a, b in zip(truth, self._policy_state, strict=True))
+            self._occ_decisions += 1
+            for i, (a, b) in enumerate(zip(truth, self._policy_state, strict=True)):
+                self._occ_hits[i] += a == b
 
     def step(
         self,
@@ -196,7 +198,12 @@ class Recorder:
         r.overtakes_started, r.overtakes_completed = counters.overtakes_started, counters.overtakes_completed
         r.overtakes_aborted = counters.overtakes_aborted
         if self.sensors:
-            r.occupancy_accuracy = self._occ_hits / self._occ_total if self._occ_total else None
+            if self._occ_decisions:
+                n = self._occ_decisions
+                r.occupancy_accuracy = sum(self._occ_hits) / (4 * n)
+                r.occupancy_accuracy_N, r.occupancy_accuracy_NW, r.occupancy_accuracy_SW, r.occupancy_accuracy_W = (
+                    hits / n for hits in self._occ_hits
+                )
             r.lane_offset_rms_m = math.sqrt(self._lane_sq / self._lane_n) if self._lane_n else None
             r.velocity_rmse_mps = velocity_rmse_mps
         if self.trace_path is not None:

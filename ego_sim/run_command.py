@@ -71,6 +71,11 @@ def summary_json(r: EpisodeResult) -> dict[str, object]:
         "overtakes_started": r.overtakes_started,
         "overtakes_completed": r.overtakes_completed,
         "occupancy_accuracy": r.occupancy_accuracy,
+        "occupancy_accuracy_by_region": (
+            None
+            if r.occupancy_accuracy is None
+            else {k: getattr(r, f"occupancy_accuracy_{k}") for k in ("N", "NW", "SW", "W")}
+        ),
         "velocity_rmse_mps": r.velocity_rmse_mps,
         "lane_offset_rms_m": r.lane_offset_rms_m,
         "min_ttc_s": r.min_ttc_s,

@@ -96,6 +96,9 @@ class EpisodeResult:
         correct: chosen_action == ideal_action.
         crash: None, or the ego's first crash type: "rear", "side", "other".
         end_reason: "duration", "crash", "off_road", "end_of_road", or "error: ...".
+        occupancy_accuracy: sensors only: the share of the four regions perception got
+            right at the policy's decisions, against ground truth; ``occupancy_accuracy_N``
+            and its siblings: the same per region.
         end_lane, end_offset_m: the ego's true lane at the end and its offset from that
             lane's centre, left positive [m].
     """
@@ -127,6 +130,10 @@ class EpisodeResult:
     sumo_collisions: int = 0
     decisions: int = 0
     occupancy_accuracy: float | None = None
+    occupancy_accuracy_N: float | None = None
+    occupancy_accuracy_NW: float | None = None
+    occupancy_accuracy_SW: float | None = None
+    occupancy_accuracy_W: float | None = None
     velocity_rmse_mps: float | None = None
     lane_offset_rms_m: float | None = None
     end_lane: int = 0

@@ -33,6 +33,9 @@ def test_sensors_choose_table_1_and_drive_safely(config: str, band: str, ideal: 
     assert r.end_reason == "duration"
     assert r.occupancy_accuracy is not None
     assert r.occupancy_accuracy >= 0.99
+    per_region = [getattr(r, f"occupancy_accuracy_{k}") for k in ("N", "NW", "SW", "W")]
+    assert min(per_region) >= 0.97
+    assert sum(per_region) / 4 == pytest.approx(r.occupancy_accuracy)
     assert r.velocity_rmse_mps is not None
     assert r.velocity_rmse_mps < 0.5
     header = trace.read_text().splitlines()[0].split(",")
