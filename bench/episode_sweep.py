@@ -18,9 +18,8 @@ import time
 
 from ego_sim.episode import run_episode
 from ego_sim.paths import DEFAULT_RULES
+from ego_sim.scenario import CONFIG_REGIONS
 from ego_sim.spec import ALL_CONFIGS, BANDS, EpisodeSpec
-
-REGIONS = ("N", "NW", "SW", "W")
 
 
 def main() -> None:
@@ -37,7 +36,7 @@ def main() -> None:
         n = correct = 0
         crashes: collections.Counter[str] = collections.Counter()
         occ, vel, lane = [], [], []
-        by_region: dict[str, list[float]] = {region: [] for region in REGIONS}
+        by_region: dict[str, list[float]] = {region: [] for region in CONFIG_REGIONS}
         started = completed = 0
         end_offsets: list[float] = []
         for config in ALL_CONFIGS:
@@ -60,7 +59,7 @@ def main() -> None:
                 ):
                     if value is not None:
                         acc.append(value)
-                for region in REGIONS:
+                for region in CONFIG_REGIONS:
                     value = getattr(r, f"occupancy_accuracy_{region}")
                     if value is not None:
                         by_region[region].append(value)

@@ -105,7 +105,7 @@ class Recorder:
         result.timeline.append((0.0, first_behavior))
         self._policy_state = ""
         self._speed_sum, self._steps, self._min_ttc = 0.0, 0, math.inf
-        self._occ_hits = [0, 0, 0, 0]  # per region, in the config's order N, NW, SW, W
+        self._occ_hits = [0, 0, 0, 0]  # per region, in scenario.CONFIG_REGIONS order
         self._occ_decisions = 0
         self._lane_sq, self._lane_n = 0.0, 0
         self._last_manoeuvre_s = -math.inf

@@ -8,6 +8,7 @@ import math
 from pathlib import Path
 
 from ego_sim.paths import DEFAULT_RULES
+from ego_sim.scenario import CONFIG_REGIONS
 from ego_sim.spec import EpisodeResult, EpisodeSpec, check_band, check_config
 
 
@@ -72,9 +73,7 @@ def summary_json(r: EpisodeResult) -> dict[str, object]:
         "overtakes_completed": r.overtakes_completed,
         "occupancy_accuracy": r.occupancy_accuracy,
         "occupancy_accuracy_by_region": (
-            None
-            if r.occupancy_accuracy is None
-            else {k: getattr(r, f"occupancy_accuracy_{k}") for k in ("N", "NW", "SW", "W")}
+            None if r.occupancy_accuracy is None else {k: getattr(r, f"occupancy_accuracy_{k}") for k in CONFIG_REGIONS}
         ),
         "velocity_rmse_mps": r.velocity_rmse_mps,
         "lane_offset_rms_m": r.lane_offset_rms_m,

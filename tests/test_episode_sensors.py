@@ -13,6 +13,7 @@ from conftest import RunTwice
 
 from ego_sim.episode import run_episode
 from ego_sim.paths import DEFAULT_RULES
+from ego_sim.scenario import CONFIG_REGIONS
 from ego_sim.spec import EpisodeSpec
 
 pytestmark = pytest.mark.slow
@@ -33,7 +34,7 @@ def test_sensors_choose_table_1_and_drive_safely(config: str, band: str, ideal: 
     assert r.end_reason == "duration"
     assert r.occupancy_accuracy is not None
     assert r.occupancy_accuracy >= 0.99
-    per_region = [getattr(r, f"occupancy_accuracy_{k}") for k in ("N", "NW", "SW", "W")]
+    per_region = [getattr(r, f"occupancy_accuracy_{k}") for k in CONFIG_REGIONS]
     assert min(per_region) >= 0.97
     assert sum(per_region) / 4 == pytest.approx(r.occupancy_accuracy)
     assert r.velocity_rmse_mps is not None
