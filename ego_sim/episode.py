@@ -32,9 +32,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Protocol
 
-from ego_sim import behavior, seeding
+from ego_sim import seeding
+from ego_sim.control import behavior
+from ego_sim.control.lateral import LaneKeeper
 from ego_sim.errors import EpisodeError, UserError
-from ego_sim.lateral import LaneKeeper
 from ego_sim.observe import GroundTruthObserver, Observation, surroundings
 from ego_sim.record import Recorder
 from ego_sim.regions import RegionGeometry

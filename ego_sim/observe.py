@@ -2,7 +2,7 @@
 
 An observer turns the world at one instant into what the driver needs: the
 lane estimate for steering (:class:`~ego_sim.types.LaneEstimate`) and the
-:class:`~ego_sim.behavior.Surroundings` (tracks, occupancy, believed lane).
+:class:`~ego_sim.types.Surroundings` (tracks, occupancy, believed lane).
 Both kinds run at the sensors' rates (camera for lanes, lidar for cars) and
 hold their last output in between, so the two modes differ only in where the
 numbers come from.
@@ -22,10 +22,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ego_sim.behavior import Surroundings
 from ego_sim.perception import lanes
 from ego_sim.regions import RegionGeometry, occupancy
-from ego_sim.types import CameraSpec, EgoPose, LaneEstimate, RoadGeometry, Track, VehicleState
+from ego_sim.types import CameraSpec, EgoPose, LaneEstimate, RoadGeometry, Surroundings, Track, VehicleState
 
 
 @dataclass(frozen=True, slots=True)

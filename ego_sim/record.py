@@ -16,12 +16,12 @@ import math
 from collections.abc import Sequence
 from pathlib import Path
 
-from ego_sim import behavior
-from ego_sim.behavior import Command, Surroundings
+from ego_sim.control import behavior
+from ego_sim.control.behavior import Command
 from ego_sim.observe import Observation, true_surroundings
 from ego_sim.regions import RegionGeometry
 from ego_sim.spec import EpisodeResult
-from ego_sim.types import Contact, EgoPose, RoadGeometry, Track, VehicleState
+from ego_sim.types import Contact, EgoPose, RoadGeometry, Surroundings, Track, VehicleState
 
 SETTLE_S = 5.0
 """Lane-keeping error is scored only on straight driving: at least this long after a lane change [s]."""

@@ -18,6 +18,7 @@ Nothing here imports a simulator.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -279,6 +280,27 @@ class Occupancy:
     def config(self) -> str:
         """The paper's four-letter code in its column order N, NW, SW, W (T = free)."""
         return "".join("T" if f else "F" for f in (self.free_N, self.free_NW, self.free_SW, self.free_W))
+
+
+@dataclass(frozen=True, slots=True)
+class Surroundings:
+    """What perception tells the driver at one instant.
+
+    Attributes:
+        occupancy: the regions around the ego (from the same tracks).
+        tracks: perceived cars in the ego frame.
+        ego_speed_mps: the ego's own speed (odometry) [m/s].
+        lane: the lane the ego believes it is in (0 = right).
+        offset_in_lane_m: the ego's lateral offset from that lane's centre, positive left [m].
+        lane_width_m: [m].
+    """
+
+    occupancy: Occupancy
+    tracks: Sequence[Track]
+    ego_speed_mps: float
+    lane: int
+    offset_in_lane_m: float
+    lane_width_m: float
 
 
 @dataclass(frozen=True, slots=True)

@@ -7,11 +7,11 @@ from collections.abc import Sequence
 
 import pytest
 
-from ego_sim import behavior
-from ego_sim.behavior import Driver, DriverConfig, Surroundings
+from ego_sim.control import behavior
+from ego_sim.control.behavior import Driver, DriverConfig
 from ego_sim.paths import DEFAULT_RULES
 from ego_sim.policy import Policy, solve
-from ego_sim.types import Occupancy, Track
+from ego_sim.types import Occupancy, Surroundings, Track
 
 LANE_M = 3.2
 EGO_MPS = 13.0

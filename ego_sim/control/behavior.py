@@ -29,10 +29,10 @@ from the lidar tracker or from ground truth, so this module never knows which.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
-from ego_sim.types import Occupancy, Track
+from ego_sim.types import Surroundings, Track
 
 STEADY = "steady_motion"
 KEEP = "keep_distance"
@@ -77,27 +77,6 @@ class DriverConfig:
     return_behind_m: float = 9.0
     merge_time_s: float = 3.0
     settle_offset_m: float = 0.35
-
-
-@dataclass(frozen=True, slots=True)
-class Surroundings:
-    """What perception tells the driver at one instant.
-
-    Attributes:
-        occupancy: the regions around the ego (from the same tracks).
-        tracks: perceived cars in the ego frame.
-        ego_speed_mps: the ego's own speed (odometry) [m/s].
-        lane: the lane the ego believes it is in (0 = right).
-        offset_in_lane_m: the ego's lateral offset from that lane's centre, positive left [m].
-        lane_width_m: [m].
-    """
-
-    occupancy: Occupancy
-    tracks: Sequence[Track]
-    ego_speed_mps: float
-    lane: int
-    offset_in_lane_m: float
-    lane_width_m: float
 
 
 @dataclass(slots=True)
