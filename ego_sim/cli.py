@@ -15,7 +15,7 @@ from typing import NoReturn
 
 from ego_sim.errors import UserError
 
-# name -> (module, one-line help). Modules are imported only when their command runs.
+# name -> (module, one-line help). build_parser imports each module to add its arguments.
 COMMANDS: dict[str, tuple[str, str]] = {
     "policy": ("ego_sim.policy.command", "solve an MDP-ProbLog program and print its policy (the paper's Table 1)"),
     "net": ("ego_sim.traffic.command", "rebuild sumo_net/road.net.xml from its plain-XML sources with netconvert"),
@@ -36,20 +36,12 @@ def build_parser() -> argparse.ArgumentParser:
     for name, (module, help_text) in COMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)
         p.set_defaults(_module=module)
-        try:
-            importlib.import_module(module).add_arguments(p)
-        except ModuleNotFoundError as exc:  # a command whose module is not written yet
-            if exc.name != module:
-                raise
-            p.set_defaults(_missing=True)
+        importlib.import_module(module).add_arguments(p)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    if getattr(args, "_missing", False):
-        print(f"ego-sim {args.command}: not available in this build", file=sys.stderr)
-        return 2
     try:
         return int(importlib.import_module(args._module).main(args) or 0)
     except UserError as exc:

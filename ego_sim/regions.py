@@ -53,12 +53,6 @@ class RegionGeometry:
         }[region]
 
 
-def region_of(x_m: float, y_m: float, lane_width_m: float, geometry: RegionGeometry) -> str | None:
-    """The region containing an object at ``(x_m, y_m)`` in the ego frame, or None."""
-    names = classify(np.array([[x_m, y_m]]), lane_width_m, geometry)
-    return names[0]
-
-
 def classify(xy_m: FloatArray, lane_width_m: float, geometry: RegionGeometry) -> list[str | None]:
     """Region of each row of ``xy_m`` ((n, 2) ego-frame centres [m])."""
     out: list[str | None] = []
