@@ -181,7 +181,10 @@ class _Episode:
             start, cruise, scenario_ids = self._populate(traffic, road)
             world = World(road, ego_start=start, camera=self.camera_spec, lidar=self.lidar_spec)
             observer = self._observer(world, road)
-            keeper = LaneKeeper(self.camera_spec, road.lane_width_m, n_lanes=road.n_lanes, lane=road.lane_of(start.y_m))
+            keeper = LaneKeeper(
+                self.camera_spec, road.lane_width_m, world.car.wheelbase_m, n_lanes=road.n_lanes,
+                lane=road.lane_of(start.y_m),
+            )  # fmt: skip
             driver = behavior.Driver(self.policy.action, behavior.DriverConfig(cruise_mps=cruise), n_lanes=road.n_lanes)
             recorder = Recorder(
                 self.result, road, self.geometry, sensors=spec.perception == "sensors", trace_path=spec.trace_path,

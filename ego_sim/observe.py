@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ego_sim.perception import lanes
+from ego_sim.geometry.camera import image_line_of_ground_line
 from ego_sim.regions import RegionGeometry, occupancy
 from ego_sim.types import CameraSpec, EgoPose, LaneEstimate, RoadGeometry, Surroundings, Track, VehicleState
 
@@ -106,8 +106,8 @@ def true_lane_estimate(pose: EgoPose, road: RoadGeometry, spec: CameraSpec, time
     cos_h = math.cos(pose.heading_rad)
     return LaneEstimate(
         time_s,
-        lanes.image_line_of_ground_line((left_y - pose.y_m) / cos_h, spec, heading_rad=pose.heading_rad),
-        lanes.image_line_of_ground_line((right_y - pose.y_m) / cos_h, spec, heading_rad=pose.heading_rad),
+        image_line_of_ground_line((left_y - pose.y_m) / cos_h, spec, heading_rad=pose.heading_rad),
+        image_line_of_ground_line((right_y - pose.y_m) / cos_h, spec, heading_rad=pose.heading_rad),
     )
 
 

@@ -18,8 +18,8 @@ import numpy as np
 import numpy.typing as npt
 
 from ego_sim.errors import UserError
+from ego_sim.geometry.camera import Line, horizon_row, u_at_row
 from ego_sim.observe import Observation
-from ego_sim.perception import lanes
 from ego_sim.sensors.camera import Camera
 from ego_sim.types import CameraFrame, CameraSpec, EgoPose, RoadGeometry
 
@@ -52,7 +52,7 @@ class VideoRecorder:
         self.frames = 0
 
     def add(
-        self, obs: Observation, desired: Sequence[lanes.Line], pose: EgoPose, frame: CameraFrame | None, text: str
+        self, obs: Observation, desired: Sequence[Line], pose: EgoPose, frame: CameraFrame | None, text: str
     ) -> None:
         """One video frame: the camera ``frame`` the lanes came from (None: render a clean one now)."""
         estimate, tracks = obs.lane_estimate, obs.tracks
@@ -93,10 +93,10 @@ class VideoRecorder:
         self._writer.release()
 
 
-def _draw_line(image: npt.NDArray[np.uint8], line: lanes.Line, spec: CameraSpec, colour: tuple[int, int, int]) -> None:
-    """Draw an image line (lanes' convention) between the horizon and the bottom row."""
-    v_top = max(lanes.horizon_row(spec), 0.0)
+def _draw_line(image: npt.NDArray[np.uint8], line: Line, spec: CameraSpec, colour: tuple[int, int, int]) -> None:
+    """Draw an image line (geometry.camera's convention) between the horizon and the bottom row."""
+    v_top = max(horizon_row(spec), 0.0)
     v_bottom = float(spec.height_px - 1)
-    u1, u2 = lanes.u_at_row(line, v_top, spec), lanes.u_at_row(line, v_bottom, spec)
+    u1, u2 = u_at_row(line, v_top, spec), u_at_row(line, v_bottom, spec)
     if all(math.isfinite(u) and abs(u) < 1e5 for u in (u1, u2)):
         cv2.line(image, (round(u1), round(v_top)), (round(u2), round(v_bottom)), colour, 1, cv2.LINE_AA)

@@ -2,7 +2,7 @@
 
 * :func:`render_road`: a camera frame of the two-lane road (dark asphalt, solid white
   outer lines, a dashed white centre line) drawn with the pinhole model of
-  ``ego_sim.perception.lanes.project_ground_points``, plus the paper's 5% noise.
+  ``ego_sim.geometry.camera.project_ground_points``, plus the paper's 5% noise.
 * :func:`lidar_scan`: an analytic ray cast of a spinning lidar (``LidarSpec``) against
   axis-aligned boxes (other cars), the road plane and the ego's own chassis, with
   Gaussian range noise.
@@ -18,7 +18,7 @@ import numpy as np
 import numpy.typing as npt
 import pytest
 
-from ego_sim.perception.lanes import project_ground_points
+from ego_sim.geometry.camera import project_ground_points
 from ego_sim.types import CameraSpec, FloatArray, LidarSpec
 
 ASPHALT_RGB = (55, 55, 58)

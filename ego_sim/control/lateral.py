@@ -1,4 +1,4 @@
-"""Lane keeping and lane changes through the paper's steering law (eq. 8).
+"""Lane keeping and lane changes through the paper's steering law (eq. 8), and its gains.
 
 The camera reports up to two borders of "the lane it sees". The keeper places
 the car on the road from them: it knows the road's borders (at
@@ -14,23 +14,118 @@ heading error.
 Steering is eq. 8: for every seen border the desired line is that same road
 border as seen from the *target* position (centre of the target lane, aligned
 with the road), and ``delta = K_rho e_rho + K_theta e_theta`` with the errors
-averaged over the seen borders. A lane change moves the target at
-``lateral_rate_mps``, so it is a smooth manoeuvre through the same law.
-Nothing here reads ground truth: only :class:`~ego_sim.types.LaneEstimate`.
+averaged over the seen borders (:func:`lane_errors`; with both borders of one
+lane seen these are the paper's ``e_rho = (rho_ld - rho_l + rho_rd - rho_r) / 2``
+and ``e_theta = (theta_ld - theta_l + theta_rd - theta_r) / 2``). The gains come
+from the camera geometry and the car's wheelbase (:func:`lateral_gains`). A
+lane change moves the target at ``lateral_rate_mps``, so it is a smooth
+manoeuvre through the same law. Nothing here reads ground truth: only
+:class:`~ego_sim.types.LaneEstimate`, whose lines follow
+:mod:`ego_sim.geometry.camera`'s convention.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from ego_sim.perception import lanes
-from ego_sim.types import CameraSpec, LaneEstimate
+from ego_sim.errors import UserError
+from ego_sim.geometry.camera import Line, ground_line_from_image_line, image_line_of_ground_line
+from ego_sim.types import CameraSpec, FloatArray, LaneEstimate
 
 ASSOCIATION_GATE_M = 0.9
 """A seen border farther than this from every known road border is ignored [m]."""
+
+
+def lane_errors(seen: Sequence[tuple[Line, float]], target_m: float, spec: CameraSpec) -> tuple[float, float]:
+    """Eq. 8's errors ``(e_rho [px], e_theta [rad])``: desired minus observed, averaged over ``seen``.
+
+    Args:
+        seen: at least one ``(observed line, border_m)``: a border's image line and
+            that border's lateral position on the road [m] (any fixed origin, left positive).
+        target_m: where the ego's centre should be, on the same axis [m]. Each border's
+            desired line is the road border as a car there, aligned with the road, sees it.
+        spec: the camera.
+    """
+    e_rho = e_theta = 0.0
+    for (rho, theta), border_m in seen:
+        rho_d, theta_d = image_line_of_ground_line(border_m - target_m, spec)
+        e_rho += rho_d - rho
+        e_theta += theta_d - theta
+    return e_rho / len(seen), e_theta / len(seen)
+
+
+def error_jacobian(spec: CameraSpec, lane_width_m: float, *, step: float = 1e-3) -> FloatArray:
+    """``J`` with ``(e_rho, e_theta) ~= J @ (e_y_m, psi_rad)`` near the lane centre (small angles).
+
+    ``e_y_m`` is the ego's lateral offset from the lane centre (left positive) [m] and
+    ``psi_rad`` its heading relative to the lane (left positive) [rad]; both borders
+    of the lane are seen. Computed by central differences of the exact projection
+    (:func:`~ego_sim.geometry.camera.image_line_of_ground_line`).
+    """
+    half = lane_width_m / 2.0
+
+    def errors(e_y: float, psi: float) -> FloatArray:
+        # The borders are at lane-frame y = +-half; seen from an ego at offset e_y, yawed by psi.
+        # Lateral position at the ego's centre of a line at lane-frame y: (y - e_y) / cos(psi).
+        seen = [(image_line_of_ground_line((b - e_y) / math.cos(psi), spec, heading_rad=psi), b) for b in (half, -half)]
+        return np.array(lane_errors(seen, 0.0, spec))
+
+    j = np.empty((2, 2))
+    j[:, 0] = (errors(step, 0.0) - errors(-step, 0.0)) / (2 * step)
+    j[:, 1] = (errors(0.0, step) - errors(0.0, -step)) / (2 * step)
+    return j
+
+
+def lateral_gains(
+    spec: CameraSpec,
+    lane_width_m: float,
+    *,
+    wheelbase_m: float,
+    spatial_freq_radpm: float = 0.12,
+    damping: float = 0.9,
+) -> tuple[float, float]:
+    """``(K_rho [rad/px], K_theta [rad/rad])`` for eq. 8, from the camera geometry and the wheelbase.
+
+    Derivation. Near the lane centre the errors are linear in the ego's lateral
+    offset ``e_y`` [m] and heading error ``psi`` [rad]: ``(e_rho, e_theta) = J (e_y, psi)``
+    (:func:`error_jacobian`). The kinematic model (eqs. 4-6) linearised for small
+    angles, written over the distance travelled ``s = v t`` instead of time, is
+    ``de_y/ds = psi``, ``dpsi/ds = delta / l`` (rear-axle reference). The state feedback
+    ``delta = -k_y e_y - k_psi psi`` gives ``e_y'' + (k_psi/l) e_y' + (k_y/l) e_y = 0``:
+    a second-order response over distance with natural frequency
+    ``w_s = sqrt(k_y/l)`` [rad/m] and damping ``zeta = k_psi / (2 w_s l)``, the same path
+    at every speed (4-11 m/s: time constants scale with 1/v; at 11 m/s
+    ``w_n = v w_s = 1.3 rad/s``, far below what a 10 Hz camera's 0.1 s delay
+    disturbs). So ``k_y = l w_s^2``, ``k_psi = 2 zeta w_s l`` and eq. 8's gains are
+    ``[K_rho, K_theta] = -[k_y, k_psi] J^-1``. With the paper's front-axle model
+    (velocity along the front wheels, eqs. 4-5) the same gains give
+    ``s^2 + (k_y + k_psi/l) s + k_y/l`` (per metre): stable for any positive gains.
+
+    Defaults ``w_s = 0.12 rad/m``, ``zeta = 0.9``: a 3.2 m lane change settles (2%)
+    in about 37 m with an initial steer of about 0.12 rad.
+
+    Args:
+        spec: the camera.
+        lane_width_m: lane width [m].
+        wheelbase_m: ``l``, the car's distance between the axles
+            (:attr:`ego_sim.world.CarParams.wheelbase_m`) [m].
+        spatial_freq_radpm: ``w_s`` [rad/m].
+        damping: ``zeta``.
+    """
+    if not (spatial_freq_radpm > 0 and damping > 0 and wheelbase_m > 0):
+        raise UserError(
+            "wheelbase, spatial frequency and damping must be positive",
+            where="lateral_gains",
+            hint=f"got l={wheelbase_m} m, w_s={spatial_freq_radpm} rad/m, zeta={damping}",
+        )
+    k_y = wheelbase_m * spatial_freq_radpm**2
+    k_psi = 2.0 * damping * spatial_freq_radpm * wheelbase_m
+    gains = -np.array([k_y, k_psi]) @ np.linalg.inv(error_jacobian(spec, lane_width_m))
+    return float(gains[0]), float(gains[1])
 
 
 @dataclass(slots=True)
@@ -40,6 +135,7 @@ class LaneKeeper:
     Args:
         spec: the camera whose lines are used.
         lane_width_m: [m].
+        wheelbase_m: the car's distance between the axles, for the gains (:func:`lateral_gains`) [m].
         n_lanes: lanes on the road.
         lane: the lane the car starts in, centred (0 = right).
         lateral_rate_mps: how fast the target moves sideways during a lane change [m/s].
@@ -48,6 +144,7 @@ class LaneKeeper:
 
     spec: CameraSpec
     lane_width_m: float
+    wheelbase_m: float
     n_lanes: int = 2
     lane: int = 0
     lateral_rate_mps: float = 0.8
@@ -60,11 +157,11 @@ class LaneKeeper:
     """The last (e_rho [px], e_theta [rad]) of eq. 8."""
     _target_m: float = 0.0
     _gains: tuple[float, float] = field(default=(0.0, 0.0))
-    _seen: list[tuple[lanes.Line, float]] = field(default_factory=list)
+    _seen: list[tuple[Line, float]] = field(default_factory=list)
     _steer_rad: float = 0.0
 
     def __post_init__(self) -> None:
-        self._gains = lanes.lateral_gains(self.spec, self.lane_width_m)
+        self._gains = lateral_gains(self.spec, self.lane_width_m, wheelbase_m=self.wheelbase_m)
         self.position_m = self._target_m = self.lane * self.lane_width_m
 
     @property
@@ -88,7 +185,7 @@ class LaneKeeper:
         for line in (estimate.left, estimate.right):
             if line is None:
                 continue
-            ground = lanes.ground_line_from_image_line(line, self.spec)
+            ground = ground_line_from_image_line(line, self.spec)
             if ground is None:
                 continue
             y_m, psi = ground
@@ -109,9 +206,9 @@ class LaneKeeper:
         k = round(self.position_m / self.lane_width_m)
         self.lane = min(max(k, 0), self.n_lanes - 1)
 
-    def desired_lines(self) -> list[lanes.Line]:
+    def desired_lines(self) -> list[Line]:
         """The borders the law is steering to see: those recognised in the last frame, from the target."""
-        return [lanes.image_line_of_ground_line(b - self._target_m, self.spec) for _, b in self._seen]
+        return [image_line_of_ground_line(b - self._target_m, self.spec) for _, b in self._seen]
 
     def steer(self, target_lane: int, dt_s: float) -> float:
         """The steering angle to hold for the next ``dt_s`` [s] toward ``target_lane`` [rad]."""
@@ -120,13 +217,7 @@ class LaneKeeper:
         self._target_m = min(self._target_m + step, max(self._target_m - step, goal))
         if not self._seen:
             return self._steer_rad  # no border recognised in this frame: hold the last command
-        e_rho = e_theta = 0.0
-        for (rho, theta), border_m in self._seen:
-            rho_d, theta_d = lanes.image_line_of_ground_line(border_m - self._target_m, self.spec)
-            e_rho += rho_d - rho
-            e_theta += theta_d - theta
-        e_rho, e_theta = e_rho / len(self._seen), e_theta / len(self._seen)
-        self.errors = (e_rho, e_theta)
+        e_rho, e_theta = self.errors = lane_errors(self._seen, self._target_m, self.spec)
         k_rho, k_theta = self._gains
         self._steer_rad = float(np.clip(k_rho * e_rho + k_theta * e_theta, -self.max_steer_rad, self.max_steer_rad))
         return self._steer_rad

@@ -4,7 +4,7 @@ Pure functions over arrays (numpy, OpenCV, scikit-learn, filterpy); nothing
 here imports a simulator, so every step is testable on synthetic data.
 
 * :mod:`ego_sim.perception.lanes`: Canny + triangular ROI + Hough -> lane borders
-  in normal form (rho, theta); desired lines from the camera geometry; eq. 8 steering.
+  in normal form (rho, theta) (the line convention of :mod:`ego_sim.geometry.camera`).
 * :mod:`ego_sim.perception.tracking`: drop ground and ego points, K-means
   clusters -> car centres, constant-velocity Kalman tracks.
 * :mod:`ego_sim.perception.occupancy`: tracks -> the regions' occupancy.
