@@ -69,6 +69,7 @@ def render_road(
     vh = (h - 1) / 2 - f_px * math.tan(spec.pitch_down_rad)
     img[: max(0, math.floor(vh) + 1)] = SKY_RGB
     x_far = 120.0
+    quads = []  # every painted stripe, cut into quads (x0, x1, y_line) along the road
     for y_line, dashed in road_lines_y(lane_width_m, ego_lane):
         if dashed:
             starts = np.arange(-dash_phase_m - 9.0, x_far, DASH_M + GAP_M)
@@ -78,21 +79,17 @@ def render_road(
         for a, b in pieces:
             # Subdivide so every drawn quad lies in front of the camera.
             xs = np.linspace(a, b, max(2, int((b - a) / 0.5) + 1))
-            for x0, x1 in itertools.pairwise(xs):
-                quad = np.array(
-                    [
-                        [x0, y_line - STRIPE_WIDTH_M / 2],
-                        [x1, y_line - STRIPE_WIDTH_M / 2],
-                        [x1, y_line + STRIPE_WIDTH_M / 2],
-                        [x0, y_line + STRIPE_WIDTH_M / 2],
-                    ]
-                )
-                ego = _lane_to_ego(quad, ego_offset_m, heading_rad)
-                if np.any(ego[:, 0] < spec.x_m + 0.3):
-                    continue
-                uv = project_ground_points(ego, spec)
-                # OpenCV's fillPoly puts integer coordinates at pixel centres, as project_ground_points does.
-                cv2.fillPoly(img, [np.round(uv * 16).astype(np.int32)], PAINT_RGB, lineType=cv2.LINE_AA, shift=4)
+            quads.extend((x0, x1, y_line) for x0, x1 in itertools.pairwise(xs))
+    # All quads' corners at once (numpy's per-call cost, not the drawing, is what a frame costs).
+    x0, x1, yc = np.array(quads).T
+    lo, hi = yc - STRIPE_WIDTH_M / 2, yc + STRIPE_WIDTH_M / 2
+    corners = np.stack([np.column_stack(c) for c in ((x0, lo), (x1, lo), (x1, hi), (x0, hi))], axis=1)
+    ego = _lane_to_ego(corners.reshape(-1, 2), ego_offset_m, heading_rad).reshape(-1, 4, 2)
+    ego = ego[np.all(ego[:, :, 0] >= spec.x_m + 0.3, axis=1)]
+    uv = project_ground_points(ego.reshape(-1, 2), spec).reshape(-1, 4, 2)
+    # OpenCV's fillPoly puts integer coordinates at pixel centres, as project_ground_points does.
+    for quad_px in np.round(uv * 16).astype(np.int32):
+        cv2.fillPoly(img, [quad_px], PAINT_RGB, lineType=cv2.LINE_AA, shift=4)
     cars = np.asarray(cars_xy_m, dtype=float).reshape(-1, 2)
     for cx, cy in sorted(cars.tolist(), key=lambda c: -c[0]):
         corners = np.array(
