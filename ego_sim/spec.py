@@ -12,6 +12,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Literal
 
+from ego_sim import paths
 from ego_sim.errors import UserError
 
 PerceptionMode = Literal["ground_truth", "sensors"]
@@ -74,7 +75,7 @@ class EpisodeSpec:
     band: str = "slow"
     density_veh_per_km_per_lane: float | None = None
     duration_s: float = 20.0
-    rules: Path = Path("rules/driving.pl")
+    rules: Path = field(default_factory=lambda: paths.DEFAULT_RULES)
     perception: PerceptionMode = "sensors"
     step_length_s: float = 0.05
     decision_hz: float = 10.0

@@ -33,7 +33,7 @@ from pathlib import Path
 from typing import Any, Literal, cast
 
 from ego_sim.errors import UserError
-from ego_sim.paths import REPO_ROOT
+from ego_sim.paths import data_file
 from ego_sim.seeding import derive_seed
 from ego_sim.spec import ALL_CONFIGS, BANDS, EpisodeSpec, PerceptionMode, check_band, check_config
 
@@ -332,7 +332,7 @@ def _configs(r: _Reader) -> tuple[str, ...]:
 def _resolve_rules(r: _Reader, path: Path) -> Path:
     value = r.string("rules", "rules/driving.pl")
     given = Path(value)
-    candidates = [given] if given.is_absolute() else [path.parent / given, REPO_ROOT / given]
+    candidates = [given] if given.is_absolute() else [path.parent / given, data_file(given)]
     for candidate in candidates:
         if candidate.is_file():
             return candidate.resolve()

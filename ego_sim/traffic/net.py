@@ -2,7 +2,10 @@
 
 ``road.net.xml`` is committed, so a clean clone runs without building; it is
 rebuilt with netconvert (from the eclipse-sumo package) whenever it is missing
-or older than one of its sources.
+or older than one of its sources. In a checkout the rebuilt net replaces the
+committed one; an installed package's ``sumo_net/`` is left as it is and the
+rebuilt net, with copies of its sources and vehicle types, goes to the user's
+cache folder (``ego_sim.paths.net_build_dir``).
 """
 
 from __future__ import annotations
@@ -10,12 +13,13 @@ from __future__ import annotations
 import itertools
 import math
 import os
+import shutil
 import subprocess
 import tempfile
 from pathlib import Path
 
+from ego_sim import paths
 from ego_sim.errors import UserError
-from ego_sim.paths import SUMO_NET_DIR
 from ego_sim.types import RoadGeometry
 
 NODE_FILE = "road.nod.xml"
@@ -32,14 +36,18 @@ SOURCES = (NODE_FILE, EDGE_FILE)
 MTIME_SLACK_S = 2.0
 
 
-def net_path(net_dir: Path = SUMO_NET_DIR) -> Path:
-    """Where the built network is (it may not exist yet; see :func:`ensure_net`)."""
-    return net_dir / NET_FILE
+def _default(net_dir: Path | None) -> Path:
+    return paths.SUMO_NET_DIR if net_dir is None else net_dir
 
 
-def vtypes_path(net_dir: Path = SUMO_NET_DIR) -> Path:
+def net_path(net_dir: Path | None = None) -> Path:
+    """Where the built network is (it may not exist yet; see :func:`ensure_net`); default ``sumo_net/``."""
+    return _default(net_dir) / NET_FILE
+
+
+def vtypes_path(net_dir: Path | None = None) -> Path:
     """The additional file with the vehicle types ``car`` and ``ego`` and the route ``road``."""
-    return net_dir / VTYPE_FILE
+    return _default(net_dir) / VTYPE_FILE
 
 
 def sumo_home() -> Path:
@@ -61,31 +69,48 @@ def _netconvert() -> Path:
     return exe
 
 
-def is_stale(net_dir: Path = SUMO_NET_DIR) -> bool:
-    """True when road.net.xml is missing or older than one of its sources (by more than MTIME_SLACK_S)."""
-    out = net_dir / NET_FILE
+def _older_than_sources(out: Path, net_dir: Path) -> bool:
     if not out.exists():
         return True
     built = out.stat().st_mtime
     return any((net_dir / src).stat().st_mtime > built + MTIME_SLACK_S for src in SOURCES if (net_dir / src).exists())
 
 
-def ensure_net(force: bool = False, net_dir: Path = SUMO_NET_DIR) -> Path:
-    """The path of road.net.xml, rebuilt first with netconvert if stale (or if ``force``).
+def is_stale(net_dir: Path | None = None) -> bool:
+    """True when road.net.xml is missing or older than one of its sources (by more than MTIME_SLACK_S)."""
+    net_dir = _default(net_dir)
+    return _older_than_sources(net_dir / NET_FILE, net_dir)
 
-    The new net is written to a temporary file and moved into place, so a
-    concurrent reader never sees a half-written network.
+
+def ensure_net(force: bool = False, net_dir: Path | None = None) -> Path:
+    """The path of a current road.net.xml for the sources in ``net_dir`` (default ``sumo_net/``).
+
+    That is ``net_dir``'s own net unless it is stale (or ``force``); then one
+    rebuilt with netconvert in :func:`ego_sim.paths.net_build_dir` (``net_dir``
+    itself, or the user's cache for an installed package), where a net already
+    rebuilt and newer than the sources is reused. The new net is written to a
+    temporary file and moved into place, so a concurrent reader never sees a
+    half-written network.
 
     Raises:
         UserError: a source is missing or netconvert fails (with netconvert's message).
     """
-    out = net_dir / NET_FILE
+    net_dir = _default(net_dir)
     if not force and not is_stale(net_dir):
-        return out
+        return net_dir / NET_FILE
     for src in SOURCES:
         if not (net_dir / src).exists():
             raise UserError("road source file is missing", where=net_dir / src, hint="restore it from git")
-    fd, tmp_name = tempfile.mkstemp(prefix=".road.", suffix=".net.xml", dir=net_dir)
+    build_dir = paths.net_build_dir(net_dir)
+    out = build_dir / NET_FILE
+    if build_dir != net_dir:
+        if not force and not _older_than_sources(out, net_dir):
+            return out
+        build_dir.mkdir(parents=True, exist_ok=True)
+        # The traffic bridge reads the vehicle types from the net's own folder.
+        for name in (*SOURCES, VTYPE_FILE):
+            shutil.copyfile(net_dir / name, build_dir / name)
+    fd, tmp_name = tempfile.mkstemp(prefix=".road.", suffix=".net.xml", dir=build_dir)
     os.close(fd)
     tmp = Path(tmp_name)
     cmd = [
@@ -107,7 +132,7 @@ def ensure_net(force: bool = False, net_dir: Path = SUMO_NET_DIR) -> Path:
     ]
     env = dict(os.environ, SUMO_HOME=str(sumo_home()))
     try:
-        proc = subprocess.run(cmd, cwd=net_dir, env=env, capture_output=True, text=True, check=False)
+        proc = subprocess.run(cmd, cwd=build_dir, env=env, capture_output=True, text=True, check=False)
         if proc.returncode != 0 or tmp.stat().st_size == 0:
             message = " ".join((proc.stderr or proc.stdout).split()) or f"exit status {proc.returncode}"
             raise UserError(f"netconvert failed: {message}", where=net_dir, hint="check the plain-XML road sources")
