@@ -95,7 +95,7 @@ def test_dask_local_cluster_gives_the_same_episodes(reference: Path, spec_file: 
 
 
 def _worker_pids(parent: int) -> list[int]:
-    """Pids of the multiprocessing-spawned children of ``parent``."""
+    """Pids of the campaign worker processes started by ``parent``."""
     pids = []
     for entry in Path("/proc").iterdir():
         if not entry.name.isdigit():
@@ -105,7 +105,7 @@ def _worker_pids(parent: int) -> list[int]:
             cmdline = (entry / "cmdline").read_bytes()
         except (OSError, IndexError, ValueError):
             continue
-        if ppid == parent and b"spawn_main" in cmdline:
+        if ppid == parent and b"executors import serve" in cmdline:
             pids.append(int(entry.name))
     return pids
 

@@ -6,17 +6,23 @@ timeout, its worker process dies) it comes back as a row, with ``status = failed
 the reason in ``error``; the campaign goes on.
 
 libsumo allows one simulation per process, so every worker process runs its episodes
-one after another. Local workers are started with the ``spawn`` method: forking a
-process that has already imported libsumo or MuJoCo's GL context is unsafe.
+one after another. Local workers are fresh interpreters (``python -c``) that import
+ego_sim and nothing of the caller's: forking a process that has already imported
+libsumo or MuJoCo's GL context is unsafe, and multiprocessing's ``spawn`` and
+``forkserver`` import the caller's main script again in each worker, where a
+script that calls ``run_campaign`` without an ``if __name__ == "__main__":``
+guard starts its campaign anew and the worker dies.
 """
 
 from __future__ import annotations
 
 import contextlib
-import multiprocessing
 import multiprocessing.connection
 import os
 import signal
+import socket
+import subprocess
+import sys
 import time
 from collections import deque
 from collections.abc import Callable, Iterator, Sequence
@@ -59,12 +65,41 @@ def worker_env() -> dict[str, str]:
     return {k: os.environ.get(k, v) for k, v in SINGLE_THREADED_ENV.items()}
 
 
+# A worker's whole main program: the parent's import path, then serve episodes on the socket
+# whose descriptor is argv[1]. POSIX only (the socket is inherited through pass_fds).
+_WORKER_CODE = (
+    "import sys; sys.path[:] = sys.argv[2:]; from ego_sim.campaign.executors import serve; serve(int(sys.argv[1]))"
+)
+
+
+def _start_worker(env: dict[str, str]) -> tuple[subprocess.Popen[bytes], multiprocessing.connection.Connection]:
+    """A worker process and the parent's end of its connection."""
+    ours, theirs = socket.socketpair()
+    try:
+        process = subprocess.Popen(
+            [sys.executable, "-c", _WORKER_CODE, str(theirs.fileno()), *sys.path],
+            pass_fds=(theirs.fileno(),),
+            stdin=subprocess.DEVNULL,
+            env=env,
+        )
+    except BaseException:
+        ours.close()
+        raise
+    finally:
+        theirs.close()
+    return process, multiprocessing.connection.Connection(ours.detach())
+
+
+def serve(fd: int) -> None:
+    """A worker process's main: serve episodes on the connected socket ``fd`` (see :func:`_worker_main`)."""
+    os.set_inheritable(fd, False)  # a process the episode starts (netconvert) must not hold the socket open
+    _worker_main(multiprocessing.connection.Connection(fd))
+
+
 def _worker_main(conn: multiprocessing.connection.Connection) -> None:
     """A worker process: receive ``(index, spec)``, send back ``(index, row)``, until told to stop."""
     # Ctrl-C reaches the whole process group; the parent decides what stops, not each worker.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    # Before the episode imports numpy, scikit-learn or MuJoCo, which read these once.
-    os.environ.update(worker_env())
     while True:
         try:
             message = conn.recv()
@@ -82,7 +117,7 @@ def _worker_main(conn: multiprocessing.connection.Connection) -> None:
 
 @dataclass(slots=True)
 class _Slot:
-    process: Any  # multiprocessing.context.SpawnProcess
+    process: subprocess.Popen[bytes]
     conn: multiprocessing.connection.Connection
     task: tuple[int, EpisodeSpec] | None = None
     started_s: float = 0.0
@@ -91,7 +126,7 @@ class _Slot:
 
 @dataclass(slots=True)
 class LocalExecutor:
-    """A pool of ``workers`` spawned processes, each running one episode at a time.
+    """A pool of ``workers`` processes, each running one episode at a time.
 
     Args:
         workers: number of worker processes.
@@ -110,29 +145,27 @@ class LocalExecutor:
     def run(self, episodes: Sequence[EpisodeSpec]) -> Iterator[tuple[int, Row]]:
         if not episodes:
             return
-        ctx = multiprocessing.get_context("spawn")
+        # Before the episode imports numpy, scikit-learn or MuJoCo, which read these once.
+        env = {**os.environ, **worker_env()}
         pending: deque[tuple[int, EpisodeSpec]] = deque(enumerate(episodes))
         slots: list[_Slot] = []
 
         def start() -> _Slot:
-            parent, child = ctx.Pipe(duplex=True)
-            process = ctx.Process(target=_worker_main, args=(child,), name="ego-sim-worker", daemon=True)
-            process.start()
-            child.close()
-            self.worker_pids.append(process.pid or 0)
-            return _Slot(process=process, conn=parent)
+            process, conn = _start_worker(env)
+            self.worker_pids.append(process.pid)
+            return _Slot(process=process, conn=conn)
 
         def assign(slot: _Slot) -> None:
             if pending:
                 slot.task = pending.popleft()
                 slot.started_s = time.monotonic()
-                # A worker that died since its last result keeps the task; its sentinel reports it.
+                # A worker that died since its last result keeps the task; its connection reports it.
                 with contextlib.suppress(BrokenPipeError, OSError):
                     slot.conn.send(slot.task)
 
         def retire(slot: _Slot, *, kill: bool) -> None:
             slots.remove(slot)
-            if kill and slot.process.is_alive():
+            if kill and slot.process.poll() is None:
                 slot.process.kill()
             _stop(slot)
 
@@ -143,7 +176,8 @@ class LocalExecutor:
                 assign(slot)
             while any(s.task is not None for s in slots):
                 busy = [s for s in slots if s.task is not None]
-                waitables: list[Any] = [s.conn for s in busy] + [s.process.sentinel for s in busy]
+                # A worker that exits closes its end of the socket: its connection turns ready, at EOF.
+                waitables: list[Any] = [s.conn for s in busy]
                 ready = set(multiprocessing.connection.wait(waitables, timeout=_poll_s(busy, self.episode_timeout_s)))
                 now = time.monotonic()
                 for slot in busy:
@@ -152,17 +186,16 @@ class LocalExecutor:
                     index, spec = slot.task
                     row: Row | None = None
                     replace = kill = False
-                    if slot.conn in ready or slot.process.sentinel in ready:
+                    if slot.conn in ready:
                         try:
                             if slot.conn.poll():
                                 _, row = slot.conn.recv()
                         except (EOFError, OSError):
                             row = None
                         if row is None:
-                            slot.process.join(timeout=5)
-                            row = failed_row(
-                                spec, f"worker process died ({_exit_text(slot.process.exitcode)})", now - slot.started_s
-                            )
+                            _join(slot.process, timeout_s=5)
+                            died = f"worker process died ({_exit_text(slot.process.returncode)})"
+                            row = failed_row(spec, died, now - slot.started_s)
                             replace = kill = True
                     elif now - slot.started_s > self.episode_timeout_s:
                         row = failed_row(
@@ -194,16 +227,21 @@ def _poll_s(busy: list[_Slot], timeout_s: float) -> float:
     return max(0.05, min(5.0, oldest + timeout_s - time.monotonic() + 0.01))
 
 
+def _join(process: subprocess.Popen[bytes], timeout_s: float) -> None:
+    with contextlib.suppress(subprocess.TimeoutExpired):
+        process.wait(timeout=timeout_s)
+
+
 def _stop(slot: _Slot) -> None:
     process = slot.process
-    if process.is_alive():
+    if process.poll() is None:
         if slot.task is None:
             with contextlib.suppress(BrokenPipeError, OSError):
                 slot.conn.send(None)
-            process.join(timeout=2)
-        if process.is_alive():
+            _join(process, timeout_s=2)
+        if process.poll() is None:
             process.kill()
-        process.join(timeout=5)
+        _join(process, timeout_s=5)
     slot.conn.close()
 
 
