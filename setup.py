@@ -10,7 +10,7 @@ from setuptools import find_namespace_packages, setup
 
 # folder at the top level -> the files of it that are shipped
 DATA = {
-    "rules": ["*.pl"],
+    "rules": ["*.pl", "*.toml"],  # programs and their vocabularies
     "sumo_net": ["*.xml", "README.md"],
     "campaigns": ["*.toml"],
 }
