@@ -7,7 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-import cv2
+import av
 import pytest
 from conftest import RunTwice
 
@@ -52,12 +52,13 @@ def test_sensors_same_seed_same_trace(run_twice: RunTwice) -> None:
 def test_video_has_one_frame_per_camera_frame(tmp_path: Path) -> None:
     video = tmp_path / "v.mp4"
     run_episode(_spec("FTFT", "fast", seed=1, duration_s=2.0, video_path=video))
-    cap = cv2.VideoCapture(str(video))
-    frames = 0
-    while cap.read()[0]:
-        frames += 1
+    with av.open(str(video)) as f:
+        stream = f.streams.video[0]
+        assert stream.codec_context.name == "h264"  # Chromium refuses MPEG-4 Part 2 (OpenCV's mp4v)
+        assert stream.codec_context.pix_fmt == "yuv420p"
+        assert (stream.width, stream.height) == (2 * 3 * 320, 2 * 240)  # camera | top-down, at twice the size
+        frames = sum(1 for _ in f.decode(video=0))
     assert frames == 20  # 2 s of a 10 Hz camera
-    assert cap.get(cv2.CAP_PROP_FRAME_WIDTH) == 3 * 320
 
 
 def test_no_gl_is_one_clear_line() -> None:

@@ -252,7 +252,7 @@ browser = pytest.mark.skipif(
 )
 
 
-def load_in_chromium(page: Path, profile: Path) -> tuple[str, list[str]]:
+def load_in_chromium(page: Path, profile: Path, *flags: str) -> tuple[str, list[str]]:
     """The DOM after the page's scripts ran, and every console message Chromium logged."""
     proc = subprocess.run(
         [
@@ -268,6 +268,7 @@ def load_in_chromium(page: Path, profile: Path) -> tuple[str, list[str]]:
             f"--user-data-dir={profile}",
             "--enable-logging=stderr",
             "--v=0",
+            *flags,
             "--dump-dom",
             page.resolve().as_uri(),
         ],
@@ -339,3 +340,53 @@ def test_clicking_a_header_sorts_the_episode_table(tmp_path: Path) -> None:
     assert re.search(r'data-up="([0-9,]+)"', dom).group(1) == ",".join(map(str, seeds))  # type: ignore[union-attr]
     assert re.search(r'data-down="([0-9,]+)"', dom).group(1) == ",".join(map(str, seeds[::-1]))  # type: ignore[union-attr]
     assert 'data-aria="descending"' in dom
+
+
+VIDEO_PROBE = """<!DOCTYPE html><html><body><video id="v" src="{src}" muted preload="auto"></video><script>
+  var v = document.getElementById("v");
+  function mark(k, x) {{ document.body.setAttribute("data-" + k, String(x)); }}
+  v.addEventListener("loadeddata", function () {{
+    mark("ready", v.readyState); mark("width", v.videoWidth); mark("height", v.videoHeight);
+    v.play().then(function () {{ mark("played", "yes"); }}, function (e) {{ mark("played", e.name); }});
+  }});
+  v.addEventListener("error", function () {{ mark("error", v.error.code); }});
+</script></body></html>"""
+
+
+def play_in_chromium(video: Path, profile: Path) -> dict[str, str]:
+    """The <video> element's state after Chromium loaded the file (the load event waits for its first frame)."""
+    page = video.with_suffix(".html")
+    page.write_text(VIDEO_PROBE.format(src=video.name))
+    dom, console = load_in_chromium(page, profile, "--autoplay-policy=no-user-gesture-required")
+    assert console == []
+    body = re.search(r"<body([^>]*)>", dom)
+    assert body is not None
+    return dict(re.findall(r'data-(\w+)="([^"]*)"', body.group(1)))
+
+
+@pytest.mark.browser
+@browser
+def test_chromium_plays_the_video_and_refuses_mp4v(tmp_path: Path) -> None:
+    import cv2
+    import numpy as np
+
+    from ego_sim.video import H264Writer
+
+    frame = np.zeros((240, 320, 3), np.uint8)
+    frame[:, :160] = (200, 40, 40)
+    ours = tmp_path / "ours.mp4"
+    with H264Writer(ours, fps=10.0) as w:
+        for _ in range(10):
+            w.write(frame)
+    state = play_in_chromium(ours, tmp_path / "profile-ours")
+    assert "error" not in state
+    assert int(state["ready"]) >= 2  # HAVE_CURRENT_DATA: a frame is decoded
+    assert (state["width"], state["height"]) == ("320", "240")
+    assert state["played"] == "yes"
+    # The check can fail: OpenCV's MPEG-4 Part 2, which --video wrote before, does not play.
+    old = tmp_path / "mp4v.mp4"
+    writer = cv2.VideoWriter(str(old), cv2.VideoWriter.fourcc(*"mp4v"), 10.0, (320, 240))
+    for _ in range(10):
+        writer.write(frame)
+    writer.release()
+    assert play_in_chromium(old, tmp_path / "profile-old") == {"error": "4"}  # MEDIA_ERR_SRC_NOT_SUPPORTED
