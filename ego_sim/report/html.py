@@ -1,30 +1,48 @@
 """``report.html``: one self-contained page (inline CSS, inline SVG, a few lines of inline JS).
 
-It opens offline: nothing is fetched. Every string that comes from a spec, a CSV or
-``policy.json`` goes through :func:`html.escape` (:func:`_e`).
+It opens offline: nothing is fetched (videos, when a campaign recorded them, are files in the
+campaign folder, linked by relative path). Every string that comes from a spec, a CSV, or a
+JSON file goes through :func:`html.escape` (:func:`_e`). The page fits a 700 px window
+without scrolling sideways: wide tables scroll inside their own box.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import math
+from collections.abc import Collection, Sequence
 from html import escape
+from pathlib import Path
 from typing import Any
+from urllib.parse import quote
 
+from ego_sim.provenance import KEYS as PROVENANCE_KEYS
 from ego_sim.report import svg
+from ego_sim.report.stats import Share
 from ego_sim.report.tables import (
     ACTIONS,
     DENSITY_METRICS,
     OTHER,
+    OUTLIER_FACTOR,
     PAPER_CONFUSION,
+    PERCEPTION_REGIONS,
+    UNTIMED,
     Row,
     action_title,
     band_summaries,
     bands_in,
     confusion,
-    crash_types_in,
     density_pooled,
     density_rows,
+    median_wall_s,
+    outliers,
+    perception_table,
+    scenario_table,
+    stage_columns,
+    timings,
 )
+
+VIDEOS_DIR = "videos"
+"""A campaign folder's videos: ``videos/<episode_id>.mp4``, shown beside the episode's row."""
 
 
 def _e(value: object) -> str:
@@ -36,21 +54,27 @@ _CSS = """
 *{box-sizing:border-box}
 body{margin:0;font:14px/1.45 system-ui,-apple-system,"Segoe UI",sans-serif;color:var(--fg);background:#f6f7f9}
 main{max-width:1240px;margin:0 auto;padding:18px 22px 60px;background:var(--bg)}
+@media (max-width:760px){main{padding:12px 10px 40px}td .ci{display:block}}
 h1{font-size:22px;margin:4px 0 2px}h2{font-size:17px;margin:28px 0 8px;border-bottom:1px solid var(--line);
 padding-bottom:4px}h3{font-size:14px;margin:14px 0 6px}
 .muted{color:var(--muted)}.facts{display:flex;flex-wrap:wrap;gap:6px 18px;margin:8px 0 4px;padding:0}
-.facts li{list-style:none}.facts b{font-weight:600}
-.grid{display:flex;flex-wrap:wrap;gap:14px 22px;align-items:flex-start}
+.facts li{list-style:none;overflow-wrap:anywhere}.facts b{font-weight:600}
+dl.prov{display:grid;grid-template-columns:max-content minmax(0,1fr);gap:1px 12px;margin:8px 0;font-size:13px}
+dl.prov dt{color:var(--muted)}dl.prov dd{margin:0;overflow-wrap:anywhere}
+code{font:12px/1.4 ui-monospace,SFMono-Regular,Menlo,monospace;background:#f0f2f5;padding:0 3px}
+.grid{display:flex;flex-wrap:wrap;gap:14px 22px;align-items:flex-start}.grid>figure{min-width:0;max-width:100%}
 figure{margin:0}figcaption{font-size:12px;color:var(--muted);text-align:center}
 table{border-collapse:collapse;font-size:13px}th,td{padding:3px 8px;border-bottom:1px solid var(--line);
-text-align:right;white-space:nowrap}th{background:#f0f2f5;font-weight:600;position:sticky;top:0}
-td.l,th.l{text-align:left}.best{background:#e3eefa;font-weight:600}
+text-align:right;white-space:nowrap}th{background:#f0f2f5;font-weight:600;position:sticky;top:0;
+white-space:normal;vertical-align:bottom;min-width:3em}
+th[colspan]{text-align:center}td.l,th.l{text-align:left}.best{background:#e3eefa;font-weight:600}.ci{color:var(--muted);font-size:12px}
 .bad{color:#b2182b;font-weight:600}.good{color:#1a7f37}
-.scroll{max-height:560px;overflow:auto;border:1px solid var(--line)}.wide{overflow-x:auto}
+.scroll{max-height:560px;overflow:auto;border:1px solid var(--line)}.wide{overflow-x:auto;max-width:100%}
 table.sortable th{cursor:pointer;user-select:none}table.sortable th[aria-sort=ascending]::after{content:" ▲"}
 table.sortable th[aria-sort=descending]::after{content:" ▼"}
 input[type=search]{padding:4px 8px;margin:6px 0;width:320px;max-width:100%}
-svg{max-width:100%;height:auto}.err{white-space:normal;max-width:420px;text-align:left}
+svg{max-width:100%;height:auto}.err{white-space:normal;min-width:16em;max-width:420px;text-align:left}
+details video{display:block;max-width:70vw;margin:4px 0}#density th{min-width:5em}
 """
 
 _JS = """
@@ -117,23 +141,43 @@ EPISODE_COLUMNS: tuple[str, ...] = (
 )
 
 
-def render(rows: Sequence[Row], campaign: dict[str, Any], policy: dict[str, Any] | None) -> str:
-    """The whole page."""
+def render(
+    rows: Sequence[Row], campaign: dict[str, Any], policy: dict[str, Any] | None, *, folder: Path | None = None
+) -> str:
+    """The whole page. ``folder``: the campaign folder, where ``videos/<episode_id>.mp4`` are looked for."""
     name = str(campaign.get("name") or (rows[0].get("campaign") if rows else "") or "campaign")
     body = [_header(rows, campaign, name)]
     if any(r.get("kind") == "paper" for r in rows):
         body.append(_paper(rows))
     if any(r.get("kind") == "density" for r in rows):
         body.append(_density(rows))
+    body.append(_perception(rows))
     body.append(_policy(policy))
     body.append(_speed(rows))
-    body.append(_episodes(rows))
+    body.append(_episodes(rows, videos_in(folder) if folder is not None else set()))
     return (
         '<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'
         '<meta name="viewport" content="width=device-width, initial-scale=1">'
         f"<title>{_e(name)} — ego-sim report</title><style>{_CSS}</style></head>"
         f"<body><main>{''.join(body)}</main><script>{_JS}</script></body></html>\n"
     )
+
+
+def videos_in(folder: Path) -> set[str]:
+    """The episode ids that have a video in ``folder/videos``."""
+    return {p.stem for p in (folder / VIDEOS_DIR).glob("*.mp4")}
+
+
+# ----------------------------------------------------------------------------- header
+
+
+PROVENANCE_TITLES: dict[str, str] = {
+    "sumo_version": "SUMO",
+    "mujoco_version": "MuJoCo",
+    "problog_version": "ProbLog",
+    "python_version": "Python",
+    "date": "date",
+}
 
 
 def _header(rows: Sequence[Row], campaign: dict[str, Any], name: str) -> str:
@@ -158,33 +202,86 @@ def _header(rows: Sequence[Row], campaign: dict[str, Any], name: str) -> str:
             facts.append((title, campaign[key]))
     items = "".join(f"<li><b>{_e(k)}</b>: <span>{_e(v)}</span></li>" for k, v in facts)
     desc = f'<p class="muted">{_e(campaign.get("description"))}</p>' if campaign.get("description") else ""
-    return f'<h1>Campaign {_e(name)}</h1>{desc}<ul class="facts">{items}</ul>'
+    return f'<h1>Campaign {_e(name)}</h1>{desc}{_provenance(campaign)}<ul class="facts">{items}</ul>'
+
+
+def _provenance(campaign: dict[str, Any]) -> str:
+    """What produced these results, from ``campaign.json`` (its ``provenance`` object, or top-level keys)."""
+    nested = campaign.get("provenance")
+    source = nested if isinstance(nested, dict) else campaign
+    p = {k: str(source[k]) for k in PROVENANCE_KEYS if source.get(k) not in (None, "")}
+    if not p:
+        return '<p class="muted" id="provenance">Provenance: not recorded in campaign.json.</p>'
+    items: list[tuple[str, str]] = []
+    if "ego_sim_version" in p or "git_commit" in p:
+        code = _e(p.get("ego_sim_version", "?"))
+        if "git_commit" in p:
+            code += f' · commit <code title="{_e(p["git_commit"])}">{_e(p["git_commit"][:10])}</code>'
+            if p.get("git_dirty") == "yes":
+                code += ' <span class="bad">+ uncommitted changes</span>'
+        items.append(("ego-sim", code))
+    versions = [f"{title} {_e(p[k])}" for k, title in PROVENANCE_TITLES.items() if k != "date" and k in p]
+    if versions:
+        items.append(("simulators", " · ".join(versions)))
+    for key, title in (("road", "road"), ("rules", "rules")):
+        file, digest = p.get(f"{key}_file"), p.get(f"{key}_sha256")
+        if file or digest:
+            text = _e(file or "?") + (
+                f' · sha256 <code title="{_e(digest)}">{_e(digest[:12])}</code>' if digest else ""
+            )
+            items.append((title, text))
+    if "command_line" in p:
+        items.append(("command", f"<code>{_e(p['command_line'])}</code>"))
+    if "date" in p:
+        items.append(("date", _e(p["date"])))
+    rows = "".join(f"<dt>{_e(k)}</dt><dd>{v}</dd>" for k, v in items)
+    return f'<dl class="prov" id="provenance">{rows}</dl>'
+
+
+# ----------------------------------------------------------------------------- paper campaign
 
 
 def _pct(x: float | None) -> str:
     return "–" if x is None else f"{100 * x:.1f}%"
 
 
+def _share(share: Share) -> str:
+    """``92.5% [87.3–95.7]`` with the interval in small print; ``–`` without episodes."""
+    text = share.percent()
+    if "[" not in text:
+        return text
+    rate, _, rest = text.partition(" ")
+    return f'{rate} <span class="ci">{rest}</span>'
+
+
 def _paper(rows: Sequence[Row]) -> str:
     summaries = band_summaries(rows)
-    types = crash_types_in(r for r in rows if r.get("kind") == "paper")
     head = (
-        "<tr><th class=l>band</th><th>episodes</th><th>failed</th><th>correct</th><th>correct rate</th>"
-        "<th>paper</th><th>crashes</th>" + "".join(f"<th>{_e(t)}</th>" for t in types) + "<th>paper</th></tr>"
+        "<tr><th class=l>band</th><th>episodes</th><th>failed</th><th>correct</th>"
+        "<th>correct rate [95% CI]</th><th>paper rate</th><th>crashes</th>"
+        "<th>crashed episodes [95% CI]</th><th>crashes per 100 km [95% CI]</th><th>paper crashes</th></tr>"
     )
-    body = "".join(
-        f'<tr><td class=l>{_e(s.band)}</td><td>{s.episodes}</td><td class="{"bad" if s.failed else ""}">{s.failed}'
-        f"</td><td>{s.correct}</td><td><b>{_pct(s.correct_rate)}</b></td><td>{_pct(s.paper_correct_rate)}</td>"
-        f"<td><b>{s.crash_total}</b></td>"
-        + "".join(f"<td>{s.crashes[t]}</td>" for t in types)
-        + f"<td>{_e(s.paper_crashes if s.paper_crashes is not None else '–')}</td></tr>"
-        for s in summaries
-    )
+    body = []
+    for s in summaries:
+        kinds = ", ".join(f"{t} {n}" for t, n in s.crashes.items() if n)
+        per_km = s.crashes_per_100km
+        km = "–" if per_km is None else _interval(per_km[0], per_km[1], per_km[2], ".2f")
+        body.append(
+            f'<tr><td class=l>{_e(s.band)}</td><td>{s.episodes}</td><td class="{"bad" if s.failed else ""}">'
+            f"{s.failed}</td><td>{s.correct if s.ok else '–'}</td><td><b>{_share(s.correct_share)}</b></td>"
+            f"<td>{_pct(s.paper_correct_rate)}</td>"
+            f"<td><b>{s.crash_total if s.ok else '–'}</b>{f' ({_e(kinds)})' if kinds else ''}</td>"
+            f"<td>{_share(s.crash_share)}</td><td>{km}</td>"
+            f"<td>{_e(s.paper_crashes if s.paper_crashes is not None else '–')}</td></tr>"
+        )
     out = [
         "<h2>Behavior selection against the paper</h2>",
         '<p class="muted">Correct = the behavior the car committed to equals Table 1\'s ideal action. '
-        "The paper ran 160 episodes per band (Sect. 5: 92.5% slow, 88.1% fast; 4 and 7 crashes).</p>",
-        f'<table id="bands"><thead>{head}</thead><tbody>{body}</tbody></table>',
+        "The paper ran 160 episodes per band (Sect. 5: 92.5% slow, 88.1% fast; 4 and 7 crashes). "
+        "Brackets: 95% intervals (Wilson's for shares of episodes, the score interval for crashes per "
+        "distance); with 0 failures in n episodes the upper bound is about 3/n.</p>",
+        f'<div class="wide"><table id="bands"><thead>{head}</thead><tbody>{"".join(body)}</tbody></table></div>',
+        _scenarios(rows),
         "<h3>Confusion matrices (rows: ideal action, columns: chosen action)</h3>",
     ]
     for s in summaries:
@@ -203,52 +300,200 @@ def _paper(rows: Sequence[Row]) -> str:
                 f"<figcaption>the paper's {table}, 160 episodes</figcaption></figure>"
             )
         out.append(f'<div class="grid">{"".join(figs)}</div>')
-    values = {(s.band, t): float(s.crashes[t]) for s in summaries for t in types}
-    reference = {s.band: float(s.paper_crashes) for s in summaries if s.paper_crashes is not None}
-    rates = {(s.band, "ours"): round(100 * (s.correct_rate or 0.0), 1) for s in summaries}
-    rates.update({(s.band, "paper"): 100 * s.paper_correct_rate for s in summaries if s.paper_correct_rate})
+    bands = [s.band for s in summaries]
+    types = list(next(iter(summaries)).crashes) if summaries else []
+    rates: dict[tuple[str, str], float | None] = {}
+    intervals: dict[tuple[str, str], tuple[float, float]] = {}
+    for s in summaries:
+        rates[(s.band, "ours")] = None if s.correct_rate is None else round(100 * s.correct_rate, 1)
+        if s.correct_share.interval is not None:
+            low, high = s.correct_share.interval
+            intervals[(s.band, "ours")] = (round(100 * low, 1), round(100 * high, 1))
+        if s.paper_correct_rate is not None:
+            rates[(s.band, "paper")] = 100 * s.paper_correct_rate
     series = ["ours", "paper"] if any(s.paper_correct_rate for s in summaries) else ["ours"]
+    crashes = {(s.band, t): (float(s.crashes[t]) if s.ok else None) for s in summaries for t in types}
+    reference = {s.band: float(s.paper_crashes) for s in summaries if s.paper_crashes is not None}
     out.append('<h3>Correct rate and crashes by band</h3><div class="grid">')
-    out.append(f"<figure>{svg.grouped_bars([s.band for s in summaries], series, rates, 'correct [%]')}</figure>")
-    out.append(
-        f"<figure>{svg.grouped_bars([s.band for s in summaries], types, values, 'ego crashes', reference=reference)}"
-        "</figure>"
-    )
+    out.append(f"<figure>{svg.grouped_bars(bands, series, rates, 'correct [%]', intervals=intervals)}</figure>")
+    out.append(f"<figure>{svg.grouped_bars(bands, types, crashes, 'ego crashes', reference=reference)}</figure>")
     out.append("</div>")
     return "".join(out)
 
 
+def _scenarios(rows: Sequence[Row]) -> str:
+    """Correct and crashed episodes per configuration and band, as a small heat-map."""
+    table = scenario_table(rows)
+    table = table[table["config"] != ""]
+    if table.empty:
+        return ""
+    bands = list(dict.fromkeys(table["band"]))
+    labels = {
+        c: f"{c} {action_title(a)}" if a else c for c, a in zip(table["config"], table["ideal_action"], strict=True)
+    }
+    cells: dict[tuple[str, str, str], svg.Cell] = {}
+    for r in table.itertuples(index=False):
+        label, n, failed = labels[str(r.config)], int(r.ok), int(r.failed)
+        where = f"{r.config}, {r.band} band"
+        note = f"; {failed} failed" if failed else ""
+        if n == 0:
+            cells[(label, str(r.band), "correct")] = (None, "–", f"{where}: all {failed} episodes failed")
+            cells[(label, str(r.band), "crashes")] = (None, "–", f"{where}: all {failed} episodes failed")
+            continue
+        correct, crashed = Share(int(r.correct), n), Share(int(r.crashes), n)
+        cells[(label, str(r.band), "correct")] = (
+            1.0 - float(correct.rate or 0.0),
+            f"{correct.k}/{n}",
+            f"{where}: {correct.k} of {n} correct, {correct.percent()}{note}",
+        )
+        cells[(label, str(r.band), "crashes")] = (
+            float(crashed.rate or 0.0),
+            f"{crashed.k}/{n}" if crashed.k else "0",
+            f"{where}: {crashed.k} of {n} crashed, {crashed.percent()}{note}",
+        )
+    grid = svg.rate_grid(
+        list(dict.fromkeys(labels.values())),
+        [(band, ("correct", "crashes")) for band in bands],
+        cells,
+        "Per scenario: correct and crashed episodes",
+        row_title="scenario",
+    )
+    return (
+        "<h3>Per scenario</h3>"
+        '<p class="muted">One row per configuration (T = free, F = occupied, in the order N, NW, SW, W); '
+        "the redder a cell, the more episodes went wrong; hover for the rate and its 95% interval. "
+        "Also in scenarios.csv.</p>"
+        f'<figure id="scenarios">{grid}</figure>'
+    )
+
+
+# ----------------------------------------------------------------------------- perception
+
+
+def _perception(rows: Sequence[Row]) -> str:
+    table = perception_table(rows)
+    if table.empty:
+        return ""
+    head = (
+        "<tr><th class=l rowspan=2>band</th><th rowspan=2>episodes</th><th colspan=6>occupancy accuracy</th>"
+        "<th colspan=2>velocity RMSE [m/s]</th><th colspan=2>lane offset RMS [m]</th></tr><tr>"
+        + "".join(f"<th>{_e(c.rsplit('_', 1)[1])}</th>" for c in PERCEPTION_REGIONS)
+        + "<th>all four</th><th>worst episode</th><th>mean</th><th>worst</th><th>mean</th><th>worst</th></tr>"
+    )
+
+    def accuracy(x: float) -> str:
+        if math.isnan(x):
+            return "<td>–</td>"
+        alpha = min(0.7, 4 * (1 - x))
+        return f'<td style="background:rgba(203,24,29,{alpha:.2f})">{100 * x:.1f}%</td>'
+
+    def metres(x: float, digits: int = 3) -> str:
+        return "<td>–</td>" if math.isnan(x) else f"<td>{x:.{digits}f}</td>"
+
+    body = "".join(
+        f"<tr><td class=l>{_e(band)}</td><td>{int(r['episodes'])}</td>"
+        + "".join(accuracy(float(r[c])) for c in (*PERCEPTION_REGIONS, "occupancy_accuracy"))
+        + accuracy(float(r["worst_occupancy_accuracy"]))
+        + "".join(
+            metres(float(r[c]))
+            for c in ("velocity_rmse_mps", "worst_velocity_rmse_mps", "lane_offset_rms_m", "worst_lane_offset_rms_m")
+        )
+        + "</tr>"
+        for band, r in table.iterrows()
+    )
+    return (
+        "<h2>Perception quality</h2>"
+        '<p class="muted">Means over the episodes that ran the sensors. Occupancy: the share of the policy\'s '
+        "decisions at which perception saw a region as ground truth has it (N ahead, NW ahead-left, "
+        "SW behind-left, W beside). Velocity RMSE: tracked against true car velocities. Lane offset RMS: "
+        "the lane keeper's believed offset in its lane against the true one. Worst: the worst episode.</p>"
+        f'<div class="wide"><table id="perception"><thead>{head}</thead><tbody>{body}</tbody></table></div>'
+    )
+
+
+# ----------------------------------------------------------------------------- density sweep
+
+POOLED_TITLES: dict[str, tuple[str, str]] = {
+    "density_veh_per_km_per_lane": ("density [veh/km/lane]", "g"),
+    "band": ("band", ""),
+    "runs": ("runs", "d"),
+    "km": ("km driven", ".2f"),
+    "crashes": ("crashes", "d"),
+    "crash_rate": ("crashed runs [95% CI]", ""),
+    "crashes_per_100km": ("crashes per 100 km [95% CI]", ""),
+    "mean_speed_mps": ("mean speed [m/s]", ".2f"),
+    "overtakes_started": ("overtakes started", "d"),
+    "overtakes_completed": ("overtakes completed", "d"),
+    "overtakes_aborted": ("overtakes aborted", "d"),
+    "reached_end": ("reached the road's end", "d"),
+    "mean_time_to_drive_road_s": ("time to the road's end [s]", ".0f"),
+    "min_ttc_s": ("min TTC [s]", ".2f"),
+    "sumo_collisions": ("SUMO collisions", "d"),
+}
+"""The pooled density table's columns: header and number format."""
+
+
 def _density(rows: Sequence[Row]) -> str:
     records = [r for r in density_rows(rows) if r["status"] == "ok"]
+    bands = bands_in(r for r in rows if r.get("kind") == "density")
+    figs = []
+    for m in DENSITY_METRICS.values():
+        series = {
+            band: [
+                (float(str(r["density_veh_per_km_per_lane"])), float(str(r[m.name])))
+                for r in records
+                if r["band"] == band and r[m.name] is not None
+            ]
+            for band in bands
+        }
+        figs.append(f"<figure>{svg.density_plot(series, m.title, m.unit)}</figure>")
     out = [
         "<h2>Traffic density sweep</h2>",
-        '<p class="muted">One dot per seed, the line is the mean over seeds, the band spans min to max. '
-        "Per-episode figures are in density_summary.csv.</p>",
+        '<p class="muted">One dot per seed, the line is the mean over seeds, the shade spans min to max; '
+        "one colour per band. Per-episode figures are in density_summary.csv.</p>",
+        f'<div class="grid">{"".join(figs)}</div>',
     ]
-    bands = bands_in(rows_ for rows_ in rows if rows_.get("kind") == "density")
-    for band in bands:
-        mine = [r for r in records if r["band"] == band]
-        figs = []
-        for m in DENSITY_METRICS.values():
-            pts = [
-                (float(str(r["density_veh_per_km_per_lane"])), float(str(r[m.name])))
-                for r in mine
-                if r[m.name] is not None
-            ]
-            figs.append(f"<figure>{svg.spread_plot(pts, m.title, m.unit, series=band)}</figure>")
-        out.append(f'<h3>{_e(band)} band</h3><div class="grid">{"".join(figs)}</div>')
     pooled = density_pooled(rows)
     if pooled:
-        head = "".join(f"<th>{_e(k)}</th>" for k in pooled[0])
-        body = "".join(
-            "<tr>" + "".join(f"<td>{_e(_short(str(v)) if v is not None else '–')}</td>" for v in p.values()) + "</tr>"
-            for p in pooled
+        head = "".join(
+            f"<th{' class=l' if k == 'band' else ''}>{_e(t)}</th>"
+            for k, (t, _) in POOLED_TITLES.items()
+            if k in pooled[0]
         )
+        body = "".join("<tr>" + "".join(_pooled_cell(k, p) for k in POOLED_TITLES if k in p) + "</tr>" for p in pooled)
         out.append(
             f'<h3>Pooled over seeds</h3><div class="wide"><table id="density" class="sortable">'
             f"<thead><tr>{head}</tr></thead><tbody>{body}</tbody></table></div>"
         )
     return "".join(out)
+
+
+def _pooled_cell(key: str, p: dict[str, object]) -> str:
+    value, fmt = p[key], POOLED_TITLES[key][1]
+    if key == "band":
+        return f"<td class=l>{_e(value)}</td>"
+    if value is None:
+        return "<td>–</td>"
+    if key == "crash_rate":
+        return (
+            f"<td>{_interval(100 * float(str(value)), p['crash_rate_low'], p['crash_rate_high'], '.1f', 100, '%')}</td>"
+        )
+    if key == "crashes_per_100km":
+        low, high = p["crashes_per_100km_low"], p["crashes_per_100km_high"]
+        return f"<td>{_interval(float(str(value)), low, high, '.2f')}</td>"
+    return f"<td>{_e(format(value, fmt))}</td>"
+
+
+def _interval(value: float, low: object, high: object, fmt: str, scale: float = 1.0, unit: str = "") -> str:
+    """``value`` with ``[low–high]`` in small print (the bounds times ``scale``), if known."""
+    text = f"{format(value, fmt)}{unit}"
+    if low is None or high is None:
+        return text
+    lo, hi = scale * float(str(low)), scale * float(str(high))
+    return f'{text} <span class="ci">[{format(lo, fmt)}–{format(hi, fmt)}]</span>'
+
+
+# ----------------------------------------------------------------------------- policy
 
 
 def _policy(policy: dict[str, Any] | None) -> str:
@@ -283,46 +528,61 @@ def _policy(policy: dict[str, Any] | None) -> str:
         f'<h2>Policy</h2><p class="muted">Solved once from {_e(policy.get("rules", ""))}; '
         "T = free, F = occupied; config is the paper's code (N, NW, SW, W); "
         "the highlighted Q-value is the chosen action.</p>"
-        f'<table id="policy" class="sortable"><thead>{head}</thead><tbody>{"".join(lines)}</tbody></table>'
+        f'<div class="wide"><table id="policy" class="sortable"><thead>{head}</thead>'
+        f"<tbody>{''.join(lines)}</tbody></table></div>"
     )
+
+
+# ----------------------------------------------------------------------------- where the time went
 
 
 def _speed(rows: Sequence[Row]) -> str:
-    """Where the episodes' wall time went, from the ``timings_s`` column (dotted stages are parts)."""
-    stages: dict[str, float] = {}
-    for r in rows:
-        for item in filter(None, (r.get("timings_s") or "").split(";")):
-            name, _, value = item.partition("=")
-            try:
-                stages[name] = stages.get(name, 0.0) + float(value)
-            except ValueError:
-                continue
-    wall = sum(float(r.get("wall_time_s") or 0.0) for r in rows)
-    sim = sum(float(r.get("sim_time_s") or 0.0) for r in rows)
-    if not stages or wall <= 0:
+    """Where the episodes' wall time went (the ``timings_s`` column; dotted stages are parts), the
+    episodes' wall times with the median, and the outliers, one line each."""
+    t = timings(rows)
+    stage_cols = stage_columns(t)
+    totals = t[stage_cols].sum()
+    wall, sim = float(t["wall_time_s"].sum()), float(t["sim_time_s"].sum())
+    if not stage_cols or not wall > 0:
         return ""
-    top = sum(v for k, v in stages.items() if "." not in k)
-    order = sorted((k for k in stages if "." not in k), key=lambda k: -stages[k])
+    top = [k for k in stage_cols if "." not in k and k != UNTIMED]
     names = [
-        n for k in order for n in (k, *sorted((p for p in stages if p.startswith(k + ".")), key=lambda p: -stages[p]))
+        n
+        for k in sorted(top, key=lambda k: -totals[k])
+        for n in (k, *sorted((p for p in stage_cols if p.startswith(k + ".")), key=lambda p: -totals[p]))
     ]
-    names += [k for k in stages if k not in names]
-    body = "".join(
-        f"<tr><td class=l>{'&nbsp;&nbsp;' if '.' in k else ''}{_e(k)}</td><td>{stages[k]:.1f}</td>"
-        f"<td>{100 * stages[k] / wall:.1f}%</td></tr>"
-        for k in names
+    names += [k for k in stage_cols if k not in names and k != UNTIMED]
+    stages = [(k, float(totals[k]), "." in k) for k in names]
+    if UNTIMED in totals:
+        stages.append(("untimed: set-up, SUMO start", float(totals[UNTIMED]), False))
+    slow = outliers(t)
+    median = median_wall_s(t)
+    chart = svg.episode_times(
+        [(str(e), float(w)) for e, w in zip(t["episode_id"], t["wall_time_s"], strict=True) if w == w],
+        median,
+        OUTLIER_FACTOR * median,
+        [str(e) for e in slow["episode_id"]],
+        "Wall time per episode",
     )
-    rest = wall - top
-    body += (
-        f"<tr><td class=l>(untimed: set-up, SUMO start, ...)</td><td>{rest:.1f}</td>"
-        f"<td>{100 * rest / wall:.1f}%</td></tr>"
-    )
+    if slow.empty:
+        lines = f'<p class="muted">No episode took more than {OUTLIER_FACTOR:g}× the median ({median:.3g} s).</p>'
+    else:
+        items = "".join(
+            f"<li><b>{_e(r.episode_id)}</b>: {r.wall_time_s:.3g} s, {r.times_median:.0f}× the median"
+            + (f"; most of it in {_e(r.slowest_stage)} ({r.slowest_s:.3g} s)" if r.slowest_stage else "")
+            + "</li>"
+            for r in slow.itertuples(index=False)
+        )
+        lines = (
+            f"<p>{len(slow)} episode{'s' if len(slow) > 1 else ''} took more than {OUTLIER_FACTOR:g}× the median "
+            f'episode ({median:.3g} s):</p><ul id="outliers">{items}</ul>'
+        )
     return (
-        f'<h2>Where the time went</h2><p class="muted">{len(rows)} episodes simulated {sim:.0f} s in {wall:.1f} s '
+        f'<h2>Where the time went</h2><p class="muted">{len(t)} episodes simulated {sim:.0f} s in {wall:.1f} s '
         f"of episode wall time ({sim / wall:.1f}× real time per episode), summed over episodes; wall-clock figures "
         "differ from run to run.</p>"
-        f'<table id="timings"><thead><tr><th class=l>stage</th><th>wall [s]</th><th>share</th></tr></thead>'
-        f"<tbody>{body}</tbody></table>"
+        f'<div class="grid"><figure id="timings">{svg.stage_bars(stages, wall, "Wall time by stage, all episodes")}'
+        f"</figure><figure>{chart}</figure></div>{lines}"
     )
 
 
@@ -333,7 +593,10 @@ def _num(value: Any) -> str:
         return _e(value)
 
 
-def _episodes(rows: Sequence[Row]) -> str:
+# ----------------------------------------------------------------------------- episodes
+
+
+def _episodes(rows: Sequence[Row], videos: Collection[str] = ()) -> str:
     kinds = {r.get("kind") for r in rows}
     only_paper = {"config", "ideal_action", "chosen_action", "correct"}
     present = [
@@ -343,10 +606,11 @@ def _episodes(rows: Sequence[Row]) -> str:
         and (c not in only_paper or "paper" in kinds)
         and (c != "density_veh_per_km_per_lane" or "density" in kinds)
     ] or ["episode_id"]
+    with_video = any(r.get("episode_id", "") in videos for r in rows)
     head = "".join(
         f"<th class=l>{_e(c)}</th>" if c in ("episode_id", "error", "end_reason") else f"<th>{_e(c)}</th>"
         for c in present
-    )
+    ) + ("<th class=l>video</th>" if with_video else "")
     body = []
     for r in rows:
         cells = []
@@ -360,6 +624,15 @@ def _episodes(rows: Sequence[Row]) -> str:
             if c in ("ideal_action", "chosen_action"):
                 v = action_title(v) if v else ""
             cells.append(f'<td class="{cls}">{_e(_short(v))}</td>')
+        if with_video:
+            episode = r.get("episode_id", "")
+            src = f"{VIDEOS_DIR}/{quote(episode)}.mp4"
+            cells.append(
+                f'<td class=l><details><summary>play</summary><video controls preload="none" src="{_e(src)}">'
+                f"</video></details></td>"
+                if episode in videos
+                else "<td></td>"
+            )
         body.append(f"<tr>{''.join(cells)}</tr>")
     return (
         "<h2>Episodes</h2>"

@@ -1,5 +1,9 @@
 """Tables computed from ``episodes.csv`` rows: the paper's confusion matrices, correct rates and
-crashes per band, and the density sweep's per-episode metrics. Pure functions over rows of strings.
+crashes per band and per scenario, perception quality, where the time went, and the density
+sweep's per-episode and pooled metrics.
+
+Rows come in as dicts of strings (as the CSV holds them); the grouping is done with pandas.
+Every rate carries its 95 % interval from :mod:`ego_sim.report.stats`.
 """
 
 from __future__ import annotations
@@ -9,6 +13,11 @@ import math
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+
+import pandas as pd
+
+from ego_sim.report.stats import Share, poisson_score, wilson
+from ego_sim.scenario import CONFIG_REGIONS
 
 Row = dict[str, str]
 
@@ -29,6 +38,9 @@ PAPER_CONFUSION: dict[str, tuple[tuple[int, ...], ...]] = {
 }
 PAPER_CORRECT_RATE: dict[str, float] = {"slow": 0.925, "fast": 0.881}
 PAPER_CRASHES: dict[str, int] = {"slow": 4, "fast": 7}
+
+OUTLIER_FACTOR = 5.0
+"""An episode whose wall time exceeds this many times the median episode's is listed as an outlier."""
 
 
 def action_key(text: str) -> str:
@@ -64,17 +76,42 @@ def write_csv(path: Path, header: Sequence[str], rows: Iterable[Sequence[object]
         writer = csv.writer(f)
         writer.writerow(header)
         for row in rows:
-            writer.writerow(["" if v is None else v for v in row])
+            writer.writerow(["" if _missing(v) else v for v in row])
     return path
+
+
+def _missing(value: object) -> bool:
+    return value is None or (isinstance(value, float) and math.isnan(value))
+
+
+def frame(rows: Iterable[Row], columns: Sequence[str] = ()) -> pd.DataFrame:
+    """The rows as a DataFrame of strings, with every one of ``columns`` present ("" where missing)."""
+    df = pd.DataFrame.from_records(list(rows))
+    for c in columns:
+        if c not in df.columns:
+            df[c] = ""
+    return df.fillna("").astype(str)
+
+
+def numbers(column: pd.Series) -> pd.Series:
+    """A column of strings as floats; blanks, text and infinities become NaN (as :func:`as_float`)."""
+    values = pd.to_numeric(column, errors="coerce")
+    return values.where(values.abs() != math.inf)
+
+
+def records(df: pd.DataFrame) -> list[dict[str, object]]:
+    """The rows of ``df`` as dicts of plain Python values, None where a value is missing."""
+    return [{k: None if _missing(v) else _plain(v) for k, v in row.items()} for row in df.to_dict("records")]
+
+
+def _plain(value: object) -> object:
+    item = getattr(value, "item", None)  # numpy scalars -> int / float / bool
+    return item() if callable(item) else value
 
 
 def bands_in(rows: Iterable[Row]) -> list[str]:
     """Bands in the order slow, fast, then any other in order of appearance."""
-    seen: list[str] = []
-    for r in rows:
-        b = r.get("band", "")
-        if b not in seen:
-            seen.append(b)
+    seen = list(dict.fromkeys(r.get("band", "") for r in rows))
     known = [b for b in ("slow", "fast") if b in seen]
     return known + [b for b in seen if b not in known]
 
@@ -83,7 +120,18 @@ def ok_rows(rows: Iterable[Row], kind: str | None = None) -> list[Row]:
     return [r for r in rows if r.get("status") == "ok" and (kind is None or r.get("kind") == kind)]
 
 
+def _round(x: float | None, digits: int = 4) -> float | None:
+    return None if x is None else round(x, digits)
+
+
+def config_order(code: str) -> tuple[str, ...]:
+    """Sort key for configuration codes: the policy table's order (N varies fastest, F before T)."""
+    return tuple(reversed(code))
+
+
 # ----------------------------------------------------------------------------- paper campaign
+
+_PAPER_COLUMNS = ("kind", "status", "band", "config", "ideal_action", "chosen_action", "correct", "crash", "distance_m")
 
 
 @dataclass(frozen=True, slots=True)
@@ -110,23 +158,24 @@ def confusion(rows: Iterable[Row], band: str) -> Confusion:
     A chosen action outside the three behaviors (or none) goes to an extra ``(other)``
     column, present only when it is needed.
     """
-    picked = [r for r in ok_rows(rows, "paper") if r.get("band") == band]
-    cols = list(ACTIONS)
-    if any(action_key(r.get("chosen_action", "")) not in ACTIONS for r in picked):
-        cols.append(OTHER)
-    counts = [[0] * len(cols) for _ in ACTIONS]
-    for r in picked:
-        ideal = action_key(r.get("ideal_action", ""))
-        if ideal not in ACTIONS:
-            continue
-        chosen = action_key(r.get("chosen_action", ""))
-        counts[ACTIONS.index(ideal)][cols.index(chosen if chosen in ACTIONS else OTHER)] += 1
-    return Confusion(band=band, rows=ACTIONS, cols=tuple(cols), counts=tuple(tuple(c) for c in counts))
+    df = frame(rows, _PAPER_COLUMNS)
+    picked = df[(df["kind"] == "paper") & (df["status"] == "ok") & (df["band"] == band)]
+    ideal, chosen = picked["ideal_action"].map(action_key), picked["chosen_action"].map(action_key)
+    cols = [*ACTIONS, *([OTHER] if (~chosen.isin(ACTIONS)).any() else [])]
+    chosen = chosen.where(chosen.isin(ACTIONS), OTHER)
+    known = ideal.isin(ACTIONS)
+    table = pd.crosstab(ideal[known], chosen[known]).reindex(index=list(ACTIONS), columns=cols, fill_value=0)
+    counts = tuple(tuple(int(n) for n in row) for row in table.to_numpy())
+    return Confusion(band=band, rows=ACTIONS, cols=tuple(cols), counts=counts)
 
 
 @dataclass(frozen=True, slots=True)
 class BandSummary:
-    """Correct rate and crashes of one band, beside the paper's figures."""
+    """Correct rate and crashes of one band, beside the paper's figures.
+
+    ``crashes`` counts crashed episodes by the first crash's kind; ``km`` is the distance the
+    successful episodes drove [km].
+    """
 
     band: str
     episodes: int
@@ -136,6 +185,7 @@ class BandSummary:
     crashes: dict[str, int]
     paper_correct_rate: float | None
     paper_crashes: int | None
+    km: float = 0.0
 
     @property
     def correct_rate(self) -> float | None:
@@ -145,41 +195,98 @@ class BandSummary:
     def crash_total(self) -> int:
         return sum(self.crashes.values())
 
+    @property
+    def correct_share(self) -> Share:
+        return Share(self.correct, self.ok)
+
+    @property
+    def crash_share(self) -> Share:
+        """Crashed episodes among the successful ones."""
+        return Share(self.crash_total, self.ok)
+
+    @property
+    def crashes_per_100km(self) -> tuple[float, float, float] | None:
+        """(rate, low, high) [1/100 km], the interval from :func:`~ego_sim.report.stats.poisson_score`."""
+        if self.km <= 0:
+            return None
+        low, high = poisson_score(self.crash_total, self.km / 100.0)
+        return 100.0 * self.crash_total / self.km, low, high
+
 
 def crash_types_in(rows: Iterable[Row]) -> list[str]:
-    seen = [c for c in CRASH_TYPES]
-    for r in rows:
-        c = r.get("crash", "")
-        if c and c not in seen:
-            seen.append(c)
-    return seen
+    crashes = [r.get("crash", "") for r in rows]
+    return list(dict.fromkeys([*CRASH_TYPES, *(c for c in crashes if c)]))
 
 
 def band_summaries(rows: Sequence[Row], kind: str = "paper") -> list[BandSummary]:
-    mine = [r for r in rows if r.get("kind") == kind]
-    types = crash_types_in(mine)
-    out = []
-    for band in bands_in(mine):
-        in_band = [r for r in mine if r.get("band") == band]
-        good = ok_rows(in_band)
-        crashes = {t: sum(1 for r in good if r.get("crash") == t) for t in types}
-        out.append(
-            BandSummary(
-                band=band,
-                episodes=len(in_band),
-                ok=len(good),
-                failed=len(in_band) - len(good),
-                correct=sum(1 for r in good if as_bool(r.get("correct"))),
-                crashes=crashes,
-                paper_correct_rate=PAPER_CORRECT_RATE.get(band) if kind == "paper" else None,
-                paper_crashes=PAPER_CRASHES.get(band) if kind == "paper" else None,
-            )
+    df = frame(rows, _PAPER_COLUMNS)
+    mine = df[df["kind"] == kind]
+    types = crash_types_in(r for r in rows if r.get("kind") == kind)
+    ok = mine["status"] == "ok"
+    per_band = (
+        mine.assign(
+            ok=ok,
+            correct=ok & mine["correct"].map(as_bool),
+            km=numbers(mine["distance_m"]).where(ok).fillna(0.0) / 1000.0,
         )
-    return out
+        .groupby("band", sort=False)
+        .agg(episodes=("ok", "size"), ok=("ok", "sum"), correct=("correct", "sum"), km=("km", "sum"))
+    )
+    crashes = pd.crosstab(mine["band"][ok], mine["crash"][ok]).reindex(
+        index=per_band.index, columns=types, fill_value=0
+    )
+    paper = kind == "paper"
+    return [
+        BandSummary(
+            band=band,
+            episodes=int(per_band.at[band, "episodes"]),
+            ok=int(per_band.at[band, "ok"]),
+            failed=int(per_band.at[band, "episodes"] - per_band.at[band, "ok"]),
+            correct=int(per_band.at[band, "correct"]),
+            crashes={t: int(crashes.at[band, t]) for t in types},
+            paper_correct_rate=PAPER_CORRECT_RATE.get(band) if paper else None,
+            paper_crashes=PAPER_CRASHES.get(band) if paper else None,
+            km=float(per_band.at[band, "km"]),
+        )
+        for band in bands_in(r for r in rows if r.get("kind") == kind)
+    ]
+
+
+def scenario_table(rows: Sequence[Row], kind: str = "paper") -> pd.DataFrame:
+    """Per scenario (configuration x band): episodes, failed, correct and crashed ones, with intervals.
+
+    Rows in the policy table's configuration order, bands slow, fast, others.
+    """
+    df = frame(rows, _PAPER_COLUMNS)
+    mine = df[df["kind"] == kind]
+    ok = mine["status"] == "ok"
+    table = (
+        mine.assign(ok=ok, correct=ok & mine["correct"].map(as_bool), crashed=ok & (mine["crash"] != ""))
+        .groupby(["config", "band"], sort=False)
+        .agg(
+            ideal_action=("ideal_action", "max"),
+            episodes=("ok", "size"),
+            ok=("ok", "sum"),
+            correct=("correct", "sum"),
+            crashes=("crashed", "sum"),
+        )
+        .reset_index()
+    )
+    order = {b: i for i, b in enumerate(bands_in(r for r in rows if r.get("kind") == kind))}
+    table = table.sort_values(
+        ["config", "band"], key=lambda c: c.map(config_order if c.name == "config" else order.get)
+    ).reset_index(drop=True)
+    table["failed"] = table["episodes"] - table["ok"]
+    for name in ("correct", "crashes"):
+        shares = [Share(int(k), int(n)) for k, n in zip(table[name], table["ok"], strict=True)]
+        table[f"{name}_rate"] = [s.rate for s in shares]
+        table[f"{name}_low"] = [s.interval[0] if s.interval else None for s in shares]
+        table[f"{name}_high"] = [s.interval[1] if s.interval else None for s in shares]
+    return table
 
 
 def write_paper_tables(out_dir: Path, rows: Sequence[Row]) -> list[Path]:
-    """``confusion_<band>.csv``, ``bands.csv`` and ``crashes.csv``."""
+    """``confusion_<band>.csv``, ``bands.csv``, ``crashes.csv`` and ``scenarios.csv``."""
     written = []
     for band in bands_in(r for r in rows if r.get("kind") == "paper"):
         m = confusion(rows, band)
@@ -192,38 +299,48 @@ def write_paper_tables(out_dir: Path, rows: Sequence[Row]) -> list[Path]:
         )
     summaries = band_summaries(rows)
     types = crash_types_in(r for r in rows if r.get("kind") == "paper")
-    written.append(
-        write_csv(
-            out_dir / "bands.csv",
+    header = [
+        "band",
+        "episodes",
+        "ok",
+        "failed",
+        "correct",
+        "correct_rate",
+        "correct_rate_low",
+        "correct_rate_high",
+        "paper_correct_rate",
+        "crashes",
+        *(f"crashes_{t}" for t in types),
+        "crash_rate",
+        "crash_rate_low",
+        "crash_rate_high",
+        "km",
+        "crashes_per_100km",
+        "crashes_per_100km_low",
+        "crashes_per_100km_high",
+        "paper_crashes",
+    ]
+    lines = []
+    for s in summaries:
+        per_km = s.crashes_per_100km or (None, None, None)
+        lines.append(
             [
-                "band",
-                "episodes",
-                "ok",
-                "failed",
-                "correct",
-                "correct_rate",
-                "paper_correct_rate",
-                "crashes",
-                *(f"crashes_{t}" for t in types),
-                "paper_crashes",
-            ],
-            [
-                [
-                    s.band,
-                    s.episodes,
-                    s.ok,
-                    s.failed,
-                    s.correct,
-                    _round(s.correct_rate),
-                    s.paper_correct_rate,
-                    s.crash_total,
-                    *(s.crashes[t] for t in types),
-                    s.paper_crashes,
-                ]
-                for s in summaries
-            ],
+                s.band,
+                s.episodes,
+                s.ok,
+                s.failed,
+                s.correct,
+                *_rate_and_interval(s.correct_share),
+                s.paper_correct_rate,
+                s.crash_total,
+                *(s.crashes[t] for t in types),
+                *_rate_and_interval(s.crash_share),
+                round(s.km, 4),
+                *(_round(x) for x in per_km),
+                s.paper_crashes,
+            ]
         )
-    )
+    written.append(write_csv(out_dir / "bands.csv", header, lines))
     written.append(
         write_csv(
             out_dir / "crashes.csv",
@@ -231,27 +348,43 @@ def write_paper_tables(out_dir: Path, rows: Sequence[Row]) -> list[Path]:
             [[s.band, t, s.crashes[t]] for s in summaries for t in types],
         )
     )
+    scenarios = scenario_table(rows)
+    for column in scenarios.columns:
+        if column.endswith(("_rate", "_low", "_high")):
+            scenarios[column] = scenarios[column].astype(float).round(4)
+    scenarios.to_csv(out_dir / "scenarios.csv", index=False)
+    written.append(out_dir / "scenarios.csv")
     return written
 
 
-def _round(x: float | None, digits: int = 4) -> float | None:
-    return None if x is None else round(x, digits)
+def _rate_and_interval(share: Share) -> tuple[float | None, float | None, float | None]:
+    low, high = share.interval or (None, None)
+    return _round(share.rate), _round(low), _round(high)
 
 
 def paper_summary_text(rows: Sequence[Row]) -> str:
-    """The end-of-run comparison with the paper: correct rate, crashes, confusion matrices."""
+    """The end-of-run comparison with the paper: correct rate, crashes, confusion matrices.
+
+    Every rate carries its Wilson 95 % interval in brackets.
+    """
     summaries = band_summaries(rows)
     if not summaries:
         return ""
-    lines = ["Correct behavior and crashes per band (ours vs. the paper's 160 runs per band):"]
-    lines.append(f"  {'band':<6}{'episodes':>9}{'failed':>8}{'correct':>16}{'paper':>8}   {'crashes':<24}{'paper':>6}")
+    lines = [
+        "Correct behavior and crashes per band (ours vs. the paper's 160 runs per band; [95% Wilson interval]):",
+        f"  {'band':<6}{'episodes':>9}{'failed':>8}  {'correct':<26}{'paper rate':>10}   {'crashes':<22}"
+        f"{'crashed episodes':<19}{'paper crashes':>13}",
+    ]
     for s in summaries:
-        rate = f"{s.correct} ({100 * s.correct_rate:.1f}%)" if s.correct_rate is not None else "-"
-        paper = f"{100 * s.paper_correct_rate:.1f}%" if s.paper_correct_rate is not None else "-"
+        correct = f"{s.correct} ({s.correct_share.percent()})" if s.ok else "–"
+        paper = f"{100 * s.paper_correct_rate:.1f}%" if s.paper_correct_rate is not None else "–"
         kinds = ", ".join(f"{t} {n}" for t, n in s.crashes.items() if n) or "none"
         crashes = f"{s.crash_total} ({kinds})"
-        paper_c = str(s.paper_crashes) if s.paper_crashes is not None else "-"
-        lines.append(f"  {s.band:<6}{s.episodes:>9}{s.failed:>8}{rate:>16}{paper:>8}   {crashes:<24}{paper_c:>6}")
+        paper_c = str(s.paper_crashes) if s.paper_crashes is not None else "–"
+        lines.append(
+            f"  {s.band:<6}{s.episodes:>9}{s.failed:>8}  {correct:<26}{paper:>10}   {crashes:<22}"
+            f"{s.crash_share.percent():<19}{paper_c:>13}"
+        )
     for s in summaries:
         m = confusion(rows, s.band)
         theirs_m = PAPER_CONFUSION.get(s.band)
@@ -263,13 +396,103 @@ def paper_summary_text(rows: Sequence[Row]) -> str:
         lines.append(
             f"  {'':<15}"
             + "".join(f"{h:>14}" for h in head).ljust(53)
-            + ("".join(f"{action_title(c)[:13]:>14}" for c in ACTIONS) if paper else "")
+            + ("".join(f"{action_title(c)[:13]:>14}" for c in ACTIONS) if theirs_m else "")
         )
         for i, a in enumerate(m.rows):
             ours = "".join(f"{n:>14}" for n in m.counts[i]).ljust(len(m.cols) * 14)
             theirs = "".join(f"{n:>14}" for n in theirs_m[i]) if theirs_m else ""
             lines.append(f"  {action_title(a):<15}{ours:<53}{theirs}")
     return "\n".join(lines)
+
+
+# ----------------------------------------------------------------------------- perception quality
+
+PERCEPTION_REGIONS: tuple[str, ...] = tuple(f"occupancy_accuracy_{r}" for r in CONFIG_REGIONS)
+
+
+def perception_table(rows: Sequence[Row]) -> pd.DataFrame:
+    """Per band, over the successful episodes that ran the sensors: the mean occupancy accuracy per
+    region and over all four, the worst episode's, and velocity RMSE and lane-offset RMS (mean, worst).
+
+    Empty when no episode has perception figures (ground-truth campaigns).
+    """
+    columns = ["occupancy_accuracy", *PERCEPTION_REGIONS, "velocity_rmse_mps", "lane_offset_rms_m"]
+    df = frame(rows, ["status", "band", *columns])
+    df = df[df["status"] == "ok"]
+    values = df[columns].apply(numbers).assign(band=df["band"])
+    values = values[values[columns].notna().any(axis=1)]
+    if values.empty:
+        return pd.DataFrame()
+    table = values.groupby("band", sort=False).agg(
+        episodes=("occupancy_accuracy", "count"),
+        **{c: (c, "mean") for c in (*PERCEPTION_REGIONS, "occupancy_accuracy")},
+        worst_occupancy_accuracy=("occupancy_accuracy", "min"),
+        velocity_rmse_mps=("velocity_rmse_mps", "mean"),
+        worst_velocity_rmse_mps=("velocity_rmse_mps", "max"),
+        lane_offset_rms_m=("lane_offset_rms_m", "mean"),
+        worst_lane_offset_rms_m=("lane_offset_rms_m", "max"),
+    )
+    return table.reindex([b for b in bands_in(rows) if b in table.index])
+
+
+# ----------------------------------------------------------------------------- where the time went
+
+
+UNTIMED = "untimed"
+"""The :func:`timings` column for wall time outside every timed stage (set-up, SUMO's start, ...)."""
+
+
+def timings(rows: Sequence[Row]) -> pd.DataFrame:
+    """One row per episode: ``episode_id``, ``wall_time_s``, ``sim_time_s``, one column per stage of
+    the ``timings_s`` column (``"stage=seconds;..."``; dotted names are parts of a stage) and
+    :data:`UNTIMED`, the rest of the wall time [s]."""
+    df = frame(rows, ["episode_id", "wall_time_s", "sim_time_s", "timings_s"])
+    stages = pd.DataFrame(
+        [
+            {name: as_float(value) for name, _, value in (item.partition("=") for item in text.split(";") if item)}
+            for text in df["timings_s"]
+        ],
+        index=df.index,
+    ).astype(float)
+    wall = numbers(df["wall_time_s"])
+    top = [c for c in stages.columns if "." not in c]
+    return pd.concat(
+        [
+            pd.DataFrame(
+                {"episode_id": df["episode_id"], "wall_time_s": wall, "sim_time_s": numbers(df["sim_time_s"])}
+            ),
+            stages,
+            pd.DataFrame({UNTIMED: (wall - stages[top].sum(axis=1)).clip(lower=0.0)} if top else {}, index=df.index),
+        ],
+        axis=1,
+    )
+
+
+def stage_columns(table: pd.DataFrame) -> list[str]:
+    """The stage columns of a :func:`timings` table (parts included)."""
+    return [c for c in table.columns if c not in ("episode_id", "wall_time_s", "sim_time_s")]
+
+
+def median_wall_s(table: pd.DataFrame) -> float:
+    """The median episode's wall time [s] in a :func:`timings` table (episodes that never ran,
+    with no wall time, left out); NaN without any."""
+    wall = table["wall_time_s"]
+    return float(wall[wall > 0].median())
+
+
+def outliers(table: pd.DataFrame, factor: float = OUTLIER_FACTOR) -> pd.DataFrame:
+    """The episodes of a :func:`timings` table slower than ``factor`` times the median, slowest first,
+    with ``times_median`` and the stage that took longest (``slowest_stage``, ``slowest_s`` [s])."""
+    median = median_wall_s(table)
+    slow = table[table["wall_time_s"] > factor * median] if median > 0 else table.iloc[0:0]
+    slow = slow.sort_values("wall_time_s", ascending=False)
+    stages = [c for c in stage_columns(table) if "." not in c]
+    if not stages or slow.empty:
+        return slow.assign(times_median=pd.Series(dtype=float), slowest_stage="", slowest_s=pd.Series(dtype=float))
+    slowest = slow[stages].idxmax(axis=1)
+    return slow.assign(
+        times_median=slow["wall_time_s"] / median, slowest_stage=slowest, slowest_s=slow[stages].max(axis=1)
+    )
 
 
 # ----------------------------------------------------------------------------- density sweep
@@ -282,7 +505,7 @@ class DensityMetric:
     Attributes:
         name: column name in ``density_summary.csv``.
         title: axis title in the report.
-        unit: unit of the values.
+        unit: unit of the values (``"count"`` ones are written as integers).
         value: computes the figure from an ``episodes.csv`` row (None when undefined).
     """
 
@@ -383,9 +606,15 @@ DENSITY_ID_COLUMNS: tuple[str, ...] = (
 )
 
 
+def _metric_value(metric: DensityMetric, row: Row) -> float | int | None:
+    value = metric.value(row)
+    if value is not None and metric.unit == "count" and value.is_integer():
+        return int(value)
+    return _round(value, 5)
+
+
 def density_rows(rows: Sequence[Row]) -> list[dict[str, object]]:
     """One record per density episode (density x band x seed), sorted by density, band, repetition."""
-    out: list[dict[str, object]] = []
     mine = [r for r in rows if r.get("kind") == "density"]
     order = {b: i for i, b in enumerate(bands_in(mine))}
     mine.sort(
@@ -395,65 +624,103 @@ def density_rows(rows: Sequence[Row]) -> list[dict[str, object]]:
             int(as_float(r.get("repetition")) or 0),
         )
     )
+    out: list[dict[str, object]] = []
     for r in mine:
+        rec: dict[str, object] = {c: r.get(c, "") for c in DENSITY_ID_COLUMNS}
+        rec["density_veh_per_km_per_lane"] = as_float(r.get("density_veh_per_km_per_lane"))
+        rec["distance_km"] = _round((as_float(r.get("distance_m")) or 0.0) / 1000.0, 5)
         ok = r.get("status") == "ok"
-        rec: dict[str, object] = {
-            "density_veh_per_km_per_lane": as_float(r.get("density_veh_per_km_per_lane")),
-            "band": r.get("band", ""),
-            "repetition": r.get("repetition", ""),
-            "seed": r.get("seed", ""),
-            "episode_id": r.get("episode_id", ""),
-            "status": r.get("status", ""),
-            "end_reason": r.get("end_reason", ""),
-            "distance_km": _round((as_float(r.get("distance_m")) or 0.0) / 1000.0, 5),
-            "crash": r.get("crash", ""),
-        }
-        for m in DENSITY_METRICS.values():
-            rec[m.name] = _round(m.value(r), 5) if ok else None
+        rec.update({m.name: _metric_value(m, r) if ok else None for m in DENSITY_METRICS.values()})
         out.append(rec)
     return out
 
 
 def write_density_table(out_dir: Path, rows: Sequence[Row]) -> Path:
-    records = density_rows(rows)
+    records_ = density_rows(rows)
     header = [*DENSITY_ID_COLUMNS, *DENSITY_METRICS]
-    return write_csv(out_dir / "density_summary.csv", header, [[rec.get(h) for h in header] for rec in records])
+    return write_csv(out_dir / "density_summary.csv", header, [[rec.get(h) for h in header] for rec in records_])
+
+
+POOLED_COLUMNS: tuple[str, ...] = (
+    "density_veh_per_km_per_lane",
+    "band",
+    "runs",
+    "km",
+    "crashes",
+    "crash_rate",
+    "crash_rate_low",
+    "crash_rate_high",
+    "crashes_per_100km",
+    "crashes_per_100km_low",
+    "crashes_per_100km_high",
+    "mean_speed_mps",
+    "overtakes_started",
+    "overtakes_completed",
+    "overtakes_aborted",
+    "reached_end",
+    "mean_time_to_drive_road_s",
+    "min_ttc_s",
+    "sumo_collisions",
+)
+"""The columns of :func:`density_pooled`'s records, in order."""
+
+POOLED_COUNTS: tuple[str, ...] = (
+    "runs",
+    "crashes",
+    "overtakes_started",
+    "overtakes_completed",
+    "overtakes_aborted",
+    "reached_end",
+    "sumo_collisions",
+)
 
 
 def density_pooled(rows: Sequence[Row]) -> list[dict[str, object]]:
-    """Per density and band, pooled over seeds: crashes per 100 km of all km driven, mean speed,
-    overtakes, the smallest time-to-collision, SUMO's collisions."""
-    records = [r for r in density_rows(rows) if r["status"] == "ok"]
-    keys = sorted({(float(str(r["density_veh_per_km_per_lane"])), str(r["band"])) for r in records})
-    out: list[dict[str, object]] = []
-    for density, band in keys:
-        group = [r for r in records if r["density_veh_per_km_per_lane"] == density and r["band"] == band]
-
-        def values(name: str, group: list[dict[str, object]] = group) -> list[float]:
-            return [float(str(r[name])) for r in group if r[name] is not None]
-
-        km = sum(values("distance_km"))
-        crashes = sum(1 for r in group if r["crash"])
-        speeds, ttc, road = values("mean_speed_mps"), values("min_ttc_s"), values("time_to_drive_road_s")
-        out.append(
-            {
-                "density_veh_per_km_per_lane": density,
-                "band": band,
-                "runs": len(group),
-                "km": round(km, 4),
-                "crashes": crashes,
-                "crashes_per_100km": round(100 * crashes / km, 4) if km > 0 else None,
-                "mean_speed_mps": round(sum(speeds) / len(speeds), 4) if speeds else None,
-                "overtakes_started": sum(values("overtakes_started")),
-                "overtakes_completed": sum(values("overtakes_completed")),
-                "overtakes_aborted": sum(values("overtakes_aborted")),
-                "reached_end": len(road),
-                "mean_time_to_drive_road_s": round(sum(road) / len(road), 3) if road else None,
-                "min_ttc_s": min(ttc) if ttc else None,
-                "sumo_collisions": sum(values("sumo_collisions")),
-            }
+    """Per density and band, pooled over seeds: crashes per 100 km of all km driven (with the
+    score interval), the share of runs that crashed (with Wilson's), mean speed, overtakes,
+    the smallest time-to-collision, SUMO's collisions."""
+    ok = [r for r in density_rows(rows) if r["status"] == "ok"]
+    if not ok:
+        return []
+    df = pd.DataFrame(ok)
+    figures = [*DENSITY_METRICS, "distance_km"]
+    df[figures] = df[figures].apply(pd.to_numeric)
+    pooled = (
+        df.assign(crashed=df["crash"] != "")
+        .groupby(["density_veh_per_km_per_lane", "band"], sort=False)
+        .agg(
+            runs=("episode_id", "size"),
+            km=("distance_km", "sum"),
+            crashes=("crashed", "sum"),
+            mean_speed_mps=("mean_speed_mps", "mean"),
+            overtakes_started=("overtakes_started", "sum"),
+            overtakes_completed=("overtakes_completed", "sum"),
+            overtakes_aborted=("overtakes_aborted", "sum"),
+            reached_end=("time_to_drive_road_s", "count"),
+            mean_time_to_drive_road_s=("time_to_drive_road_s", "mean"),
+            min_ttc_s=("min_ttc_s", "min"),
+            sumo_collisions=("sumo_collisions", "sum"),
         )
-    return out
+        .reset_index()
+    )  # density_rows come sorted by density, then band (slow, fast, others)
+    pooled[list(POOLED_COUNTS)] = pooled[list(POOLED_COUNTS)].astype(int)
+    crashes, runs, km = pooled["crashes"], pooled["runs"], pooled["km"]
+    shares = [wilson(int(k), int(n)) for k, n in zip(crashes, runs, strict=True)]
+    per_km = [
+        poisson_score(int(k), d / 100.0) if d > 0 else (math.nan, math.nan) for k, d in zip(crashes, km, strict=True)
+    ]
+    pooled = pooled.assign(
+        km=km.round(4),
+        crash_rate=(crashes / runs).round(4),
+        crash_rate_low=[round(lo, 4) for lo, _ in shares],
+        crash_rate_high=[round(hi, 4) for _, hi in shares],
+        crashes_per_100km=(100 * crashes / km).where(km > 0).round(4),
+        crashes_per_100km_low=[round(lo, 4) for lo, _ in per_km],
+        crashes_per_100km_high=[round(hi, 4) for _, hi in per_km],
+        mean_speed_mps=pooled["mean_speed_mps"].round(4),
+        mean_time_to_drive_road_s=pooled["mean_time_to_drive_road_s"].round(3),
+    )
+    return records(pooled[list(POOLED_COLUMNS)])
 
 
 def density_summary_text(rows: Sequence[Row]) -> str:
@@ -463,18 +730,21 @@ def density_summary_text(rows: Sequence[Row]) -> str:
         return ""
 
     def show(x: object, fmt: str) -> str:
-        return "-" if x is None else format(x, fmt)
+        return "–" if x is None else format(x, fmt)
 
     lines = [
-        "Density sweep (pooled over seeds):",
-        f"  {'veh/km/lane':>11}{'band':>6}{'runs':>6}{'km':>8}{'crash/100km':>13}{'speed m/s':>11}"
+        "Density sweep (pooled over seeds; [95% interval]):",
+        f"  {'veh/km/lane':>11}{'band':>6}{'runs':>6}{'km':>8}  {'crashes/100 km':<22}{'speed m/s':>10}"
         f"{'overtakes':>11}{'road s':>9}{'min TTC s':>11}{'SUMO coll.':>11}",
     ]
     for p in pooled:
+        rate = show(p["crashes_per_100km"], ".2f")
+        if p["crashes_per_100km_high"] is not None:
+            rate += f" [{p['crashes_per_100km_low']:.2f}–{p['crashes_per_100km_high']:.2f}]"
         lines.append(
-            f"  {p['density_veh_per_km_per_lane']:>11g}{p['band']:>6}{p['runs']:>6}{p['km']:>8.2f}"
-            f"{show(p['crashes_per_100km'], '.2f'):>13}{show(p['mean_speed_mps'], '.2f'):>11}"
-            f"{p['overtakes_started']:>11g}{show(p['mean_time_to_drive_road_s'], '.0f'):>9}"
-            f"{show(p['min_ttc_s'], '.2f'):>11}{p['sumo_collisions']:>11g}"
+            f"  {p['density_veh_per_km_per_lane']:>11g}{p['band']:>6}{p['runs']:>6}{p['km']:>8.2f}  {rate:<22}"
+            f"{show(p['mean_speed_mps'], '.2f'):>10}{p['overtakes_started']:>11}"
+            f"{show(p['mean_time_to_drive_road_s'], '.0f'):>9}{show(p['min_ttc_s'], '.2f'):>11}"
+            f"{p['sumo_collisions']:>11}"
         )
     return "\n".join(lines)
