@@ -301,7 +301,7 @@ def test_scenario_heatmap_shows_which_states_fail(tmp_path: Path) -> None:
     assert (ftft["episodes"], ftft["ok"], ftft["failed"]) == (1, 0, 1)
     assert ftft["correct_rate"] is None or math.isnan(ftft["correct_rate"])
     assert (fttt["ok"], fttt["correct"], fttt["ideal_action"]) == (20, 11, "overtaking")
-    assert (fttt["correct_low"], fttt["correct_high"]) == pytest.approx(wilson(11, 20))
+    assert (fttt["correct_low"], fttt["correct_high"]) == pytest.approx(wilson(11, 20), abs=5e-5)
     assert int(table["crashes"].sum()) == 4
     page = build_report(tmp_path).report.read_text()
     grid = page[page.index('<figure id="scenarios">') :]
@@ -408,7 +408,7 @@ def test_band_table_names_its_columns_and_a_failed_band_shows_a_dash(tmp_path: P
     assert "<th>paper</th>" not in bands
     assert "<th>paper rate</th>" in bands
     assert "<th>paper crashes</th>" in bands
-    assert "correct rate [95% CI]</th>" in bands
+    assert 'correct rate <span class="nb">[95% CI]</span></th>' in bands
     assert '92.5% <span class="ci">[87.3–95.7]</span>' in bands  # Wilson's 95 % interval of 148/160
     fast = bands[bands.index("<td class=l>fast</td>") :]
     fast = fast[: fast.index("</tr>")]
@@ -432,7 +432,9 @@ def test_nice_axes() -> None:
     assert value_ticks([0.5, 13.1])[0] == 0  # ... unless the data come near it
     assert value_ticks([0.0, 0.0]) == [0, 0.2, 0.4, 0.6, 0.8, 1]
     assert value_ticks([0, 2], integer=True) == [0, 1, 2]
-    assert log_ticks(0.03, 4.0) == [0.02, 0.05, 0.1, 0.2, 0.5, 1, 2, 5]
+    assert log_ticks(0.3, 4.0) == [0.2, 0.5, 1, 2, 5]
+    assert log_ticks(0.03, 4.0) == [0.03, 0.1, 0.3, 1, 3, 10]
+    assert log_ticks(0.02, 600.0) == [0.01, 0.1, 1, 10, 100, 1000]
 
 
 def test_density_plots_overlay_the_bands_with_round_ticks(tmp_path: Path) -> None:

@@ -67,7 +67,7 @@ figure{margin:0}figcaption{font-size:12px;color:var(--muted);text-align:center}
 table{border-collapse:collapse;font-size:13px}th,td{padding:3px 8px;border-bottom:1px solid var(--line);
 text-align:right;white-space:nowrap}th{background:#f0f2f5;font-weight:600;position:sticky;top:0;
 white-space:normal;vertical-align:bottom;min-width:3em}
-th[colspan]{text-align:center}td.l,th.l{text-align:left}.best{background:#e3eefa;font-weight:600}.ci{color:var(--muted);font-size:12px}
+th[colspan]{text-align:center}td.l,th.l{text-align:left}.best{background:#e3eefa;font-weight:600}.ci{color:var(--muted);font-size:12px}.nb{white-space:nowrap}
 .bad{color:#b2182b;font-weight:600}.good{color:#1a7f37}
 .scroll{max-height:560px;overflow:auto;border:1px solid var(--line)}.wide{overflow-x:auto;max-width:100%}
 table.sortable th{cursor:pointer;user-select:none}table.sortable th[aria-sort=ascending]::after{content:" ▲"}
@@ -241,6 +241,9 @@ def _provenance(campaign: dict[str, Any]) -> str:
 # ----------------------------------------------------------------------------- paper campaign
 
 
+_CI = '<span class="nb">[95% CI]</span>'
+
+
 def _pct(x: float | None) -> str:
     return "–" if x is None else f"{100 * x:.1f}%"
 
@@ -258,8 +261,8 @@ def _paper(rows: Sequence[Row]) -> str:
     summaries = band_summaries(rows)
     head = (
         "<tr><th class=l>band</th><th>episodes</th><th>failed</th><th>correct</th>"
-        "<th>correct rate [95% CI]</th><th>paper rate</th><th>crashes</th>"
-        "<th>crashed episodes [95% CI]</th><th>crashes per 100 km [95% CI]</th><th>paper crashes</th></tr>"
+        f"<th>correct rate {_CI}</th><th>paper rate</th><th>crashes</th>"
+        f"<th>crashed episodes {_CI}</th><th>crashes per 100 km {_CI}</th><th>paper crashes</th></tr>"
     )
     body = []
     for s in summaries:

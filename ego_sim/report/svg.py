@@ -74,14 +74,16 @@ def value_ticks(values: Sequence[float], target: int = 5, *, integer: bool = Fal
 
 
 def log_ticks(lo: float, hi: float) -> list[float]:
-    """Ticks 1, 2, 5 x 10^k covering ``lo..hi`` (both > 0) for a logarithmic axis."""
-    ticks = []
-    for k in range(math.floor(math.log10(lo)), math.ceil(math.log10(hi)) + 1):
-        ticks += [m * 10.0**k for m in (1, 2, 5)]
+    """Ticks covering ``lo..hi`` (both > 0) for a logarithmic axis: 1, 2, 5 x 10^k over a little
+    more than a decade, 1 and 3 x 10^k up to three decades, powers of ten beyond."""
+    span = math.log10(hi / lo)
+    steps = (1, 2, 5) if span <= 1.3 else (1, 3) if span <= 3 else (1,)
+    decades = range(math.floor(math.log10(lo)), math.ceil(math.log10(hi)) + 1)
+    ticks = [_clean(m * 10.0**k) for k in decades for m in steps]
     inside = [t for t in ticks if lo <= t <= hi]
-    below = [t for t in ticks if t < lo][-1:] or [lo]
-    above = [t for t in ticks if t > hi][:1] or [hi]
-    return [_clean(t) for t in below + inside + above]
+    below = [] if inside and inside[0] == lo else [t for t in ticks if t < lo][-1:]
+    above = [] if inside and inside[-1] == hi else [t for t in ticks if t > hi][:1]
+    return below + inside + above
 
 
 def _clean(x: float) -> float:
@@ -145,8 +147,8 @@ def rate_grid(
 ) -> str:
     """A small heat-map of rates: one row per ``rows`` item, columns grouped (``groups``: a title
     and its columns). ``cells[(row, group, column)]`` gives the cell; the redder, the worse."""
-    cw, ch, top = 66, 22, 58
-    left = max(90, 7 * max((len(r) for r in rows), default=0) + 16)
+    cw, ch, top = 74, 26, 62
+    left = max(90, 8 * max((len(r) for r in rows), default=0) + 16)
     n_cols = sum(len(cols) for _, cols in groups)
     gap = 10
     width = min(MAX_WIDTH, left + n_cols * cw + gap * (len(groups) - 1) + 8)
@@ -156,9 +158,9 @@ def rate_grid(
         parts.append(_t(left - 6, top - 8, row_title, size=10, anchor="end", fill="#555"))
     x = float(left)
     for group, cols in groups:
-        parts.append(_t(x + cw * len(cols) / 2, top - 24, group, size=11, weight="bold"))
+        parts.append(_t(x + cw * len(cols) / 2, top - 24, group, size=12, weight="bold"))
         for col in cols:
-            parts.append(_t(x + cw / 2, top - 8, col, size=10, fill="#555"))
+            parts.append(_t(x + cw / 2, top - 8, col, size=11, fill="#555"))
             for i, row in enumerate(rows):
                 bad, text, tip = cells.get((row, group, col), (None, "", ""))
                 y = top + ch * i
@@ -168,11 +170,11 @@ def rate_grid(
                     f'<rect x="{x:.1f}" y="{y}" width="{cw - 2}" height="{ch - 2}" rx="2" fill="{fill}" '
                     f'stroke="#ddd"><title>{escape(tip)}</title></rect>'
                 )
-                parts.append(_t(x + cw / 2 - 1, y + ch / 2 + 3, text, size=11, fill="#fff" if dark else "#222"))
+                parts.append(_t(x + cw / 2 - 1, y + ch / 2 + 4, text, size=12, fill="#fff" if dark else "#222"))
             x += cw
         x += gap
     for i, row in enumerate(rows):
-        parts.append(_t(left - 6, top + ch * i + ch / 2 + 3, row, size=11, anchor="end"))
+        parts.append(_t(left - 6, top + ch * i + ch / 2 + 4, row, size=12, anchor="end"))
     parts.append("</svg>")
     return "".join(parts)
 
@@ -347,8 +349,8 @@ def episode_times(
     width, height, left, right, top, bottom = MAX_WIDTH, 200, 56, 120, 28, 30
     pw, ph = width - left - right, height - top - bottom
     parts = [*_open("times", width, height, title), _t(8, 16, title, size=13, weight="bold", anchor="start")]
-    ordered = sorted(times, key=lambda t: t[1])
-    values = [s for _, s in ordered if s > 0]
+    ordered = sorted((t for t in times if t[1] > 0), key=lambda t: t[1])  # an episode that never ran has no time
+    values = [s for _, s in ordered]
     if not values:
         parts.append(_t(width / 2, height / 2, "no timings", size=12, fill="#888"))
         parts.append("</svg>")

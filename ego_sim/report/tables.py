@@ -116,10 +116,6 @@ def bands_in(rows: Iterable[Row]) -> list[str]:
     return known + [b for b in seen if b not in known]
 
 
-def ok_rows(rows: Iterable[Row], kind: str | None = None) -> list[Row]:
-    return [r for r in rows if r.get("status") == "ok" and (kind is None or r.get("kind") == kind)]
-
-
 def _round(x: float | None, digits: int = 4) -> float | None:
     return None if x is None else round(x, digits)
 
@@ -218,23 +214,28 @@ def crash_types_in(rows: Iterable[Row]) -> list[str]:
     return list(dict.fromkeys([*CRASH_TYPES, *(c for c in crashes if c)]))
 
 
-def band_summaries(rows: Sequence[Row], kind: str = "paper") -> list[BandSummary]:
+def _outcomes(rows: Sequence[Row], kind: str) -> pd.DataFrame:
+    """The ``kind`` episodes with boolean ``ok``, ``correct`` and ``crashed`` and the ``km`` they
+    drove (0 for failed ones)."""
     df = frame(rows, _PAPER_COLUMNS)
     mine = df[df["kind"] == kind]
-    types = crash_types_in(r for r in rows if r.get("kind") == kind)
     ok = mine["status"] == "ok"
-    per_band = (
-        mine.assign(
-            ok=ok,
-            correct=ok & mine["correct"].map(as_bool),
-            km=numbers(mine["distance_m"]).where(ok).fillna(0.0) / 1000.0,
-        )
-        .groupby("band", sort=False)
-        .agg(episodes=("ok", "size"), ok=("ok", "sum"), correct=("correct", "sum"), km=("km", "sum"))
+    return mine.assign(
+        ok=ok,
+        correct=ok & mine["correct"].map(as_bool),
+        crashed=ok & (mine["crash"] != ""),
+        km=numbers(mine["distance_m"]).where(ok).fillna(0.0) / 1000.0,
     )
-    crashes = pd.crosstab(mine["band"][ok], mine["crash"][ok]).reindex(
-        index=per_band.index, columns=types, fill_value=0
+
+
+def band_summaries(rows: Sequence[Row], kind: str = "paper") -> list[BandSummary]:
+    mine = _outcomes(rows, kind)
+    types = crash_types_in(r for r in rows if r.get("kind") == kind)
+    per_band = mine.groupby("band", sort=False).agg(
+        episodes=("ok", "size"), ok=("ok", "sum"), correct=("correct", "sum"), km=("km", "sum")
     )
+    good = mine[mine["ok"]]
+    crashes = pd.crosstab(good["band"], good["crash"]).reindex(index=per_band.index, columns=types, fill_value=0)
     paper = kind == "paper"
     return [
         BandSummary(
@@ -257,11 +258,8 @@ def scenario_table(rows: Sequence[Row], kind: str = "paper") -> pd.DataFrame:
 
     Rows in the policy table's configuration order, bands slow, fast, others.
     """
-    df = frame(rows, _PAPER_COLUMNS)
-    mine = df[df["kind"] == kind]
-    ok = mine["status"] == "ok"
     table = (
-        mine.assign(ok=ok, correct=ok & mine["correct"].map(as_bool), crashed=ok & (mine["crash"] != ""))
+        _outcomes(rows, kind)
         .groupby(["config", "band"], sort=False)
         .agg(
             ideal_action=("ideal_action", "max"),
@@ -278,10 +276,8 @@ def scenario_table(rows: Sequence[Row], kind: str = "paper") -> pd.DataFrame:
     ).reset_index(drop=True)
     table["failed"] = table["episodes"] - table["ok"]
     for name in ("correct", "crashes"):
-        shares = [Share(int(k), int(n)) for k, n in zip(table[name], table["ok"], strict=True)]
-        table[f"{name}_rate"] = [s.rate for s in shares]
-        table[f"{name}_low"] = [s.interval[0] if s.interval else None for s in shares]
-        table[f"{name}_high"] = [s.interval[1] if s.interval else None for s in shares]
+        shares = [_rate_and_interval(Share(int(k), int(n))) for k, n in zip(table[name], table["ok"], strict=True)]
+        table[[f"{name}_rate", f"{name}_low", f"{name}_high"]] = pd.DataFrame(shares, index=table.index, dtype=float)
     return table
 
 
@@ -348,11 +344,7 @@ def write_paper_tables(out_dir: Path, rows: Sequence[Row]) -> list[Path]:
             [[s.band, t, s.crashes[t]] for s in summaries for t in types],
         )
     )
-    scenarios = scenario_table(rows)
-    for column in scenarios.columns:
-        if column.endswith(("_rate", "_low", "_high")):
-            scenarios[column] = scenarios[column].astype(float).round(4)
-    scenarios.to_csv(out_dir / "scenarios.csv", index=False)
+    scenario_table(rows).to_csv(out_dir / "scenarios.csv", index=False)
     written.append(out_dir / "scenarios.csv")
     return written
 
