@@ -18,18 +18,19 @@ import numpy as np
 import pytest
 
 from ego_sim.errors import EpisodeError, UserError
-from ego_sim.traffic.net import ensure_net, sumo_home
-from ego_sim.traffic.sim import (
-    COLLISION_FILE,
+from ego_sim.traffic.conventions import (
     EGO_ID,
-    FCD_FILE,
-    REPLAY_FILE,
     SHADOW_ID,
-    Traffic,
+    centre_from_front,
+    front_from_centre,
     heading_from_sumo_angle,
     sumo_angle_from_heading,
 )
-from ego_sim.types import EgoPose, VehicleState
+from ego_sim.traffic.net import ensure_net, sumo_home
+from ego_sim.traffic.replay import COLLISION_FILE, FCD_FILE, REPLAY_FILE
+from ego_sim.traffic.sim import Traffic
+from ego_sim.traffic.twin import overlapped_lane
+from ego_sim.types import EgoPose, RoadGeometry, VehicleState
 
 DT_S = 0.05
 LENGTH_M = 4.5
@@ -50,7 +51,7 @@ def by_id(states: tuple[VehicleState, ...]) -> dict[str, VehicleState]:
     return {s.id: s for s in states}
 
 
-# ---------------------------------------------------------------- angle conversion (no SUMO)
+# ---------------------------------------------------------------- conventions and geometry (no SUMO)
 
 
 @pytest.mark.parametrize(
@@ -72,6 +73,33 @@ def test_sumo_angle_to_heading(angle_deg: float, heading_rad: float) -> None:
 def test_angle_round_trip() -> None:
     for h in np.linspace(-math.pi + 1e-6, math.pi, 37):
         assert heading_from_sumo_angle(sumo_angle_from_heading(float(h))) == pytest.approx(float(h))
+
+
+def test_front_bumper_is_half_a_length_ahead_of_the_centre() -> None:
+    assert front_from_centre(10.0, -4.8, 0.0, 4.5) == pytest.approx((12.25, -4.8))
+    assert front_from_centre(0.0, 0.0, math.pi / 2, 4.0) == pytest.approx((0.0, 2.0))
+    for h in (-2.0, 0.3, 3.0):
+        assert centre_from_front(*front_from_centre(5.0, -1.0, h, 4.5), h, 4.5) == pytest.approx((5.0, -1.0))
+
+
+ROAD = RoadGeometry(edge_id="road", x_start_m=0.0, x_end_m=3000.0, lane_center_y_m=(-4.8, -1.6), lane_width_m=3.2)
+
+
+@pytest.mark.parametrize(
+    ("y_m", "heading_rad", "lane"),
+    [
+        (-4.8, 0.0, None),  # centred in lane 0: 0.7 m from both borders
+        (-1.6, 0.0, None),  # centred in lane 1
+        (-3.5, 0.0, 1),  # 0.6 m of its left side in lane 1
+        (-2.6, 0.0, 0),  # 0.3 m of its right side in lane 0
+        (-4.8, 0.5, 1),  # centred in lane 0 but turned left: its front-left corner reaches lane 1
+        (-3.3, 0.3, 0),  # front bumper in lane 1 (the twin's lane then), most of it still in lane 0
+    ],
+)
+def test_the_shadow_goes_on_the_lane_the_footprint_reaches_deepest_into(
+    y_m: float, heading_rad: float, lane: int | None
+) -> None:
+    assert overlapped_lane(ROAD, pose(100.0, y_m, heading_rad), LENGTH_M, WIDTH_M) == lane
 
 
 # ---------------------------------------------------------------- conversions and the twin
@@ -148,7 +176,9 @@ def test_follower_brakes_for_the_twin_and_neither_hits_nor_overtakes_it(traffic:
         assert traffic.collisions() == []
         assert f.lane == 0
         assert f.x_m < x
-        assert traffic.leader("f") == ("ego", pytest.approx(gap_m, abs=0.01))
+        # SUMO's drivers see the twin as f's leader; getLeader measures from f's front bumper plus its minGap
+        leader, sumo_gap_m = libsumo.vehicle.getLeader("f", 200.0)
+        assert (leader, sumo_gap_m + libsumo.vehicle.getMinGap("f")) == ("ego", pytest.approx(gap_m, abs=0.01))
     assert min_gap_m > 0.5
     assert min_speed < 2.2  # it slowed down to the twin's 2 m/s
 

@@ -1,9 +1,21 @@
 """SUMO's side of the co-simulation: the road net and the traffic bridge.
 
-The only package of ego_sim that imports ``libsumo`` or ``sumolib`` (and only
-in :mod:`ego_sim.traffic.sim` and :mod:`ego_sim.traffic.net`). Importing this
-package imports neither: ``Traffic``, ``ensure_net`` and ``read_road`` are
-loaded on first use.
+The only package of ego_sim that imports ``libsumo`` or ``sumolib``. Its parts,
+each importing only those before it:
+
+* :mod:`~ego_sim.traffic.conventions`: SUMO's names, mode bits, angle and
+  front-bumper conventions (pure);
+* :mod:`~ego_sim.traffic.flows`: the what-if traffic planner (pure: where the
+  filling cars go, how fast they may start, when inflow cars come);
+* :mod:`~ego_sim.traffic.net`: building and reading the road (sumolib);
+* :mod:`~ego_sim.traffic.cars`: inserting and commanding SUMO's cars;
+* :mod:`~ego_sim.traffic.twin`: the ego car's twin and its shadow;
+* :mod:`~ego_sim.traffic.replay`: the output directory and its replay;
+* :mod:`~ego_sim.traffic.sim`: :class:`Traffic`, one SUMO run (start, step,
+  subscriptions, vehicle states, collisions, close), composed of the above.
+
+Importing this package imports none of them: ``Traffic``, ``ensure_net`` and
+``read_road`` are loaded on first use.
 """
 
 from __future__ import annotations

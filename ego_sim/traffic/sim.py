@@ -1,48 +1,27 @@
 """The traffic bridge: SUMO, embedded through libsumo, on the road from ``sumo_net/``.
 
-One :class:`Traffic` is one SUMO run. It inserts the scenario cars and the
-what-if flows, keeps the ego car's SUMO twin where MuJoCo puts it, steps SUMO,
-and hands every other vehicle back as :class:`~ego_sim.types.VehicleState`
-records in the world frame. Nothing from libsumo leaves this module.
+One :class:`Traffic` is one SUMO run. It starts SUMO, inserts the scenario
+cars and the what-if flows (planned by :mod:`~ego_sim.traffic.flows`), keeps
+the ego car's SUMO twin where MuJoCo puts it (:mod:`~ego_sim.traffic.twin`),
+steps SUMO, and hands every other vehicle back as
+:class:`~ego_sim.types.VehicleState` records in the world frame; with an
+output directory it also writes what replays the run
+(:mod:`~ego_sim.traffic.replay`). Nothing from libsumo leaves the package.
+SUMO's conventions (front bumper, angles) are in
+:mod:`~ego_sim.traffic.conventions`.
 
-Facts about SUMO the conversions rely on:
+Facts about SUMO this module relies on:
 
-* SUMO reports a vehicle's position as the centre of its *front bumper*; our
-  records hold the centre of the bounding box.
-* SUMO's angle is in degrees, 0 = north (+y), clockwise; ours is radians,
-  0 = +x, counter-clockwise. heading_rad = radians(90 - angle).
 * libsumo runs one simulation per process. ``close()`` then a new
   ``Traffic`` works; two open at once do not, and this module refuses it.
 * A vehicle does not move in the step it is inserted: after the step that
   inserts it, SUMO reports it at its depart position.
-* ``vehicle.moveToXY(..., keepRoute=2)`` puts a vehicle at any x, y (mapped to
-  the nearest lane, with a lateral offset) during the next step; followers
-  compute their speed from the speed set with ``setSpeed``.
-* With SUMO's standard (non-sublane) model a vehicle is on exactly one lane:
-  a car in the next lane does not see an ego twin that overlaps its lane only
-  partly. SUMO's own remedies cost too much per step in dense traffic: the
-  sublane model about 10x, and continuous lane changing
-  (``--lanechange.duration`` > 0, which gives a vehicle a "shadow" on the lane
-  it overlaps) about 5x, because SUMO then checks collisions between all pairs
-  of vehicles on a lane. So this bridge keeps its own shadow: while the twin
-  overlaps a neighbouring lane, a second vehicle ``ego.shadow`` of the twin's
-  size is kept on that lane beside it, at the same front-bumper x and speed;
-  drivers there brake for it and do not change lanes into it. It is never
-  returned by :meth:`Traffic.step`, and SUMO collisions with it are dropped
-  (it is a stand-in, not a body: the MuJoCo contacts judge real crashes).
-* ``vehicle.getLeader`` measures from the follower's front bumper *plus its
-  minGap* to the leader's rear bumper.
-
-Replaying a run that wrote an output directory: ``sumo-gui -c replay.sumocfg``
-in that directory (SUMO's ``fcd-replay`` device drives every recorded vehicle,
-the ego twin included, along its recorded trajectory).
+* A vehicle arrives (and leaves the simulation) when its front bumper passes
+  the end of its route.
 """
 
 from __future__ import annotations
 
-import math
-import shutil
-from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -51,29 +30,22 @@ import libsumo
 import numpy as np
 
 from ego_sim.errors import EpisodeError, UserError
-from ego_sim.traffic.net import VTYPE_FILE, read_road, vtypes_path
+from ego_sim.traffic import flows
+from ego_sim.traffic.cars import Cars, car_type
+from ego_sim.traffic.conventions import (
+    CAR_TYPE,
+    EGO_ID,
+    HIDDEN_IDS,
+    SHADOW_ID,
+    centre_from_front,
+    heading_from_sumo_angle,
+    lane_id,
+    processing_options,
+)
+from ego_sim.traffic.net import read_road, vtypes_path
+from ego_sim.traffic.replay import SumoOutput
+from ego_sim.traffic.twin import EgoTwin
 from ego_sim.types import EgoPose, RoadGeometry, SumoCollision, VehicleState
-
-EGO_ID = "ego"
-SHADOW_ID = "ego.shadow"
-_HIDDEN = frozenset((EGO_ID, SHADOW_ID))  # ids step() never returns
-EGO_TYPE = "ego"
-CAR_TYPE = "car"
-ROUTE_ID = "road"  # defined in vtypes.add.xml: the one edge of the road
-
-FCD_FILE = "fcd.xml"
-COLLISION_FILE = "collisions.xml"
-REPLAY_FILE = "replay.sumocfg"
-DERIVED_TYPES_FILE = "derived_types.add.xml"
-
-# SUMO lane-change mode bits (TraCI "change lane mode"): 0 = no lane change of SUMO's own
-# (strategic, cooperative, speed gain, keep-right all off); 1621 is SUMO's default.
-LC_MODE_KEEP_LANE = 0
-LC_MODE_DEFAULT = 1621
-# SUMO speed mode bits: 0 = the commanded speed is taken as is, no safe-speed, acceleration or
-# deceleration limit; 31 is SUMO's default (all checks on).
-SPEED_MODE_UNCHECKED = 0
-SPEED_MODE_DEFAULT = 31
 
 _VARS = (libsumo.VAR_POSITION, libsumo.VAR_ANGLE, libsumo.VAR_SPEED, libsumo.VAR_LANE_INDEX)
 _SIM_VARS = (
@@ -85,28 +57,25 @@ _SIM_VARS = (
 _POS, _ANGLE, _SPEED, _LANE = _VARS
 _DEPARTED, _ARRIVED, _TELEPORTED, _N_COLLIDING = _SIM_VARS
 
-_TWO_PI = 2.0 * math.pi
-
 # The one Traffic open in this process (libsumo allows one simulation per process).
 _open: list[Traffic] = []
 
 
-def heading_from_sumo_angle(angle_deg: float) -> float:
-    """SUMO angle (degrees, 0 = north, clockwise) -> heading (rad, 0 = +x, CCW) in (-pi, pi]."""
-    h = math.radians(90.0 - angle_deg)
-    return math.pi - (math.pi - h) % _TWO_PI
-
-
-def sumo_angle_from_heading(heading_rad: float) -> float:
-    """Heading (rad, 0 = +x, CCW) -> SUMO angle (degrees, 0 = north, clockwise) in [0, 360)."""
-    return (90.0 - math.degrees(heading_rad)) % 360.0
-
-
-@dataclass(frozen=True, slots=True)
-class _FlowConfig:
-    density_veh_per_km_per_lane: float
-    speed_range_mps: tuple[float, float]
-    headway_mean_s: float
+def _sumo_command(net_path: Path, vtypes: Path, *, seed: int, step_length_s: float, lc_duration_s: float) -> list[str]:
+    options = {
+        "net-file": str(net_path),
+        "additional-files": str(vtypes),
+        "seed": str(seed),
+        "step-length": repr(step_length_s),
+        "begin": "0",
+        **processing_options(lc_duration_s),
+        "no-step-log": "true",
+        "no-warnings": "true",
+        "duration-log.disable": "true",
+        # SUMO validates XML against schemas only when it finds SUMO_HOME; never needed here.
+        "xml-validation": "never",
+    }
+    return ["sumo", *(arg for name, value in options.items() for arg in (f"--{name}", value))]
 
 
 class Traffic:
@@ -118,13 +87,12 @@ class Traffic:
             so the seed matters only where SUMO itself draws.
         step_length_s: SUMO step, also the co-simulation step [s].
         output_dir: when given, SUMO writes its FCD output (``fcd.xml``) and
-            collision output (``collisions.xml``) there, and this class writes
-            ``replay.sumocfg`` with copies of the net and vehicle types, so
-            ``sumo-gui -c replay.sumocfg`` in that folder replays the run.
+            collision output (``collisions.xml``) there, with a
+            ``replay.sumocfg`` that replays the run (:mod:`~ego_sim.traffic.replay`).
         lane_change_duration_s: how long a SUMO car's lane change takes [s].
             0 (SUMO's default): it changes lanes within one step. > 0: SUMO's
             continuous lane changing, smooth sideways motion, at about 5x the
-            step cost in dense traffic (see the module docstring).
+            step cost in dense traffic (see :mod:`~ego_sim.traffic.twin`).
         view_range_m: None: :meth:`step` returns every vehicle. A distance [m]:
             it returns only the vehicles whose front bumper is within that
             distance of the ego twin's front bumper (SUMO selects them, through
@@ -157,80 +125,30 @@ class Traffic:
             raise UserError(f"view range must be positive, got {view_range_m} m", where="view_range_m")
         if _open:
             raise EpisodeError("libsumo runs one simulation per process and another Traffic is still open")
-        self._net_path = Path(net_path)
-        self._road: RoadGeometry = read_road(self._net_path)
-        self._n_lanes = self._road.n_lanes
+        net_path = Path(net_path)
+        self._road: RoadGeometry = read_road(net_path)
         self._dt = float(step_length_s)
-        self._seed = int(seed)
-        vtypes = vtypes_path(self._net_path.parent)
+        vtypes = vtypes_path(net_path.parent)
         if not vtypes.exists():
             raise UserError("vehicle type file not found next to the net", where=vtypes)
-        self._output_dir = None if output_dir is None else Path(output_dir)
-
-        cmd = [
-            "sumo",
-            "--net-file",
-            str(self._net_path),
-            "--additional-files",
-            str(vtypes),
-            "--seed",
-            str(self._seed),
-            "--step-length",
-            repr(self._dt),
-            "--begin",
-            "0",
-            # A collision is actual contact of the bounding boxes, not an intrusion into minGap.
-            "--collision.mingap-factor",
-            "0",
-            # warn: the collision is reported (and written to the collision output); both vehicles
-            # stay where they are, none is teleported or removed.
-            "--collision.action",
-            "warn",
-            "--collision.check-junctions",
-            "true",
-            # Non-positive disables teleporting a vehicle stuck in a jam.
-            "--time-to-teleport",
-            "-1",
-            "--lanechange.duration",
-            repr(float(lane_change_duration_s)),
-            "--no-step-log",
-            "true",
-            "--no-warnings",
-            "true",
-            "--duration-log.disable",
-            "true",
-            # SUMO validates XML against schemas only when it finds SUMO_HOME; never needed here.
-            "--xml-validation",
-            "never",
-        ]
-        if self._output_dir is not None:
-            self._output_dir.mkdir(parents=True, exist_ok=True)
-            cmd += [
-                "--fcd-output",
-                str(self._output_dir / FCD_FILE),
-                "--collision-output",
-                str(self._output_dir / COLLISION_FILE),
-            ]
+        cmd = _sumo_command(
+            net_path, vtypes, seed=int(seed), step_length_s=self._dt, lc_duration_s=float(lane_change_duration_s)
+        )
+        self._output: SumoOutput | None = None
+        if output_dir is not None:
+            self._output = SumoOutput(
+                Path(output_dir), net_path=net_path, vtypes_path=vtypes, seed=int(seed), step_length_s=self._dt,
+                lane_change_duration_s=float(lane_change_duration_s),
+            )  # fmt: skip
+            cmd += self._output.sumo_options()
         self._time_s = 0.0
         self._view_range_m = None if view_range_m is None else float(view_range_m)
         self._size_m: dict[str, tuple[float, float]] = {}  # vehicle id -> (length, width) [m]
         self._prev_results: dict[str, dict[int, Any]] = {}
-        self._added: set[str] = set()
-        self._forced: list[str] = []  # ids inserted with moveTo, to subscribe after the next step
-        self._ego_added = False
-        self._ego_length_m = 0.0
-        self._ego_width_m = 0.0
-        self._ego_size_custom = False
-        self._lane_speed_mps = 0.0  # the lanes' speed limit [m/s], read once SUMO runs
-        self._shadow_lane: int | None = None  # lane of the twin's shadow, None when it has none
-        self._ego_pose: EgoPose | None = None  # the last pose the twin was moved to
         self._collisions: list[SumoCollision] = []
         self._lost: list[tuple[str, str]] = []
-        self._flow: _FlowConfig | None = None
-        self._flow_rng: np.random.Generator | None = None
-        self._next_inflow_s: list[float] = []
-        self._inflow_count = 0
-        self._inflow_pending: dict[int, str] = {}  # lane -> id of the inflow car not inserted yet
+        self._twin = EgoTwin(self._road)
+        self._inflow: flows.Inflow | None = None
 
         self._closed = True  # until SUMO runs
         if libsumo.simulation.isLoaded():
@@ -238,16 +156,14 @@ class Traffic:
         try:
             libsumo.start(cmd)
         except libsumo.TraCIException as exc:
-            raise UserError(f"SUMO did not start: {exc}", where=self._net_path) from exc
+            raise UserError(f"SUMO did not start: {exc}", where=net_path) from exc
         _open.append(self)
         self._closed = False
-        self._lane_change_duration_s = float(lane_change_duration_s)
         try:
-            self._lane_speed_mps = libsumo.lane.getMaxSpeed(f"{self._road.edge_id}_0")
+            self._cars = Cars(self._road, self._dt, libsumo.lane.getMaxSpeed(lane_id(self._road.edge_id, 0)))
             libsumo.simulation.subscribe(_SIM_VARS)
-            if self._output_dir is not None:
-                self._copy_inputs(self._output_dir, vtypes)
-                self._write_replay_config(self._output_dir, end_s=None)
+            if self._output is not None:
+                self._output.start()
         except BaseException:
             self.close()
             raise
@@ -289,53 +205,7 @@ class Traffic:
         next :meth:`step` the car is there, its centre at ``x_m``.
         """
         self._check_open()
-        where = f"add_car({vid!r})"
-        if vid in _HIDDEN or vid in self._added:
-            raise UserError(f"vehicle id {vid!r} is already used", where=where)
-        if not 0 <= lane < self._road.n_lanes:
-            raise UserError(f"lane {lane} does not exist (the road has {self._road.n_lanes})", where=where)
-        if not speed_mps >= 0:
-            raise UserError(f"speed must be >= 0 m/s, got {speed_mps}", where=where)
-        self._insert(vid, lane=lane, x_m=x_m, speed_mps=speed_mps, desired_mps=speed_mps, vtype=vtype, where=where)
-        if keep_lane:
-            libsumo.vehicle.setLaneChangeMode(vid, LC_MODE_KEEP_LANE)
-
-    def _insert(
-        self, vid: str, *, lane: int, x_m: float, speed_mps: float, desired_mps: float, vtype: str, where: str
-    ) -> None:
-        try:
-            length_m = libsumo.vehicletype.getLength(vtype)
-        except libsumo.TraCIException as exc:
-            raise UserError(f"unknown vehicle type {vtype!r}", where=where, hint="see sumo_net/vtypes.add.xml") from exc
-        front_m = x_m + length_m / 2 - self._road.x_start_m  # lane position of the front bumper
-        if not length_m <= front_m <= self._road.length_m:
-            raise UserError(f"x = {x_m} m puts the car off the road", where=where)
-        lane_id = f"{self._road.edge_id}_{lane}"
-        try:
-            libsumo.vehicle.add(
-                vid,
-                ROUTE_ID,
-                typeID=vtype,
-                depart="now",
-                departLane=str(lane),
-                departPos=repr(front_m),
-                departSpeed=repr(float(speed_mps)),
-            )
-            self._set_desired_speed(vid, desired_mps)
-            # moveTo inserts a pending vehicle at once, without SUMO's insertion checks; the car then
-            # drives one step, so it is put one step's travel behind its target.
-            libsumo.vehicle.moveTo(vid, lane_id, max(front_m - speed_mps * self._dt, 0.0))
-        except libsumo.TraCIException as exc:
-            raise UserError(f"SUMO refused the car: {exc}", where=where) from exc
-        self._added.add(vid)
-        # A vehicle inserted with moveTo does not appear in SUMO's list of departed vehicles.
-        self._forced.append(vid)
-
-    def _set_desired_speed(self, vid: str, speed_mps: float) -> None:
-        # A driver's desired speed is its speedFactor times the lane's limit. (setMaxSpeed would do
-        # too, but SUMO gives the vehicle a private copy of its type, "car@<id>", which the FCD
-        # output then names and a replay cannot find.)
-        libsumo.vehicle.setSpeedFactor(vid, max(float(speed_mps), 1e-3) / self._lane_speed_mps)
+        self._cars.add(vid, lane=lane, x_m=x_m, speed_mps=speed_mps, keep_lane=keep_lane, vtype=vtype)
 
     def command_speed(self, vid: str, speed_mps: float | None, *, checked: bool = True) -> None:
         """Command a SUMO car's speed [m/s] from the next step on; None gives it back to its driver.
@@ -345,17 +215,7 @@ class Traffic:
         tests force a collision).
         """
         self._check_open()
-        try:
-            if speed_mps is None:
-                libsumo.vehicle.setSpeedMode(vid, SPEED_MODE_DEFAULT)
-                libsumo.vehicle.setSpeed(vid, -1.0)  # a negative speed hands control back to the driver
-            else:
-                libsumo.vehicle.setSpeedMode(vid, SPEED_MODE_DEFAULT if checked else SPEED_MODE_UNCHECKED)
-                libsumo.vehicle.setSpeed(vid, max(float(speed_mps), 0.0))
-        except libsumo.TraCIException as exc:
-            raise UserError(f"cannot command vehicle {vid!r}: {exc}", where="command_speed") from exc
-
-    # ------------------------------------------------------------------ flows
+        self._cars.command_speed(vid, speed_mps, checked=checked)
 
     def add_flows(
         self,
@@ -367,112 +227,43 @@ class Traffic:
     ) -> None:
         """What-if traffic on every lane at ``density_veh_per_km_per_lane`` [veh/km/lane].
 
-        The road is filled now: on each lane, cars one mean spacing
-        (1000 / density m) apart, each shifted by a random fraction of the
-        spacing, lanes staggered; no car whose centre is within
-        ``ego_clearance_m`` [m] (along x) of the ego twin, when :meth:`add_ego`
-        came first. No car starts faster than Krauss' safe speed behind the car
-        (or the twin) ahead of it. Then each lane gets an inflow at its start at the rate that
-        keeps the density at the mean desired speed (density x speed), with
-        headways uniform in [0.5, 1.5] x the mean; an arrival is dropped while
-        the lane's previous inflow car still waits for room. Every car's desired
-        speed is uniform in ``speed_range_mps`` [m/s]; SUMO's own car-following
-        and lane changing drive them.
+        The road is filled now (:func:`~ego_sim.traffic.flows.plan_fill`:
+        cars about one mean spacing apart, none within ``ego_clearance_m`` [m]
+        of the ego twin when :meth:`add_ego` came first, none faster than it
+        can follow), then each lane gets an inflow at its start
+        (:class:`~ego_sim.traffic.flows.Inflow`). Every car's desired speed is
+        uniform in ``speed_range_mps`` [m/s]; SUMO's own car-following and
+        lane changing drive them (:meth:`~ego_sim.traffic.cars.Cars.enter`:
+        SUMO waits with an inflow car while the entry is blocked).
 
         Randomness: positions and speeds are drawn from a generator spawned
         from ``rng`` here, so later draws from ``rng`` by the caller do not
         change the traffic. SUMO itself draws nothing (sigma 0, speedDev 0).
         """
         self._check_open()
-        where = "add_flows"
-        lo, hi = (float(v) for v in speed_range_mps)
-        if not 0 < lo <= hi:
-            raise UserError(f"speed range must satisfy 0 < low <= high, got {speed_range_mps}", where=where)
-        length_m = libsumo.vehicletype.getLength(CAR_TYPE)
-        min_gap_m = libsumo.vehicletype.getMinGap(CAR_TYPE)
-        decel = libsumo.vehicletype.getDecel(CAR_TYPE)
-        tau_s = libsumo.vehicletype.getTau(CAR_TYPE)
-        jam_density = 1000.0 / (length_m + min_gap_m)
-        if not 0 < density_veh_per_km_per_lane < jam_density:
-            raise UserError(
-                f"density must be in (0, {jam_density:.0f}) veh/km/lane (jam density of {length_m} m cars "
-                f"{min_gap_m} m apart), got {density_veh_per_km_per_lane}",
-                where=where,
-            )
-        if self._flow is not None:
-            raise UserError("flows were already added to this run", where=where)
+        car = car_type(CAR_TYPE)
+        flows.check_flow(density_veh_per_km_per_lane, speed_range_mps, car)
+        if self._inflow is not None:
+            raise UserError("flows were already added to this run", where="add_flows")
         rng = rng.spawn(1)[0]
-        spacing_m = 1000.0 / density_veh_per_km_per_lane
-        jitter_m = max(0.0, min(0.25 * spacing_m, (spacing_m - length_m - min_gap_m - 0.5) / 2))
-        road = self._road
-        n_lanes = road.n_lanes
-        base_m = float(rng.uniform(0.0, spacing_m))
-        count = 0
-        for lane in range(n_lanes):
-            first_m = road.x_start_m + length_m + (base_m + lane * spacing_m / n_lanes) % spacing_m
-            centres = np.arange(first_m, road.x_end_m - length_m, spacing_m)
-            centres = np.clip(
-                centres + rng.uniform(-jitter_m, jitter_m, size=centres.size),
-                road.x_start_m + length_m,
-                road.x_end_m - length_m,
-            )
-            speeds = rng.uniform(lo, hi, size=centres.size)
-            lead_rear_m, lead_speed = math.inf, 0.0
-            ego = self._ego_pose
-            ego_ahead = ego is not None and road.lane_of(ego.y_m) == lane  # the twin leads the cars behind it
-            for x_m, v_des in zip(centres[::-1], speeds[::-1], strict=True):
-                if ego is not None and abs(x_m - ego.x_m) < ego_clearance_m:
-                    continue
-                if ego is not None and ego_ahead and x_m < ego.x_m:
-                    lead_rear_m, lead_speed = ego.x_m - ego.length_m / 2, max(ego.speed_mps, 0.0)
-                    ego_ahead = False
-                # Krauss' safe speed behind the car ahead (gap net of minGap), so that no car is
-                # inserted faster than it can follow.
-                gap_m = lead_rear_m - (x_m + length_m / 2) - min_gap_m
-                v_safe = -tau_s * decel + math.sqrt((tau_s * decel) ** 2 + lead_speed**2 + 2 * decel * max(gap_m, 0.0))
-                v0 = float(min(v_des, 0.95 * v_safe))
-                self._insert(
-                    f"fill.{lane}.{count}",
-                    lane=lane,
-                    x_m=float(x_m),
-                    speed_mps=v0,
-                    desired_mps=float(v_des),
-                    vtype=CAR_TYPE,
-                    where=where,
-                )
-                count += 1
-                lead_rear_m, lead_speed = float(x_m) - length_m / 2, v0
-        mean_speed = (lo + hi) / 2
-        headway_mean_s = 1000.0 / (density_veh_per_km_per_lane * mean_speed)
-        self._flow = flow = _FlowConfig(density_veh_per_km_per_lane, (lo, hi), headway_mean_s)
-        self._flow_rng = rng
-        self._next_inflow_s = [self._time_s + self._headway_s(flow, rng) for _ in range(n_lanes)]
-
-    @staticmethod
-    def _headway_s(flow: _FlowConfig, rng: np.random.Generator) -> float:
-        return flow.headway_mean_s * float(rng.uniform(0.5, 1.5))
+        plan = flows.plan_fill(
+            self._road, density_veh_per_km_per_lane, speed_range_mps, rng, car, ego=self._twin.pose,
+            ego_clearance_m=ego_clearance_m,
+        )  # fmt: skip
+        for c in plan:
+            self._cars.insert(
+                c.id, lane=c.lane, x_m=c.x_m, speed_mps=c.speed_mps, desired_mps=c.desired_mps, vtype=CAR_TYPE,
+                where="add_flows",
+            )  # fmt: skip
+        self._inflow = flows.Inflow(
+            self._road.n_lanes, density_veh_per_km_per_lane, speed_range_mps, rng, start_s=self._time_s
+        )
 
     def _feed_inflow(self) -> None:
-        flow, rng = self._flow, self._flow_rng
-        if flow is None or rng is None:
+        if self._inflow is None:
             return
-        for lane, due_s in enumerate(self._next_inflow_s):
-            if due_s > self._time_s + 1e-9:
-                continue
-            speed = float(rng.uniform(*flow.speed_range_mps))
-            self._next_inflow_s[lane] = due_s + self._headway_s(flow, rng)
-            if lane in self._inflow_pending:
-                continue  # the lane's entry is still blocked: this arrival is dropped
-            vid = f"flow.{lane}.{self._inflow_count}"
-            self._inflow_count += 1
-            # departPos "base": rear bumper at the lane's start; departSpeed "max": as fast as is safe,
-            # up to the desired speed; SUMO waits with the insertion while the entry is blocked.
-            libsumo.vehicle.add(
-                vid, ROUTE_ID, typeID=CAR_TYPE, depart="now", departLane=str(lane), departPos="base", departSpeed="max"
-            )
-            self._set_desired_speed(vid, speed)
-            self._added.add(vid)
-            self._inflow_pending[lane] = vid
+        for c in self._inflow.due(self._time_s):
+            self._cars.enter(c)
 
     # ------------------------------------------------------------------ the ego twin
 
@@ -484,121 +275,22 @@ class Traffic:
         their gap to it and do not change lanes into it.
         """
         self._check_open()
-        if self._ego_added:
-            raise UserError("the ego twin was already added", where="add_ego")
-        length_m = float(pose.length_m)
-        front_m = pose.x_m + length_m / 2 - self._road.x_start_m
-        if not length_m <= front_m <= self._road.length_m:
-            raise UserError(f"ego x = {pose.x_m} m is off the road", where="add_ego")
-        try:
-            libsumo.vehicle.add(
-                EGO_ID,
-                ROUTE_ID,
-                typeID=EGO_TYPE,
-                depart="now",
-                departLane=str(max(self._road.lane_of(pose.y_m), 0)),
-                departPos=repr(front_m),
-                departSpeed=repr(max(float(pose.speed_mps), 0.0)),
-            )
-            # A size other than the type's gives the twin a private type "ego@ego" (see _write_derived_types).
-            self._ego_size_custom = not (
-                math.isclose(length_m, libsumo.vehicletype.getLength(EGO_TYPE))
-                and math.isclose(pose.width_m, libsumo.vehicletype.getWidth(EGO_TYPE))
-            )
-            if self._ego_size_custom:
-                libsumo.vehicle.setLength(EGO_ID, length_m)
-                libsumo.vehicle.setWidth(EGO_ID, float(pose.width_m))
-            libsumo.vehicle.setSpeedMode(EGO_ID, SPEED_MODE_UNCHECKED)
-            libsumo.vehicle.setLaneChangeMode(EGO_ID, LC_MODE_KEEP_LANE)
-            if self._view_range_m is not None:
+        self._twin.add(pose)
+        if self._view_range_m is not None:
+            try:
                 libsumo.vehicle.subscribeContext(EGO_ID, libsumo.CMD_GET_VEHICLE_VARIABLE, self._view_range_m, _VARS)
-        except libsumo.TraCIException as exc:
-            raise UserError(f"SUMO refused the ego twin: {exc}", where="add_ego") from exc
-        self._ego_added = True
-        self._ego_length_m = length_m
-        self._ego_width_m = float(pose.width_m)
-        self._added.add(EGO_ID)
-        self.move_ego(pose)
+            except libsumo.TraCIException as exc:
+                raise UserError(f"SUMO refused the ego twin: {exc}", where="add_ego") from exc
+        self._twin.move(pose)
 
     def move_ego(self, pose: EgoPose) -> None:
-        """Put the ego twin at ``pose`` (centre, heading, speed) for the next step.
-
-        The twin's front bumper goes to the pose's centre plus half the length
-        along the heading; its speed is the pose's forward speed, floored at 0
-        (SUMO reads a negative commanded speed as "give control back").
+        """Put the ego twin at ``pose`` (centre, heading, speed) for the next step (:meth:`EgoTwin.move`).
 
         Raises:
             EpisodeError: the twin is no longer in SUMO, or SUMO cannot place it.
         """
         self._check_open()
-        if not self._ego_added:
-            raise UserError("the ego twin is not in SUMO yet", where="move_ego", hint="call add_ego first")
-        h = pose.heading_rad
-        half = self._ego_length_m / 2
-        fx = pose.x_m + half * math.cos(h)
-        fy = pose.y_m + half * math.sin(h)
-        speed = max(float(pose.speed_mps), 0.0)
-        self._ego_pose = pose
-        try:
-            libsumo.vehicle.moveToXY(EGO_ID, "", 0, fx, fy, sumo_angle_from_heading(h), 2)
-            libsumo.vehicle.setSpeed(EGO_ID, speed)
-            self._place_shadow(pose, fx, speed)
-        except libsumo.TraCIException as exc:
-            raise EpisodeError(
-                f"SUMO cannot place the ego twin at x={pose.x_m:.2f} m y={pose.y_m:.2f} m: {exc}"
-            ) from exc
-
-    def _overlapped_lane(self, pose: EgoPose) -> int | None:
-        """The lane other than the twin's that the ego's footprint reaches deepest into, if any.
-
-        SUMO puts the twin on the lane under its front bumper, so that is the twin's lane.
-        """
-        road = self._road
-        h = pose.heading_rad
-        c, s = math.cos(h), math.sin(h)
-        twin_lane = road.lane_of(pose.y_m + self._ego_length_m / 2 * s)
-        half_y_m = self._ego_length_m / 2 * abs(s) + self._ego_width_m / 2 * abs(c)  # half the footprint's y extent
-        low, high = pose.y_m - half_y_m, pose.y_m + half_y_m
-        best, best_depth = None, 0.0
-        for lane in range(road.n_lanes):
-            if lane == twin_lane:
-                continue
-            right_m, left_m = road.lane_borders_y_m(lane)
-            depth = min(high, left_m) - max(low, right_m)
-            if depth > best_depth:
-                best, best_depth = lane, depth
-        return best
-
-    def _place_shadow(self, pose: EgoPose, front_x_m: float, speed_mps: float) -> None:
-        road = self._road
-        on_road = road.x_start_m + self._ego_length_m <= front_x_m <= road.x_end_m
-        lane = self._overlapped_lane(pose) if on_road else None
-        vehicle = libsumo.vehicle
-        if lane is None:
-            if self._shadow_lane is not None:
-                vehicle.remove(SHADOW_ID)
-                self._shadow_lane = None
-            return
-        if self._shadow_lane is None:
-            vehicle.add(
-                SHADOW_ID,
-                ROUTE_ID,
-                typeID=EGO_TYPE,
-                depart="now",
-                departLane=str(lane),
-                departPos=repr(front_x_m - road.x_start_m),
-                departSpeed=repr(speed_mps),
-            )
-            if self._ego_size_custom:
-                vehicle.setLength(SHADOW_ID, self._ego_length_m)
-                vehicle.setWidth(SHADOW_ID, self._ego_width_m)
-            vehicle.setSpeedMode(SHADOW_ID, SPEED_MODE_UNCHECKED)
-            vehicle.setLaneChangeMode(SHADOW_ID, LC_MODE_KEEP_LANE)
-        self._shadow_lane = lane
-        # keepRoute=1 with the edge and lane given: the shadow goes on that lane's centre line,
-        # beside the twin, aligned with the road.
-        vehicle.moveToXY(SHADOW_ID, road.edge_id, lane, front_x_m, road.lane_center_y_m[lane], 90.0, 1)
-        vehicle.setSpeed(SHADOW_ID, speed_mps)
+        self._twin.move(pose)
 
     def ego_twin_state(self) -> VehicleState | None:
         """The ego twin as SUMO has it after the last step (None before it is inserted or after it left)."""
@@ -622,15 +314,14 @@ class Traffic:
         except libsumo.TraCIException as exc:
             raise EpisodeError(f"SUMO step failed at t={self._time_s:.2f} s: {exc}") from exc
         state = self._state
-        return tuple(state(vid, r) for vid, r in results.items() if vid not in _HIDDEN)
+        return tuple(state(vid, r) for vid, r in results.items() if vid not in HIDDEN_IDS)
 
     def _collect(self, sim: dict[int, Any]) -> dict[str, dict[int, Any]]:
         """Book-keeping after a step (new subscriptions, lost vehicles, collisions); the vehicles' raw results."""
         vehicle = libsumo.vehicle
         departed = sim[_DEPARTED]
-        if self._forced:
-            departed = (*departed, *self._forced)
-            self._forced = []
+        if forced := self._cars.take_forced():
+            departed = (*departed, *forced)
         subscribe_each = self._view_range_m is None
         for vid in departed:
             if vid == SHADOW_ID:
@@ -638,15 +329,13 @@ class Traffic:
             if subscribe_each:
                 vehicle.subscribe(vid, _VARS)
             self._size_m[vid] = (vehicle.getLength(vid), vehicle.getWidth(vid))
-        if self._inflow_pending and departed:
-            gone = set(departed)
-            self._inflow_pending = {k: v for k, v in self._inflow_pending.items() if v not in gone}
+        if self._inflow is not None:
+            self._inflow.departed(departed)
 
         lost: list[tuple[str, str]] = [(vid, "teleported by SUMO") for vid in sim[_TELEPORTED]]
         for vid in sim[_ARRIVED]:
-            if vid == SHADOW_ID:
-                if self._shadow_lane is not None:  # it reached the end of the road
-                    self._shadow_lane = None
+            if vid == SHADOW_ID:  # it reached the end of the road
+                self._twin.shadow_arrived()
                 continue
             last = self._prev_results.get(vid)
             self._size_m.pop(vid, None)
@@ -663,7 +352,7 @@ class Traffic:
         results: dict[str, dict[int, Any]]
         if subscribe_each:
             results = vehicle.getAllSubscriptionResults()
-        elif self._ego_added:
+        elif self._twin.added:
             results = vehicle.getContextSubscriptionResults(EGO_ID)
             if EGO_ID not in results:  # the twin left SUMO (its context went with it)
                 results = {}
@@ -674,18 +363,18 @@ class Traffic:
 
     def _state(self, vid: str, r: dict[int, Any]) -> VehicleState:
         length_m, width_m = self._size_m[vid]
-        x_f, y_f = r[_POS]
+        front_x_m, front_y_m = r[_POS]
         h = heading_from_sumo_angle(r[_ANGLE])
-        half = length_m / 2
+        x_m, y_m = centre_from_front(front_x_m, front_y_m, h, length_m)
         return VehicleState(
             id=vid,
-            x_m=x_f - half * math.cos(h),
-            y_m=y_f - half * math.sin(h),
+            x_m=x_m,
+            y_m=y_m,
             heading_rad=h,
             speed_mps=r[_SPEED],
             length_m=length_m,
             width_m=width_m,
-            lane=lane if 0 <= (lane := r[_LANE]) < self._n_lanes else -1,  # off any lane: SUMO's INVALID_INT
+            lane=lane if 0 <= (lane := r[_LANE]) < self._road.n_lanes else -1,  # off any lane: SUMO's INVALID_INT
         )
 
     def _read_collisions(self) -> list[SumoCollision]:
@@ -706,23 +395,6 @@ class Traffic:
         """
         return list(self._lost)
 
-    def leader(self, vid: str, max_distance_m: float = 200.0) -> tuple[str, float] | None:
-        """(id, bumper-to-bumper gap [m]) of the vehicle ahead of ``vid`` in its lane, or None within range."""
-        self._check_open()
-        try:
-            found = libsumo.vehicle.getLeader(vid, max_distance_m)
-            min_gap_m = libsumo.vehicle.getMinGap(vid)
-        except libsumo.TraCIException as exc:
-            raise UserError(f"unknown vehicle {vid!r}: {exc}", where="leader") from exc
-        if not found or not found[0]:
-            return None
-        return found[0], float(found[1]) + min_gap_m  # SUMO measures from front + minGap
-
-    def leader_gap_m(self, vid: str, max_distance_m: float = 200.0) -> float | None:
-        """Bumper-to-bumper gap [m] from ``vid`` to the vehicle ahead in its lane, or None within range."""
-        found = self.leader(vid, max_distance_m)
-        return None if found is None else found[1]
-
     # ------------------------------------------------------------------ life cycle
 
     def _check_open(self) -> None:
@@ -735,18 +407,14 @@ class Traffic:
             return
         self._closed = True
         try:
-            if self._output_dir is not None:
-                self._write_derived_types(self._output_dir)
-                self._write_replay_config(self._output_dir, end_s=self._time_s)
+            if self._output is not None:
+                self._output.finish(end_s=self._time_s)
         finally:
-            self._close_sumo()
-
-    def _close_sumo(self) -> None:
-        try:
-            libsumo.close()
-        finally:
-            if self in _open:
-                _open.remove(self)
+            try:
+                libsumo.close()
+            finally:
+                if self in _open:
+                    _open.remove(self)
 
     def __enter__(self) -> Traffic:
         return self
@@ -755,59 +423,3 @@ class Traffic:
         self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
     ) -> None:
         self.close()
-
-    def _write_derived_types(self, out: Path) -> None:
-        """Write the private types SUMO made ("ego@ego" when the twin's size differs from its type)."""
-        vt = libsumo.vehicletype
-        lines = []
-        for tid in vt.getIDList():
-            if "@" not in tid:
-                continue
-            lines.append(
-                f'    <vType id="{tid}" vClass="{vt.getVehicleClass(tid)}" length="{vt.getLength(tid)!r}" '
-                f'width="{vt.getWidth(tid)!r}" height="{vt.getHeight(tid)!r}" minGap="{vt.getMinGap(tid)!r}"/>'
-            )
-        body = "\n".join(lines)
-        (out / DERIVED_TYPES_FILE).write_text(
-            f'<?xml version="1.0" encoding="UTF-8"?>\n<additional>\n{body}\n</additional>\n', encoding="utf-8"
-        )
-
-    def _copy_inputs(self, out: Path, vtypes: Path) -> None:
-        shutil.copyfile(self._net_path, out / self._net_path.name)
-        shutil.copyfile(vtypes, out / VTYPE_FILE)
-        (out / DERIVED_TYPES_FILE).write_text('<?xml version="1.0" encoding="UTF-8"?>\n<additional/>\n')
-
-    def _write_replay_config(self, out: Path, *, end_s: float | None) -> None:
-        end = "" if end_s is None else f'\n        <end value="{end_s!r}"/>'
-        (out / REPLAY_FILE).write_text(
-            f"""<?xml version="1.0" encoding="UTF-8"?>
-<!-- Replays an ego-sim run: sumo-gui -c {REPLAY_FILE} (in this folder).
-     SUMO's fcd-replay device moves every vehicle of {FCD_FILE} along its recorded
-     trajectory: the ego twin ("ego") and its stand-in on a lane it overlaps ("ego.shadow")
-     included. Recorded with seed {self._seed}. -->
-<configuration>
-    <input>
-        <net-file value="{self._net_path.name}"/>
-        <additional-files value="{VTYPE_FILE},{DERIVED_TYPES_FILE}"/>
-    </input>
-    <time>
-        <begin value="0"/>{end}
-        <step-length value="{self._dt!r}"/>
-    </time>
-    <processing>
-        <collision.action value="warn"/>
-        <collision.mingap-factor value="0"/>
-        <time-to-teleport value="-1"/>
-        <lanechange.duration value="{self._lane_change_duration_s!r}"/>
-    </processing>
-    <fcd_replay_device>
-        <device.fcd-replay.files value="{FCD_FILE}"/>
-    </fcd_replay_device>
-    <report>
-        <no-step-log value="true"/>
-        <xml-validation value="never"/>
-    </report>
-</configuration>
-""",
-            encoding="utf-8",
-        )
