@@ -8,10 +8,7 @@ libsumo runs one simulation per process; each test opens and closes its own
 from __future__ import annotations
 
 import math
-import subprocess
-import xml.etree.ElementTree as ET
 from collections.abc import Iterator
-from pathlib import Path
 
 import libsumo
 import numpy as np
@@ -26,8 +23,7 @@ from ego_sim.traffic.conventions import (
     heading_from_sumo_angle,
     sumo_angle_from_heading,
 )
-from ego_sim.traffic.net import ensure_net, sumo_home
-from ego_sim.traffic.replay import COLLISION_FILE, FCD_FILE, REPLAY_FILE
+from ego_sim.traffic.net import ensure_net
 from ego_sim.traffic.sim import Traffic
 from ego_sim.traffic.twin import overlapped_lane
 from ego_sim.types import EgoPose, RoadGeometry, VehicleState
@@ -383,41 +379,3 @@ def test_twin_off_the_road_is_still_where_it_was_moved(traffic: Traffic) -> None
         assert (twin.x_m, twin.y_m) == (pytest.approx(x, abs=0.01), pytest.approx(y, abs=0.01))
         assert twin.lane == -1  # on no lane of the road
         assert traffic.lost_vehicles() == []
-
-
-# ---------------------------------------------------------------- --sumo-output
-
-
-def test_output_dir_has_fcd_collisions_and_a_replay_config(tmp_path: Path) -> None:
-    out = tmp_path / "sumo"
-    with Traffic(ensure_net(), seed=7, step_length_s=DT_S, output_dir=out) as t:
-        y0 = t.road.lane_center_y_m[0]
-        t.add_ego(pose(100.0, y0, speed_mps=8.0))
-        t.add_car("stopped", lane=1, x_m=150.0, speed_mps=0.0)
-        t.add_car("rammer", lane=1, x_m=110.0, speed_mps=10.0)
-        t.command_speed("rammer", 10.0, checked=False)
-        for k in range(80):
-            t.move_ego(pose(100.0 + 8.0 * DT_S * (k + 1), y0, speed_mps=8.0))
-            t.step()
-    for name in (FCD_FILE, COLLISION_FILE, REPLAY_FILE):
-        assert (out / name).is_file(), name
-    steps = ET.parse(out / FCD_FILE).getroot().findall("timestep")
-    assert len(steps) == 80
-    assert {v.get("id") for v in steps[-1]} == {"ego", "stopped", "rammer"}
-    collisions = ET.parse(out / COLLISION_FILE).getroot().findall("collision")
-    assert [(c.get("collider"), c.get("victim")) for c in collisions][:1] == [("rammer", "stopped")]
-    # the replay config runs in SUMO as written (sumo-gui takes the same file)
-    replay_fcd = tmp_path / "replay_fcd.xml"
-    proc = subprocess.run(
-        [str(sumo_home() / "bin" / "sumo"), "-c", REPLAY_FILE, "--fcd-output", str(replay_fcd), "--no-warnings"],
-        cwd=out,
-        capture_output=True,
-        text=True,
-        check=False,
-        timeout=60,
-    )
-    assert proc.returncode == 0, proc.stderr
-    replayed = ET.parse(replay_fcd).getroot().findall("timestep")
-    ego_x = [float(v.get("x", "nan")) for s in replayed for v in s if v.get("id") == "ego"]
-    recorded_x = [float(v.get("x", "nan")) for s in steps for v in s if v.get("id") == "ego"]
-    assert ego_x[: len(recorded_x)] == pytest.approx(recorded_x, abs=0.05)

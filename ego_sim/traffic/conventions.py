@@ -29,6 +29,8 @@ HIDDEN_IDS = frozenset((EGO_ID, SHADOW_ID))
 
 EGO_TYPE = "ego"  # defined in sumo_net/vtypes.add.xml
 CAR_TYPE = "car"  # defined in sumo_net/vtypes.add.xml
+SHADOW_TYPE = "ego.shadow"
+"""A copy of ``ego`` made at run time for the shadow, so that outputs and the replay can tell it apart."""
 ROUTE_ID = "road"  # defined in vtypes.add.xml: the one edge of the road
 
 # SUMO lane-change mode bits (TraCI "change lane mode"): 0 = no lane change of SUMO's own

@@ -18,7 +18,12 @@ Facts about SUMO this relies on:
   size is kept on that lane beside it, at the same front-bumper x and speed;
   drivers there brake for it and do not change lanes into it. It is never
   returned by :meth:`Traffic.step`, and SUMO collisions with it are dropped
-  (it is a stand-in, not a body: the MuJoCo contacts judge real crashes).
+  (it is a stand-in, not a body: the MuJoCo contacts judge real crashes). Its
+  type ``ego.shadow`` is a copy of ``ego`` (the same size and parameters, so
+  drivers treat it exactly as the twin) with the parameter
+  ``has.fcd.device=false``: it is not in the FCD output, so a replay of that
+  output shows only bodies (see :mod:`~ego_sim.traffic.replay`). SUMO's
+  collision output does list it when a car overlaps it.
 * A vehicle whose size is set with ``setLength``/``setWidth`` gets a private
   copy of its type, ``<type>@<vehicle id>`` (``ego@ego``), which SUMO's
   outputs then name.
@@ -37,6 +42,7 @@ from ego_sim.traffic.conventions import (
     LC_MODE_KEEP_LANE,
     ROUTE_ID,
     SHADOW_ID,
+    SHADOW_TYPE,
     SPEED_MODE_UNCHECKED,
     front_from_centre,
     sumo_angle_from_heading,
@@ -67,7 +73,7 @@ def overlapped_lane(road: RoadGeometry, pose: EgoPose, length_m: float, width_m:
 
 
 class EgoTwin:
-    """The twin (id ``"ego"``, type ``"ego"``) in a running SUMO, and its shadow (``"ego.shadow"``).
+    """The twin (id and type ``"ego"``) in a running SUMO, and its shadow (id and type ``"ego.shadow"``).
 
     SUMO never changes the twin's lane or speed: only :meth:`move` moves it.
     """
@@ -114,6 +120,10 @@ class EgoTwin:
                 vehicle.setWidth(EGO_ID, float(pose.width_m))
             vehicle.setSpeedMode(EGO_ID, SPEED_MODE_UNCHECKED)
             vehicle.setLaneChangeMode(EGO_ID, LC_MODE_KEEP_LANE)
+            libsumo.vehicletype.copy(EGO_TYPE, SHADOW_TYPE)
+            # SUMO equips a vehicle with an FCD device (which writes its FCD output) unless its type's
+            # parameter says not to; devices are assigned when a vehicle is built, so it is set here.
+            libsumo.vehicletype.setParameter(SHADOW_TYPE, "has.fcd.device", "false")
         except libsumo.TraCIException as exc:
             raise UserError(f"SUMO refused the ego twin: {exc}", where="add_ego") from exc
         self.added = True
@@ -163,7 +173,7 @@ class EgoTwin:
             vehicle.add(
                 SHADOW_ID,
                 ROUTE_ID,
-                typeID=EGO_TYPE,
+                typeID=SHADOW_TYPE,
                 depart="now",
                 departLane=str(lane),
                 departPos=repr(front_x_m - road.x_start_m),
