@@ -22,12 +22,14 @@ naming ``file:line``.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import problog
 from problog.engine import DefaultEngine
 from problog.errors import ParseError, ProbLogError
 from problog.logic import Constant, Term, is_variable
@@ -37,6 +39,7 @@ from ego_sim.errors import UserError
 from ego_sim.policy.safety import GuardedEngine, RefusedBuiltin, body_goals, clause_parts, is_directive, vet_clauses
 
 _GIVEN_PRIOR = 0.5
+_PROBLOG_DIR = Path(problog.__file__).resolve().parent
 
 MAX_FLUENTS = 16
 """The tabulated solver enumerates all 2^n states; beyond 2^16 it stops being the right tool."""
@@ -128,6 +131,22 @@ def problog_errors(locate: _Locator) -> Iterator[None]:
         raise UserError(f"{kind}: {message}", where=where) from None
     except RecursionError:
         raise UserError("ProbLog ran out of stack (unbounded recursion in the rules?)", where=locate.path) from None
+    except (AttributeError, TypeError, ValueError, IndexError, KeyError) as exc:
+        if not _raised_in_problog(exc):
+            raise
+        # ProbLog 2.3 itself fails on some programs, e.g. a findall/3 whose goal holds a string
+        # (AttributeError in clausedb._compile): the program is what it cannot handle.
+        raise UserError(
+            f"ProbLog cannot process this program ({type(exc).__name__} inside ProbLog: {exc})", where=locate.path
+        ) from None
+
+
+def _raised_in_problog(exc: BaseException) -> bool:
+    """True when the innermost frame of ``exc``'s traceback is ProbLog's own code."""
+    tb = exc.__traceback__
+    while tb is not None and tb.tb_next is not None:
+        tb = tb.tb_next
+    return tb is not None and Path(tb.tb_frame.f_code.co_filename).resolve().is_relative_to(_PROBLOG_DIR)
 
 
 def load(path: Path, *, allow_unsafe: bool = False) -> Program:
@@ -195,14 +214,31 @@ def _check_probabilities(clauses: list[Term], locate: _Locator) -> None:
             )
 
 
-def _line_of(clauses: list[Term], locate: _Locator, functor: str, first_arg: Term) -> str:
-    """Where the program states ``functor(first_arg, ...)``, for messages about a declaration."""
+def _line_of(clauses: list[Term], locate: _Locator, functor: str, first_arg: Any) -> str:
+    """Where the program states ``functor(first_arg, ...)``, for messages about a declaration.
+
+    An unbound ``first_arg`` (ProbLog answers a variable with an int) finds the first
+    declaration whose first argument is not ground.
+    """
     for clause in clauses:
         heads, _ = clause_parts(clause)
         for head in heads:
-            if head.functor == functor and head.args and head.args[0] == first_arg:
+            if head.functor != functor or not head.args:
+                continue
+            arg = head.args[0]
+            matches = arg == first_arg if _is_term(first_arg) and first_arg.is_ground() else not arg.is_ground()
+            if matches:
                 return locate(head, clause)
     return str(locate.path)
+
+
+def _is_term(value: Any) -> bool:
+    """False for what ProbLog's query answers in place of an unbound variable (an int)."""
+    return isinstance(value, Term)
+
+
+def _shown(value: Any) -> str:
+    return str(value) if _is_term(value) else "_"
 
 
 def _answers(engine: Any, database: Any, clauses: list[Term], functor: str, arity: int) -> list[tuple[Term, ...]]:
@@ -233,14 +269,14 @@ def _declared(engine: Any, database: Any, functor: str, clauses: list[Term], loc
     found: list[Term] = []
     for (term,) in _answers(engine, database, clauses, functor, 1):
         problem = None
-        if not term.is_ground():
-            problem = "is not ground"
+        if not _is_term(term) or not term.is_ground():
+            problem = "is not ground: a declaration names one atom or compound term, without variables"
         elif not isinstance(term, Term) or isinstance(term, Constant) or is_variable(term):
             problem = "names no atom or compound term"
         elif term in found:
             problem = "is declared twice"
         if problem is not None:
-            raise UserError(f"{functor}({term}) {problem}", where=_line_of(clauses, locate, functor, term))
+            raise UserError(f"{functor}({_shown(term)}) {problem}", where=_line_of(clauses, locate, functor, term))
         found.append(term)
     if not found:
         raise UserError(f"the program declares no {functor}/1", where=locate.path)
@@ -253,15 +289,24 @@ def _declared(engine: Any, database: Any, functor: str, clauses: list[Term], loc
 
 
 def _number(value: Any) -> float | None:
+    """The utility ``value`` as a float (``inf`` when it is beyond floating point); None if not a number."""
     if isinstance(value, Constant) and isinstance(value.value, int | float) and not isinstance(value.value, bool):
-        return float(value.value)
-    if isinstance(value, Term) and value.is_ground() and value.arity > 0:
+        number = value.value
+    elif isinstance(value, Term) and value.is_ground() and value.arity > 0:
         try:
-            computed = value.compute_value()
+            number = value.compute_value()
+        except OverflowError:  # 10.0 ** 400
+            return math.inf
         except Exception:  # ProbLog raises several kinds for a non-arithmetic term
             return None
-        return float(computed) if isinstance(computed, int | float) else None
-    return None
+        if not isinstance(number, int | float) or isinstance(number, bool):
+            return None
+    else:
+        return None
+    try:
+        return float(number)
+    except OverflowError:  # an int such as 10 ** 400
+        return math.inf
 
 
 def _utilities(engine: Any, database: Any, clauses: list[Term], locate: _Locator) -> tuple[tuple[Term, float], ...]:
@@ -269,11 +314,16 @@ def _utilities(engine: Any, database: Any, clauses: list[Term], locate: _Locator
         return ()
     out: dict[Term, float] = {}
     for term, value in _answers(engine, database, clauses, "utility", 2):
-        number = _number(value)
-        if not term.is_ground():
-            problem = f"utility({term}, {value}): the term is not ground"
+        number = _number(value) if _is_term(value) else None
+        shown = f"utility({_shown(term)}, {_shown(value)})"
+        if not _is_term(term) or not term.is_ground():
+            problem = f"{shown}: the term is not ground"
+        elif not _is_term(value):
+            problem = f"{shown}: the utility is a variable, not a number"
         elif number is None:
-            problem = f"utility({term}, {value}): the utility {value} is not a number"
+            problem = f"{shown}: the utility {value} is not a number"
+        elif not math.isfinite(number):
+            problem = f"{shown}: the utility {value} is not a finite floating-point number (at most about 1.8e308)"
         elif term in out:
             problem = f"utility({term}, ...) is given twice: give one utility per term"
         else:
