@@ -58,6 +58,10 @@ MAX_DENSE_MATRIX = 2**18
 """Transition matrices up to this many entries (2^n * m * 2^n) are built outright: a backup is then one
 matrix product, cheaper than any contraction for small state spaces."""
 
+MAX_ITERATIONS = 1_000_000
+"""Most Bellman backups the stopping rule may need before a solve is refused (see :func:`iteration_bound`).
+The paper's program runs a million backups in about 8 s; gamma = 0.999999999 would need about 4.5e10."""
+
 _LETTERS = string.ascii_letters  # 52 einsum subscripts: up to 26 fluents (the loader allows 16)
 
 
@@ -177,16 +181,71 @@ def transition_matrix(next_true: FloatArray) -> FloatArray:
     return matrix
 
 
-def solve_tabulated(next_true: FloatArray, reward: FloatArray, *, gamma: float, epsilon: float) -> Solution:
+def _threshold(gamma: float, epsilon: float) -> float:
+    """The stopping rule's bound on max |V_{k+1} - V_k| (module docstring)."""
+    return math.inf if gamma == 0.0 else epsilon * (1.0 - gamma) / (2.0 * gamma)
+
+
+def iteration_bound(span: float, *, gamma: float, epsilon: float) -> float:
+    """Backups the stopping rule needs at most, for rewards with max |R| = ``span``.
+
+    From V_0 = 0, |V_{k+1} - V_k| <= gamma^k * span, which is below the threshold
+    epsilon * (1 - gamma) / (2 * gamma) once k > log(threshold / span) / log(gamma);
+    one backup more gives the Q-table, and one more is kept for rounding.
+    """
+    threshold = _threshold(gamma, epsilon)
+    if gamma == 0.0 or span <= threshold:
+        return 1.0
+    if threshold <= 0.0:  # epsilon * (1 - gamma) underflows
+        return math.inf
+    return float(math.ceil(math.log(threshold / span) / math.log(gamma)) + 2)
+
+
+def check_rewards(reward: FloatArray, gamma: float, *, where: str | None = None) -> None:
+    """Refuse expected rewards, or values up to max |R| / (1 - gamma), beyond floating point."""
+    span = float(np.max(np.abs(reward))) if reward.size else 0.0
+    if not math.isfinite(span):
+        raise UserError(
+            "the expected rewards are not finite: the utilities add up beyond floating point (about 1.8e308)",
+            where=where,
+            hint="scale the utilities down",
+        )
+    if not span / (1.0 - gamma) < 1e300:  # a margin below the largest float for the backups' rounding
+        raise UserError(
+            f"with max |reward| = {span:g} and gamma = {gamma:g} the values, up to max |reward| / (1 - gamma),"
+            " go beyond floating point",
+            where=where,
+            hint="scale the utilities down",
+        )
+
+
+def solve_tabulated(
+    next_true: FloatArray, reward: FloatArray, *, gamma: float, epsilon: float, where: str | None = None
+) -> Solution:
     """Value iteration on a tabulated factored MDP; see the module docstring for the stopping rule.
+
+    Raises:
+        UserError: rewards or values beyond floating point (naming ``where``), or a gamma
+            whose iteration bound exceeds MAX_ITERATIONS.
 
     Args:
         next_true: (2^n, m, n) P(fluent i true next | state, action).
         reward: (2^n, m) expected immediate reward.
         gamma: discount factor in [0, 1).
         epsilon: the greedy policy's optimality gap [reward units], > 0.
+        where: the rules file, for messages.
     """
     n_states, m = reward.shape
+    check_rewards(reward, gamma, where=where)
+    span = float(np.max(np.abs(reward))) if reward.size else 0.0
+    bound = iteration_bound(span, gamma=gamma, epsilon=epsilon)
+    if bound > MAX_ITERATIONS:
+        raise UserError(
+            f"gamma = {gamma!r} needs up to {bound:.2g} value-iteration backups to reach epsilon = {epsilon:g}"
+            f" (max |reward| = {span:g}); at most {MAX_ITERATIONS:.0e} are allowed",
+            where="--gamma",
+            hint="use a smaller gamma or a larger epsilon",
+        )
     if n_states * m * n_states <= MAX_DENSE_MATRIX:
         discounted = gamma * transition_matrix(next_true)
         flat_reward = reward.reshape(-1)
@@ -200,11 +259,8 @@ def solve_tabulated(next_true: FloatArray, reward: FloatArray, *, gamma: float, 
         def backup(values: FloatArray) -> FloatArray:
             return reward + gamma * np.stack([expect(values) for expect in expectations], axis=1)
 
-    threshold = math.inf if gamma == 0.0 else epsilon * (1.0 - gamma) / (2.0 * gamma)
-    span = float(np.max(np.abs(reward))) if reward.size else 0.0
-    # |V_{k+1} - V_k| <= gamma^k * max|R|: the rule stops by this many backups, barring rounding.
-    bound = 1 if span <= threshold or gamma == 0.0 else math.ceil(math.log(threshold / span) / math.log(gamma)) + 2
-    limit = bound + 1000
+    threshold = _threshold(gamma, epsilon)
+    limit = int(bound) + 1000
     rows = np.arange(n_states)
     if gamma == 0.0:  # Q is the immediate reward; one backup is exact
         q = reward.copy()
