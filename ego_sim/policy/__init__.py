@@ -14,12 +14,14 @@ only when a program is solved.
 from __future__ import annotations
 
 import math
+from collections.abc import Collection, Iterable
 from pathlib import Path
 
 from ego_sim.errors import UserError
 from ego_sim.policy.model import Policy
+from ego_sim.policy.sandbox import Limits
 
-__all__ = ["DEFAULT_EPSILON", "DEFAULT_GAMMA", "Policy", "solve"]
+__all__ = ["DEFAULT_EPSILON", "DEFAULT_GAMMA", "Limits", "Policy", "check_executable", "solve"]
 
 DEFAULT_GAMMA = 0.9
 """The paper's discount factor."""
@@ -42,6 +44,7 @@ def solve(
     gamma: float = DEFAULT_GAMMA,
     epsilon: float = DEFAULT_EPSILON,
     allow_unsafe: bool = False,
+    limits: Limits | None = None,
 ) -> Policy:
     """Solve the MDP-ProbLog program in ``path`` by value iteration.
 
@@ -52,26 +55,65 @@ def solve(
             :mod:`ego_sim.policy.value_iteration` for the stopping rule and the tie-break.
         allow_unsafe: let the program load files and Python modules and use
             ProbLog's I/O built-ins (refused by default, see :mod:`ego_sim.policy.safety`).
+        limits: ground, compile and iterate in a child process with this wall time and
+            memory (:mod:`ego_sim.policy.sandbox`): for a rules file from a user, where
+            it is first solved (``ego-sim policy``, ``run``, a campaign's up-front solve).
+            None solves in this process (a campaign's workers, whose parent solved the
+            same file under limits before it started them).
 
     Raises:
-        UserError: a bad parameter or a bad rules file, naming file and line.
+        UserError: a bad parameter or a bad rules file, naming file and line, or a
+            limit the solve ran into.
     """
     check_parameters(gamma, epsilon)
-    # problog is imported here, not when ego_sim.policy is: most commands never need it.
+    path = Path(path)
+    # problog is imported here, not when ego_sim.policy is: most commands never need it. Imported
+    # before the fork, so that a limited solve's child starts with it.
+    from ego_sim.policy import compiler, program  # noqa: F401
+
+    arguments = (path, float(gamma), float(epsilon), allow_unsafe)
+    if limits is None:
+        return _solve(*arguments)
+    from ego_sim.policy.sandbox import run_limited
+
+    return run_limited(_solve, arguments, limits, where=str(path), guard=not allow_unsafe)
+
+
+def _solve(path: Path, gamma: float, epsilon: float, allow_unsafe: bool) -> Policy:
     from ego_sim.policy.compiler import state_bits, tabulate
     from ego_sim.policy.program import load
     from ego_sim.policy.value_iteration import solve_tabulated
 
-    table = tabulate(load(Path(path), allow_unsafe=allow_unsafe))
-    solution = solve_tabulated(table.next_true, table.reward, gamma=float(gamma), epsilon=float(epsilon))
+    table = tabulate(load(path, allow_unsafe=allow_unsafe))
+    solution = solve_tabulated(table.next_true, table.reward, gamma=gamma, epsilon=epsilon, where=str(path))
     return Policy(
         fluents=table.fluents,
         actions=table.actions,
-        gamma=float(gamma),
-        epsilon=float(epsilon),
+        gamma=gamma,
+        epsilon=epsilon,
         iterations=solution.iterations,
         states=state_bits(len(table.fluents)),
         values=solution.values,
         q=solution.q,
         choice=solution.choice,
     )
+
+
+def check_executable(actions: Iterable[str], executable: Collection[str], *, where: str | Path) -> None:
+    """Refuse a policy whose actions are not all manoeuvres the car executes.
+
+    A rules file may name its actions freely, but a car driven by it can only carry out
+    the behaviors ``executable`` lists (today the paper's three, ``ego_sim.control.behavior.BEHAVIORS``);
+    an action outside them would be reported as chosen while the car did something else.
+
+    Raises:
+        UserError: naming the first unknown action and the executable ones.
+    """
+    unknown = [a for a in actions if a not in executable]
+    if unknown:
+        names = ", ".join(unknown)
+        raise UserError(
+            f"action{'s' if len(unknown) > 1 else ''} {names}: the car executes only {', '.join(executable)}",
+            where=where,
+            hint="name each action after the behavior it stands for",
+        )

@@ -25,6 +25,7 @@ import sys
 from pathlib import Path
 
 from ego_sim.paths import DEFAULT_RULES
+from ego_sim.policy import sandbox
 from ego_sim.policy.model import Policy
 
 FORMATS = ("table", "csv", "json", "markdown")
@@ -55,12 +56,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="let the rules file load other files or Python modules and use ProbLog's I/O built-ins",
     )
+    sandbox.add_arguments(parser)
 
 
 def main(args: argparse.Namespace) -> int:
-    from ego_sim.policy import solve
+    from ego_sim.control.behavior import BEHAVIORS
+    from ego_sim.errors import UserError
+    from ego_sim.policy import check_executable, solve
 
-    policy = solve(args.rules, gamma=args.gamma, epsilon=args.epsilon, allow_unsafe=args.allow_unsafe_rules)
+    policy = solve(
+        args.rules,
+        gamma=args.gamma,
+        epsilon=args.epsilon,
+        allow_unsafe=args.allow_unsafe_rules,
+        limits=sandbox.from_args(args),
+    )
+    try:  # a policy may be solved and studied whatever its actions mean; driving by it is refused
+        check_executable(policy.actions, BEHAVIORS, where=args.rules)
+    except UserError as exc:
+        print(f"ego-sim policy: warning: {exc.one_line()}; ego-sim run and campaign refuse it", file=sys.stderr)
     sys.stdout.write(render(policy, args.format))
     return 0
 

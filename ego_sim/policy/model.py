@@ -45,6 +45,11 @@ class Policy:
         for name in ("states", "values", "q", "choice"):
             getattr(self, name).flags.writeable = False
 
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        # Unpickling (a policy solved in the sandbox's child process) skips __init__: lock the arrays here too.
+        self.__dict__.update(state)
+        self.__post_init__()
+
     def index(self, state: Mapping[str, bool]) -> int:
         """Row of ``state`` (a value for every fluent, no other keys)."""
         missing = [f for f in self.fluents if f not in state]
