@@ -44,7 +44,7 @@ from ego_sim.spec import BANDS, EpisodeResult, EpisodeSpec, check_band, check_co
 from ego_sim.types import CameraSpec, Controls, EgoPose, LidarSpec, Occupancy, RoadGeometry, VehicleState
 
 if TYPE_CHECKING:
-    from ego_sim.policy import Policy
+    from ego_sim.policy import Limits, Policy
     from ego_sim.traffic import Traffic
     from ego_sim.video import VideoRecorder
     from ego_sim.world import World
@@ -79,14 +79,17 @@ class Stage:
 _POLICIES: dict[tuple[str, float], Policy] = {}
 
 
-def _policy(rules: Path) -> Policy:
-    """The policy solved from ``rules``, once per process (campaign workers reuse it)."""
-    from ego_sim.policy import solve
+def _policy(rules: Path, limits: Limits | None = None) -> Policy:
+    """The policy solved from ``rules``, once per process (campaign workers reuse it), refused
+    unless the car can execute every one of its actions."""
+    from ego_sim.policy import check_executable, solve
 
     path = Path(rules)
     key = (str(path.resolve()), path.stat().st_mtime if path.exists() else 0.0)
     if key not in _POLICIES:
-        _POLICIES[key] = solve(path)
+        policy = solve(path, limits=limits)
+        check_executable(policy.actions, behavior.BEHAVIORS, where=path)
+        _POLICIES[key] = policy
     return _POLICIES[key]
 
 
@@ -129,9 +132,15 @@ class _Timer:
             self.seconds[stage] = self.seconds.get(stage, 0.0) + time.perf_counter() - t0
 
 
-def run_episode(spec: EpisodeSpec, *, progress: Callable[[float], None] | None = None) -> EpisodeResult:
+def run_episode(
+    spec: EpisodeSpec, *, progress: Callable[[float], None] | None = None, limits: Limits | None = None
+) -> EpisodeResult:
     """Play one episode and report it. User mistakes raise UserError; anything else that fails
-    inside the episode ends it with ``end_reason = "error: ..."`` (the result so far is kept)."""
+    inside the episode ends it with ``end_reason = "error: ..."`` (the result so far is kept).
+
+    ``limits`` solves the rules file in a limited child process (``ego-sim run``); a campaign's
+    workers pass none: their campaign solved the same file under limits before it started them.
+    """
     check_spec(spec)
     wall0 = time.perf_counter()
     result = EpisodeResult(
@@ -143,7 +152,7 @@ def run_episode(spec: EpisodeSpec, *, progress: Callable[[float], None] | None =
         perception=spec.perception,
         labels=dict(spec.labels),
     )
-    policy = _policy(spec.rules)
+    policy = _policy(spec.rules, limits)
     try:
         _Episode(spec, policy, result).run(progress)
     except UserError:

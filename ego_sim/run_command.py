@@ -8,6 +8,7 @@ import math
 from pathlib import Path
 
 from ego_sim.paths import DEFAULT_RULES
+from ego_sim.policy import sandbox
 from ego_sim.scenario import CONFIG_REGIONS
 from ego_sim.spec import EpisodeResult, EpisodeSpec, check_band, check_config
 
@@ -28,6 +29,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sumo-output", type=Path, help="write SUMO's FCD and collision output and a replay .sumocfg")
     parser.add_argument("--video", type=Path, help="write the camera beside a top-down view to this .mp4")
     parser.add_argument("--json", action="store_true", help="print exactly one JSON object instead of the summary")
+    sandbox.add_arguments(parser)
 
 
 def main(args: argparse.Namespace) -> int:
@@ -47,7 +49,7 @@ def main(args: argparse.Namespace) -> int:
         sumo_output_dir=args.sumo_output,
         video_path=args.video,
     )
-    result = run_episode(spec)
+    result = run_episode(spec, limits=sandbox.from_args(args))
     print(json.dumps(summary_json(result)) if args.json else summary_text(result))
     return 0 if not result.end_reason.startswith("error") else 1
 

@@ -10,6 +10,7 @@ from pathlib import Path
 from types import FrameType
 
 from ego_sim.paths import CAMPAIGNS_DIR, REPORTS_DIR
+from ego_sim.policy import sandbox
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -27,6 +28,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--overwrite", action="store_true", help="start DIR/episodes.csv afresh")
     parser.add_argument("--executor", choices=("local", "dask"), default="local", help="where episodes run")
     parser.add_argument("--scheduler", default=None, help="Dask scheduler address (default: a local cluster)")
+    sandbox.add_arguments(parser)
 
 
 def _cores() -> int:
@@ -49,6 +51,7 @@ def main(args: argparse.Namespace) -> int:
 
     if args.retry_failed and not args.resume:
         raise UserError("--retry-failed needs --resume", where="--retry-failed")
+    limits = sandbox.from_args(args)
     spec = load_spec(args.spec)
     out = args.out if args.out is not None else REPORTS_DIR / spec.name
     workers = args.workers if args.workers is not None else _cores()
@@ -59,7 +62,13 @@ def main(args: argparse.Namespace) -> int:
     previous = signal.signal(signal.SIGTERM, _terminate)
     try:
         outcome = run_campaign(
-            spec, out, executor, resume=args.resume, retry_failed=args.retry_failed, overwrite=args.overwrite
+            spec,
+            out,
+            executor,
+            resume=args.resume,
+            retry_failed=args.retry_failed,
+            overwrite=args.overwrite,
+            limits=limits,
         )
     except KeyboardInterrupt:
         print(

@@ -27,6 +27,7 @@ from ego_sim.campaign.log import EPISODES_CSV, EpisodeLog
 from ego_sim.campaign.spec import CampaignSpec, expand, label
 from ego_sim.campaign.worker import columns
 from ego_sim.errors import UserError
+from ego_sim.policy import Limits, Policy
 from ego_sim.spec import EpisodeSpec
 
 
@@ -208,11 +209,18 @@ def spec_record(spec: CampaignSpec) -> dict[str, object]:
     }
 
 
-def write_policy(rules: Path, out_dir: Path) -> Path:
-    """Solve the policy once from ``rules`` and write ``out_dir/policy.json`` (the report's policy table)."""
-    from ego_sim.policy import solve
+def solve_policy(rules: Path, limits: Limits) -> Policy:
+    """Solve ``rules`` under ``limits`` in a child process, refused unless the car executes every action."""
+    from ego_sim.control.behavior import BEHAVIORS
+    from ego_sim.policy import check_executable, solve
 
-    policy = solve(rules)
+    policy = solve(rules, limits=limits)
+    check_executable(policy.actions, BEHAVIORS, where=rules)
+    return policy
+
+
+def write_policy(rules: Path, out_dir: Path, policy: Policy) -> Path:
+    """Write the policy solved from ``rules`` to ``out_dir/policy.json`` (the report's policy table)."""
     record = {
         "rules": str(rules),
         "fluents": list(policy.fluents),
@@ -249,15 +257,20 @@ def run_campaign(
     retry_failed: bool = False,
     overwrite: bool = False,
     progress: TextIO | None = sys.stderr,
+    limits: Limits | None = None,
 ) -> CampaignOutcome:
-    """The whole campaign: files, policy, episodes, tables, report; returns the printed summary too."""
+    """The whole campaign: files, policy, episodes, tables, report; returns the printed summary too.
+
+    ``limits`` bound the up-front solve of the rules file (default: ``Limits()``)."""
     from ego_sim.report.build import build_report
 
     out_dir.mkdir(parents=True, exist_ok=True)
     episodes = expand(spec)
-    # Solve first: a rules file the solver rejects stops the campaign before any episode runs.
+    # Solve first, under the limits and on resume too: a rules file the solver rejects, or one that
+    # outgrows them, stops the campaign before any episode runs; the workers then solve it in-process.
+    policy = solve_policy(spec.rules, limits if limits is not None else Limits())
     if not (resume and (out_dir / "policy.json").exists()):
-        write_policy(spec.rules, out_dir)
+        write_policy(spec.rules, out_dir, policy)
     try:
         source = spec.path.read_text(encoding="utf-8")
     except OSError:
