@@ -12,6 +12,7 @@
 from __future__ import annotations
 
 import os
+import random
 import signal
 import subprocess
 import sys
@@ -209,6 +210,32 @@ def test_a_program_that_outgrows_max_memory_is_stopped(capsys: pytest.CaptureFix
     line = _fails(capsys, "policy", str(path), "--max-memory", "0.3", "--max-seconds", "60")
     assert f"{path}: solving was stopped: it needed more than 0.3 GB of memory" in line
     assert "--max-memory" in line
+
+
+def _dense(n: int, seed: int = 1) -> str:
+    """n fluents, each next value depending on pairs of all the others: its SDD outgrows any small limit."""
+    rng = random.Random(seed)
+    lines = [f"state_fluent(f{i})." for i in range(n)] + [f"action(a{j})." for j in range(3)]
+    for i in range(n):
+        for j in range(n):
+            for k in range(j + 1, n):
+                if rng.random() < 0.3:
+                    p, a = rng.uniform(0.05, 0.95), rng.randrange(3)
+                    lines.append(f"{p:.3f}::f{i}(1) :- f{j}(0), \\+ f{k}(0), a{a}.")
+        lines.append(f"utility(f{i}(1), {rng.randint(-3, 3)}).")
+    return "\n".join(lines) + "\n"
+
+
+@pytest.mark.slow
+def test_a_dense_program_that_outgrows_max_memory_in_the_sdd_library_is_one_line(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    """libsdd prints 'malloc failed in new_sdd_node' and exits at RLIMIT_AS: still one line, naming the limit."""
+    path = _rules(tmp_path, _dense(16))
+    line = _fails(capsys, "policy", str(path), "--max-memory", "0.25", "--max-seconds", "100")
+    assert f"{path}: " in line
+    assert "memory" in line
+    assert "0.25 GB" in line
 
 
 def _die() -> None:

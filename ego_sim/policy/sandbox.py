@@ -37,11 +37,12 @@ import resource
 import select
 import signal
 import sys
+import tempfile
 import time
 import traceback
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, TypeVar
+from typing import Any, BinaryIO, TypeVar
 
 from ego_sim.errors import UserError
 
@@ -227,6 +228,13 @@ def run_limited(
     """
     if not hasattr(os, "fork"):
         return function(*args)
+    with tempfile.TemporaryFile() as output:
+        return _run_in_child(function, args, limits, where, guard, output)
+
+
+def _run_in_child(
+    function: Callable[..., T], args: tuple[Any, ...], limits: Limits, where: str, guard: bool, output: BinaryIO
+) -> T:
     read_fd, write_fd = os.pipe()
     started = time.monotonic()
     parent = os.getpid()
@@ -235,6 +243,11 @@ def run_limited(
         code = 0
         try:
             os.close(read_fd)
+            # What the child prints goes to `output`: a native library's last words ("malloc failed
+            # in new_sdd_node", libsdd at RLIMIT_AS) become part of one message, not stray lines.
+            # A trusted program keeps its standard output.
+            for fd in (2,) if not guard else (1, 2):
+                os.dup2(output.fileno(), fd)
             _child(write_fd, function, args, limits, guard, parent)
         except BaseException:
             code = _CHILD_FAILED
@@ -268,12 +281,18 @@ def run_limited(
             hint="raise --max-seconds for a program you expect to finish",
         )
     message = pickle.loads(b"".join(chunks)) if chunks else None
-    return _outcome(message, status, limits, where)
+    output.seek(0)
+    printed = output.read().decode("utf-8", "replace")
+    if message is not None and printed:
+        sys.stderr.write(printed)  # e.g. ProbLog's own warnings, as a solve in-process would show them
+    return _outcome(message, status, limits, where, printed)
 
 
-def _outcome(message: Any, status: int, limits: Limits, where: str) -> Any:
+def _outcome(message: Any, status: int, limits: Limits, where: str, printed: str) -> Any:
     memory_hint = "raise --max-memory for a program you expect to fit"
     if message is None:  # the child died without answering
+        last = next((line.strip() for line in reversed(printed.splitlines()) if line.strip()), "")
+        said = f" ({last!r})" if last else ""
         if os.WIFSIGNALED(status) and os.WTERMSIG(status) == signal.SIGXCPU:
             raise UserError(
                 "solving was stopped by its CPU-time limit",
@@ -284,7 +303,8 @@ def _outcome(message: Any, status: int, limits: Limits, where: str) -> Any:
             raise RuntimeError("the solver's child process failed before it could answer")
         how = f"signal {os.WTERMSIG(status)}" if os.WIFSIGNALED(status) else f"status {os.WEXITSTATUS(status)}"
         raise UserError(
-            f"the solver's process ended with {how}, most likely at the memory limit of {limits.max_memory_gb:g} GB",
+            f"the solver's process ended with {how}{said}, most likely at the memory limit of"
+            f" {limits.max_memory_gb:g} GB",
             where=where,
             hint=memory_hint,
         )
