@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from problog.engine import DefaultEngine
+from test_policy_errors import GOOD, _rules
 
 from ego_sim.campaign.executors import LocalExecutor
 from ego_sim.campaign.runner import run_campaign
@@ -39,16 +40,6 @@ from ego_sim.policy.value_iteration import MAX_ITERATIONS, iteration_bound, solv
 
 REPO = Path(__file__).resolve().parent.parent
 
-GOOD = """\
-state_fluent(up).
-action(push).
-action(rest).
-0.8::up(1) :- up(0), rest.
-0.5::up(1) :- push.
-utility(up(1), 1).
-utility(push, -0.2).
-"""
-
 # The paper's program with one more action, which no manoeuvre of the car carries out.
 DANCE = DEFAULT_RULES.read_text() + "\naction(dance).\nutility(dance, 100).\n"
 
@@ -56,12 +47,6 @@ DANCE = DEFAULT_RULES.read_text() + "\naction(dance).\nutility(dance, 100).\n"
 UNBOUNDED = GOOD + "big :- between(1, 100000000000, X), X < 0.\nutility(big, 1).\n"
 # Grounding that grows fast: a list of 10^8 fresh variables (gigabytes within a second or two).
 HUGE = GOOD + "big :- length(L, 100000000).\nutility(big, 1).\n"
-
-
-def _rules(tmp_path: Path, text: str, name: str = "rules.pl") -> Path:
-    path = tmp_path / name
-    path.write_text(text)
-    return path
 
 
 def _fails(capsys: pytest.CaptureFixture[str], command: str, *argv: str) -> str:
