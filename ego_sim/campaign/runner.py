@@ -219,8 +219,11 @@ def solve_policy(rules: Path, limits: Limits) -> Policy:
     return policy
 
 
-def write_policy(rules: Path, out_dir: Path, policy: Policy) -> Path:
-    """Write the policy solved from ``rules`` to ``out_dir/policy.json`` (the report's policy table)."""
+def write_policy(rules: Path, out_dir: Path, policy: Policy | None = None) -> Path:
+    """Write the policy solved from ``rules`` (solved here, under the default limits, if not given)
+    to ``out_dir/policy.json`` (the report's policy table)."""
+    if policy is None:
+        policy = solve_policy(rules, Limits())
     record = {
         "rules": str(rules),
         "fluents": list(policy.fluents),
