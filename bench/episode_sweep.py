@@ -18,8 +18,8 @@ import time
 
 from ego_sim.episode import run_episode
 from ego_sim.paths import DEFAULT_RULES
-from ego_sim.scenario import CONFIG_REGIONS
 from ego_sim.spec import ALL_CONFIGS, BANDS, EpisodeSpec
+from ego_sim.types import CONFIG_REGIONS
 
 
 def main() -> None:
@@ -41,7 +41,7 @@ def main() -> None:
         end_offsets: list[float] = []
         for config in ALL_CONFIGS:
             for seed in range(args.seeds):
-                spec = EpisodeSpec(config=config, band=band, seed=seed, perception=args.perception,
+                spec = EpisodeSpec(config=config, band=BANDS[band], seed=seed, perception=args.perception,
                                    duration_s=args.duration, rules=DEFAULT_RULES)  # fmt: skip
                 r = run_episode(spec)
                 n += 1

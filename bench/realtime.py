@@ -19,7 +19,7 @@ from ego_sim import seeding
 from ego_sim.episode import run_episode
 from ego_sim.paths import DEFAULT_RULES
 from ego_sim.scenario import paper_scenario
-from ego_sim.spec import EpisodeSpec
+from ego_sim.spec import BANDS, EpisodeSpec
 from ego_sim.traffic import Traffic, ensure_net
 from ego_sim.types import Controls
 from ego_sim.world import World
@@ -29,7 +29,7 @@ def floor(config: str, band: str, duration_s: float, dt_s: float) -> tuple[float
     """Wall seconds of SUMO alone and of MuJoCo alone for the same episode length."""
     steps = round(duration_s / dt_s)
     with Traffic(ensure_net(), seed=0, step_length_s=dt_s) as traffic:
-        sc = paper_scenario(config, band, traffic.road, seeding.stream(0, "scenario"))
+        sc = paper_scenario(config, BANDS[band], traffic.road, seeding.stream(0, "scenario"))
         traffic.add_ego(sc.ego_start)
         for car in sc.cars:
             traffic.add_car(car.id, lane=car.lane, x_m=car.x_m, speed_mps=car.speed_mps)
@@ -61,7 +61,7 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=20.0)
     ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args()
-    spec = EpisodeSpec(config=args.config, band=args.band, seed=1, perception=args.perception,
+    spec = EpisodeSpec(config=args.config, band=BANDS[args.band], seed=1, perception=args.perception,
                        duration_s=args.duration, rules=DEFAULT_RULES)  # fmt: skip
     best = None
     for _ in range(args.repeats):

@@ -1,13 +1,13 @@
-"""One co-simulated episode: the paper's pipeline in one short step loop.
+"""One co-simulated episode: the paper's pipeline (its Fig. 1) in one short step loop.
 
-Every SUMO step::
+Every SUMO step (:meth:`_Episode._loop`)::
 
     vehicles = traffic.step()              SUMO moves the other cars
     world.mirror(vehicles)                 ... and they appear in MuJoCo
     obs = observer.observe(...)            sense + perceive (when a sensor is due)
-    keeper.observe(lane lines)             believed lane and offset
-    driver.decide(...)                     the policy, when a decision is due
-    command = driver.step(...)             behavior FSM -> speed; keeper -> steering (eq. 8)
+    s = believed lane + surroundings       lane keeper's position, the regions around it
+    driver.decide(s)                       the policy, when a decision is due
+    command = driver.step(s)               behavior FSM -> speed; keeper -> steering (eq. 8)
     world.step(controls, dt)               MuJoCo integrates the ego car
     traffic.move_ego(world.ego_pose())     SUMO's drivers see the ego
     recorder.step(...)                     trace row, scores, crash and end checks
@@ -26,32 +26,31 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Protocol
+from typing import TYPE_CHECKING
 
-from ego_sim import seeding
+from ego_sim import seeding, vtypes
+from ego_sim.clock import Rate
 from ego_sim.control import behavior
+from ego_sim.control.behavior import Command
 from ego_sim.control.lateral import LaneKeeper
 from ego_sim.errors import EpisodeError, UserError
-from ego_sim.observe import GroundTruthObserver, Observation, surroundings
+from ego_sim.observe import GroundTruthObserver, Observation, Observer, surroundings
 from ego_sim.record import Recorder
 from ego_sim.regions import RegionGeometry
-from ego_sim.scenario import EGO_CRUISE_MPS, EGO_LENGTH_M, EGO_WIDTH_M, paper_scenario
-from ego_sim.spec import BANDS, EpisodeResult, EpisodeSpec, check_band, check_config
-from ego_sim.types import CameraSpec, Controls, EgoPose, LidarSpec, Occupancy, RoadGeometry, VehicleState
+from ego_sim.scenario import paper_scenario
+from ego_sim.spec import EpisodeResult, EpisodeSpec, check_spec, default_net
+from ego_sim.types import CameraSpec, Controls, EgoPose, LidarSpec, Occupancy, RoadGeometry, Surroundings
 
 if TYPE_CHECKING:
     from ego_sim.policy import Limits, Policy
+    from ego_sim.sensors.camera import Camera
     from ego_sim.traffic import Traffic
     from ego_sim.video import VideoRecorder
     from ego_sim.world import World
-
-
-class Observer(Protocol):
-    def observe(self, time_s: float, pose: EgoPose, vehicles: Sequence[VehicleState]) -> Observation: ...
 
 
 FIRST_DECISION_S = 1.0
@@ -64,7 +63,6 @@ DENSITY_EGO_START_M = 150.0
 """Where the ego starts in a density episode, from the road's start [m]."""
 
 
-@dataclass(frozen=True, slots=True)
 class Stage:
     """Names of the timed stages of a step (``EpisodeResult.timings_s``)."""
 
@@ -72,49 +70,40 @@ class Stage:
     SYNC = "sync"
     PERCEPTION = "perception"
     DECISION = "decision"
+    CONTROL = "control"
     MUJOCO = "mujoco"
     RECORD = "record"
 
 
-_POLICIES: dict[tuple[str, float], Policy] = {}
+_POLICIES: dict[tuple[str, float, float], Policy] = {}
 
 
-def _policy(rules: Path, limits: Limits | None = None) -> Policy:
-    """The policy solved from ``rules``, once per process (campaign workers reuse it), refused
-    unless the car can execute every one of its actions."""
-    from ego_sim.policy import check_executable, solve
+def _policy(rules: Path, gamma: float, limits: Limits | None = None) -> Policy:
+    """The policy solved from ``rules`` with discount ``gamma``, once per process (campaign workers reuse
+    it), refused unless the simulator can drive it (:func:`check_policy`). ``limits``: solve it in a
+    limited child process."""
+    from ego_sim.policy import solve
 
     path = Path(rules)
-    key = (str(path.resolve()), path.stat().st_mtime if path.exists() else 0.0)
+    key = (str(path.resolve()), path.stat().st_mtime if path.exists() else 0.0, gamma)
     if key not in _POLICIES:
-        policy = solve(path, limits=limits)
-        check_executable(policy.actions, behavior.BEHAVIORS, where=path)
+        policy = solve(path, gamma=gamma, limits=limits)
+        check_policy(policy, path)
         _POLICIES[key] = policy
     return _POLICIES[key]
 
 
-def check_spec(spec: EpisodeSpec) -> None:
-    """Refuse impossible episode settings with a clear UserError."""
-    if spec.kind == "paper":
-        check_config(spec.config or "")
-    elif spec.kind == "density":
-        if spec.density_veh_per_km_per_lane is None or not spec.density_veh_per_km_per_lane > 0:
-            raise UserError("a density episode needs a positive density", where="density_veh_per_km_per_lane")
-    else:
-        raise UserError(f"unknown episode kind {spec.kind!r}", where="kind", hint="use 'paper' or 'density'")
-    check_band(spec.band)
-    if not spec.duration_s > 0:
-        raise UserError(f"duration must be positive, got {spec.duration_s} s", where="--duration")
-    if not spec.step_length_s > 0:
-        raise UserError(f"step length must be positive, got {spec.step_length_s} s", where="step_length_s")
-    if not spec.decision_hz > 0:
-        raise UserError(f"decision rate must be positive, got {spec.decision_hz} Hz", where="decision_hz")
-    if spec.perception not in ("ground_truth", "sensors"):
-        raise UserError(
-            f"unknown perception mode {spec.perception!r}", where="--perception", hint="use ground_truth or sensors"
-        )
-    if not Path(spec.rules).is_file():
-        raise UserError("rules file not found", where=spec.rules, hint="pass an existing MDP-ProbLog file")
+def check_policy(policy: Policy, rules: Path) -> None:
+    """Refuse a policy this simulator cannot drive: fluents other than the ones it perceives, or an
+    action no behavior carries out. Called before any episode runs."""
+    from ego_sim.policy import check_executable
+
+    perceived = list(Occupancy().fluents())
+    if sorted(policy.fluents) != sorted(perceived):
+        other = next((f for f in policy.fluents if f not in perceived), None)
+        problem = f"fluent {other!r} is not one the simulator perceives" if other else "declares only some fluents"
+        raise UserError(problem, where=rules, hint=f"declare exactly the fluents {', '.join(perceived)}")
+    check_executable(policy.actions, behavior.BEHAVIORS, where=rules)
 
 
 class _Timer:
@@ -135,24 +124,16 @@ class _Timer:
 def run_episode(
     spec: EpisodeSpec, *, progress: Callable[[float], None] | None = None, limits: Limits | None = None
 ) -> EpisodeResult:
-    """Play one episode and report it. User mistakes raise UserError; anything else that fails
-    inside the episode ends it with ``end_reason = "error: ..."`` (the result so far is kept).
+    """Play one episode and report it. User mistakes raise UserError before it starts; anything else
+    that fails inside the episode ends it with ``end_reason = "error: ..."`` (the result so far is kept).
 
     ``limits`` solves the rules file in a limited child process (``ego-sim run``); a campaign's
     workers pass none: their campaign solved the same file under limits before it started them.
     """
-    check_spec(spec)
+    spec = check_spec(spec)
     wall0 = time.perf_counter()
-    result = EpisodeResult(
-        kind=spec.kind,
-        seed=spec.seed,
-        config=spec.config or "" if spec.kind == "paper" else "",
-        band=spec.band,
-        density_veh_per_km_per_lane=float(spec.density_veh_per_km_per_lane or 0.0),
-        perception=spec.perception,
-        labels=dict(spec.labels),
-    )
-    policy = _policy(spec.rules, limits)
+    result = EpisodeResult.of(spec)
+    policy = _policy(spec.rules, spec.gamma, limits)
     try:
         _Episode(spec, policy, result).run(progress)
     except UserError:
@@ -165,75 +146,154 @@ def run_episode(
     return result
 
 
+@dataclass(slots=True)
+class _Parts:
+    """What the step loop drives, one of each per episode."""
+
+    traffic: Traffic
+    world: World
+    observer: Observer
+    keeper: LaneKeeper
+    driver: behavior.Driver
+    recorder: Recorder
+    video: VideoRecorder | None = None
+
+
 class _Episode:
     def __init__(self, spec: EpisodeSpec, policy: Policy, result: EpisodeResult) -> None:
         self.spec = spec
         self.policy = policy
         self.result = result
         self.geometry = RegionGeometry()
-        self.camera_spec = CameraSpec()
-        self.lidar_spec = LidarSpec()
+        self.camera_spec = CameraSpec(rate_hz=spec.camera_hz, noise_std_frac=spec.camera_noise_std_frac)
+        self.lidar_spec = LidarSpec(rate_hz=spec.lidar_hz, noise_std_m=spec.lidar_noise_std_m)
+        net_dir = Path(spec.net).parent
+        self.car, self.ego = vtypes.car(net_dir), vtypes.ego(net_dir)
         self.timer = _Timer()
+        self.video_camera: Camera | None = None
 
     def run(self, progress: Callable[[float], None] | None) -> None:
         from ego_sim.traffic import Traffic, ensure_net
-        from ego_sim.world import World
+        from ego_sim.world import CarParams, World
 
         spec = self.spec
+        net = ensure_net() if Path(spec.net).resolve() == default_net().resolve() else Path(spec.net)
         # Only cars near the ego matter to it; in dense traffic reading all ~200 costs more than SUMO's step.
         view_m = VIEW_RANGE_M if spec.kind == "density" else None
         with Traffic(
-            ensure_net(), seed=spec.seed, step_length_s=spec.step_length_s, output_dir=spec.sumo_output_dir,
-            view_range_m=view_m,
-        ) as traffic:  # fmt: skip
+            net, seed=spec.seed, step_length_s=spec.step_length_s, output_dir=spec.sumo_output_dir, view_range_m=view_m
+        ) as traffic:
             road = traffic.road
-            start, cruise, scenario_ids = self._populate(traffic, road)
-            world = World(road, ego_start=start, camera=self.camera_spec, lidar=self.lidar_spec)
+            start, scenario_ids = self._populate(traffic, road)
+            car = CarParams(length_m=self.ego.length_m, width_m=self.ego.width_m)
+            world = World(road, ego_start=start, camera=self.camera_spec, lidar=self.lidar_spec, car=car)
             observer = self._observer(world, road)
+            config = behavior.DriverConfig(
+                cruise_mps=spec.band.ego_cruise_mps, other_length_m=self.car.length_m, ego_length_m=self.ego.length_m
+            )
+            driver = behavior.Driver(self.policy.action, config, n_lanes=road.n_lanes)
+            recorder = Recorder(
+                self.result, road, self.geometry, sensors=spec.perception == "sensors", trace_path=spec.trace_path,
+                start=start, first_behavior=driver.behavior, scenario_ids=scenario_ids,
+            )  # fmt: skip
             keeper = LaneKeeper(
                 self.camera_spec, road.lane_width_m, world.car.wheelbase_m, n_lanes=road.n_lanes,
                 lane=road.lane_of(start.y_m),
             )  # fmt: skip
-            driver = behavior.Driver(self.policy.action, behavior.DriverConfig(cruise_mps=cruise), n_lanes=road.n_lanes)
-            recorder = Recorder(
-                self.result, road, self.geometry, sensors=spec.perception == "sensors", trace_path=spec.trace_path,
-                start=start, first_behavior=driver.behavior,
-            )  # fmt: skip
-            video = self._video(world, observer, road)
+            parts = _Parts(traffic, world, observer, keeper, driver, recorder)
             try:
-                t, pose = self._loop(traffic, world, observer, keeper, driver, recorder, scenario_ids, video, progress)
+                parts.video = self._video(world, observer, road)
+                t, pose = self._loop(parts, progress)
             finally:
-                for owner in (video, video.camera if video is not None else None, observer):
-                    close = getattr(owner, "close", None)
-                    if close is not None:
-                        close()
-            recorder.finish(t, pose, driver.counters, getattr(observer, "velocity_rmse_mps", lambda: None)())
+                if parts.video is not None:
+                    parts.video.close()
+                if self.video_camera is not None:  # the clean camera made for a ground-truth video
+                    self.video_camera.close()
+                observer.close()
+            recorder.finish(t, pose, driver.counters, observer.velocity_rmse_mps())
         timings = {k: round(v, 6) for k, v in self.timer.seconds.items()}
-        timings.update({f"perception.{k}": round(v, 6) for k, v in getattr(observer, "timings_s", {}).items()})
+        timings.update({f"perception.{k}": round(v, 6) for k, v in observer.timings_s.items()})
         self.result.timings_s = timings
 
-    def _populate(self, traffic: Traffic, road: RoadGeometry) -> tuple[EgoPose, float, set[str]]:
-        """Put the ego's twin and the other cars into SUMO: (ego start, cruise speed, scenario car ids)."""
+    def _loop(self, p: _Parts, progress: Callable[[float], None] | None) -> tuple[float, EgoPose]:
+        """The step loop (the paper's Fig. 1); returns the time reached [s] and the ego's last pose."""
+        dt, timer = self.spec.step_length_s, self.timer
+        decisions = Rate(self.spec.decision_hz, next_s=FIRST_DECISION_S)
+        camera_period_s = 1.0 / self.camera_spec.rate_hz
+        t, pose, steer_rad, s = 0.0, p.world.ego_pose(), 0.0, None
+        for k in range(round(self.spec.duration_s / dt)):
+            with timer(Stage.SUMO):
+                vehicles = p.traffic.step()  # SUMO moves the other cars
+                if p.recorder.sumo(len(p.traffic.collisions()), p.traffic.lost_vehicles()):
+                    break  # it lost a scenario car
+            with timer(Stage.SYNC):
+                p.world.mirror(vehicles)  # ... and they appear in MuJoCo
+            with timer(Stage.PERCEPTION):
+                obs = p.observer.observe(t, pose, vehicles)  # sense + perceive, when a sensor is due
+                s = self._believe(p, obs, pose, s)  # the believed lane and the regions around it
+            with timer(Stage.DECISION):
+                if decisions.due(t):  # the policy, when a decision is due
+                    p.recorder.decision(p.driver.decide(s), s, pose, vehicles)
+            with timer(Stage.CONTROL):
+                command = p.driver.step(s, dt)  # the behavior FSM: speed and target lane
+                if obs.lanes_new:
+                    steer_rad = p.keeper.steer(command.target_lane, camera_period_s)  # eq. 8
+            if p.video is not None and obs.lanes_new:
+                self._film(p.video, p, t, obs, command, s, pose)
+            with timer(Stage.MUJOCO):
+                p.world.step(Controls(command.speed_mps, steer_rad), dt)  # MuJoCo integrates the ego car
+                pose, contacts = p.world.ego_pose(), p.world.ego_contacts()
+            with timer(Stage.SYNC):
+                p.traffic.move_ego(pose)  # SUMO's drivers see the ego
+            t = (k + 1) * dt
+            with timer(Stage.RECORD):
+                if p.recorder.step(t, pose, vehicles, command, steer_rad, s, obs, p.keeper.errors, contacts):
+                    break  # a crash, off the road, or at its end
+            if progress is not None and k % 20 == 0:
+                progress(t)
+        return t, pose
+
+    def _believe(self, p: _Parts, obs: Observation, pose: EgoPose, last: Surroundings | None) -> Surroundings:
+        """Dead-reckon the lane keeper's position, correct it with new lane lines, and place the regions
+        around the lane it believes (again only when a sensor fired)."""
+        p.keeper.predict(pose.speed_mps, self.spec.step_length_s)
+        if obs.lanes_new:
+            p.keeper.observe(obs.lane_estimate)
+        if last is not None and not (obs.lanes_new or obs.cars_new):
+            return last
+        return surroundings(
+            obs.tracks, lane=p.keeper.lane, offset_in_lane_m=p.keeper.offset_in_lane_m, ego_speed_mps=pose.speed_mps,
+            road=p.traffic.road, geometry=self.geometry,
+        )  # fmt: skip
+
+    def _film(
+        self, video: VideoRecorder, p: _Parts, t: float, obs: Observation, command: Command, s: Surroundings,
+        pose: EgoPose,
+    ) -> None:  # fmt: skip
+        caption = f"t={t:5.1f}s  {command.behavior} ({command.phase})  state {s.occupancy.config()}"
+        video.add(obs, p.keeper.desired_lines(), pose, p.observer.last_frame, caption)
+
+    def _populate(self, traffic: Traffic, road: RoadGeometry) -> tuple[EgoPose, set[str]]:
+        """Put the ego's twin and the other cars into SUMO: (ego start, scenario car ids)."""
         spec = self.spec
         if spec.kind == "paper":
             config = spec.config or ""
             scenario = paper_scenario(
                 config, spec.band, road, seeding.stream(spec.seed, "scenario"), geometry=self.geometry,
-                first_decision_s=FIRST_DECISION_S,
+                first_decision_s=FIRST_DECISION_S, ego_type=self.ego,
             )  # fmt: skip
-            self.result.ideal_action = self.policy.action(Occupancy(**_free_from_config(config)).fluents())
+            self.result.ideal_action = self.policy.action(Occupancy.from_config(config).fluents())
             traffic.add_ego(scenario.ego_start)
             for car in scenario.cars:
                 traffic.add_car(car.id, lane=car.lane, x_m=car.x_m, speed_mps=car.speed_mps, keep_lane=True)
-            return scenario.ego_start, scenario.ego_cruise_mps, {car.id for car in scenario.cars}
-        cruise = EGO_CRUISE_MPS[spec.band]
-        start = EgoPose(
-            road.x_start_m + DENSITY_EGO_START_M, road.lane_center_y_m[0], 0.0, cruise, 0.0, EGO_LENGTH_M, EGO_WIDTH_M
-        )
+            return scenario.ego_start, {car.id for car in scenario.cars}
+        cruise = spec.band.ego_cruise_mps
+        x_m = road.x_start_m + DENSITY_EGO_START_M
+        start = EgoPose(x_m, road.lane_center_y_m[0], 0.0, cruise, 0.0, self.ego.length_m, self.ego.width_m)
         traffic.add_ego(start)
         density = float(spec.density_veh_per_km_per_lane or 0.0)
-        traffic.add_flows(density, BANDS[spec.band], seeding.stream(spec.seed, "flows"))
-        return start, cruise, set()
+        traffic.add_flows(density, spec.band.speed_mps, seeding.stream(spec.seed, "flows"))
+        return start, set()
 
     def _video(self, world: World, observer: Observer, road: RoadGeometry) -> VideoRecorder | None:
         if self.spec.video_path is None:
@@ -241,85 +301,15 @@ class _Episode:
         from ego_sim.sensors.camera import Camera
         from ego_sim.video import VideoRecorder
 
-        camera = getattr(observer, "camera", None)
+        camera = observer.camera
         if camera is None:  # ground truth: a clean camera just for the video
             clean = dataclasses.replace(self.camera_spec, noise_std_frac=0.0)
-            camera = Camera(world, clean, seeding.stream(0, "video"))
-        return VideoRecorder(self.spec.video_path, camera, road, fps=self.camera_spec.rate_hz)
+            camera = self.video_camera = Camera(world, clean, seeding.stream(0, "video"))
+        return VideoRecorder(self.spec.video_path, camera, road, fps=self.camera_spec.rate_hz, car=self.car)
 
     def _observer(self, world: World, road: RoadGeometry) -> Observer:
         if self.spec.perception == "ground_truth":
             return GroundTruthObserver(road, self.camera_spec, self.camera_spec.rate_hz, self.lidar_spec.rate_hz)
         from ego_sim.observe_sensors import SensorObserver
 
-        return SensorObserver(world, self.camera_spec, self.lidar_spec, self.spec.seed)
-
-    def _loop(
-        self,
-        traffic: Traffic,
-        world: World,
-        observer: Observer,
-        keeper: LaneKeeper,
-        driver: behavior.Driver,
-        recorder: Recorder,
-        scenario_ids: set[str],
-        video: VideoRecorder | None,
-        progress: Callable[[float], None] | None,
-    ) -> tuple[float, EgoPose]:
-        """The step loop; returns the time reached [s] and the ego's last pose."""
-        spec, timer, road = self.spec, self.timer, traffic.road
-        dt = spec.step_length_s
-        camera_period_s = 1.0 / self.camera_spec.rate_hz
-        next_decision_s = FIRST_DECISION_S
-        steer_rad, t, pose = 0.0, 0.0, world.ego_pose()
-        for k in range(round(spec.duration_s / dt)):
-            with timer(Stage.SUMO):
-                vehicles = traffic.step()  # SUMO moves the other cars
-                recorder.sumo(len(traffic.collisions()))
-                lost = [(vid, why) for vid, why in traffic.lost_vehicles() if vid in scenario_ids]
-            if lost:
-                self.result.end_reason = f"sumo: vehicle {lost[0][0]} {lost[0][1]}"
-                break
-            with timer(Stage.SYNC):
-                world.mirror(vehicles)  # ... and they appear in MuJoCo
-            with timer(Stage.PERCEPTION):
-                obs = observer.observe(t, pose, vehicles)  # sense + perceive, when a sensor is due
-                keeper.predict(pose.speed_mps, dt)
-                if obs.lanes_new:
-                    keeper.observe(obs.lane_estimate)
-                if obs.lanes_new or obs.cars_new or k == 0:
-                    s = surroundings(
-                        obs.tracks, lane=keeper.lane, offset_in_lane_m=keeper.offset_in_lane_m,
-                        ego_speed_mps=pose.speed_mps, road=road, geometry=self.geometry,
-                    )  # fmt: skip
-            with timer(Stage.DECISION):
-                if t + 1e-9 >= next_decision_s:  # the policy, when a decision is due
-                    next_decision_s += 1.0 / spec.decision_hz
-                    action = driver.decide(s)
-                    if action is not None:
-                        recorder.decision(action, s, pose, vehicles)
-                command = driver.step(s, dt)  # the behavior FSM: speed and target lane
-                if obs.lanes_new:
-                    steer_rad = keeper.steer(command.target_lane, camera_period_s)  # eq. 8
-            if video is not None and obs.lanes_new:
-                caption = f"t={t:5.1f}s  {command.behavior} ({command.phase})  state {s.occupancy.config()}"
-                video.add(obs, keeper.desired_lines(), pose, getattr(observer, "last_frame", None), caption)
-            with timer(Stage.MUJOCO):
-                world.step(Controls(command.speed_mps, steer_rad), dt)  # MuJoCo integrates the ego car
-                pose = world.ego_pose()
-            with timer(Stage.SYNC):
-                traffic.move_ego(pose)  # SUMO's drivers see the ego
-            t = (k + 1) * dt
-            with timer(Stage.RECORD):
-                end = recorder.step(t, pose, vehicles, command, steer_rad, s, obs, keeper.errors, world.ego_contacts())
-            if end is not None:
-                self.result.end_reason = end
-                break
-            if progress is not None and k % 20 == 0:
-                progress(t)
-        return t, pose
-
-
-def _free_from_config(config: str) -> dict[str, bool]:
-    letters = dict(zip(("N", "NW", "SW", "W"), config, strict=True))
-    return {f"free_{r}": letters[r] == "T" for r in ("N", "NW", "W", "SW")}
+        return SensorObserver(world, self.camera_spec, self.lidar_spec, self.spec.seed, car=self.car)

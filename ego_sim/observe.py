@@ -17,14 +17,28 @@ from __future__ import annotations
 
 import math
 import zlib
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
+from ego_sim.clock import Rate
 from ego_sim.geometry.camera import image_line_of_ground_line
 from ego_sim.regions import RegionGeometry, occupancy
-from ego_sim.types import CameraSpec, EgoPose, LaneEstimate, RoadGeometry, Surroundings, Track, VehicleState
+from ego_sim.types import (
+    CameraFrame,
+    CameraSpec,
+    EgoPose,
+    LaneEstimate,
+    RoadGeometry,
+    Surroundings,
+    Track,
+    VehicleState,
+)
+
+if TYPE_CHECKING:
+    from ego_sim.sensors.camera import Camera
 
 
 @dataclass(frozen=True, slots=True)
@@ -39,6 +53,31 @@ class Observation:
     tracks: tuple[Track, ...]
     lanes_new: bool
     cars_new: bool
+
+
+class Observer(Protocol):
+    """What the step loop asks of the ego's source of knowledge (ground truth or its sensors)."""
+
+    @property
+    def camera(self) -> Camera | None:
+        """The camera it renders with (the video shows its frames), or None: it renders nothing."""
+
+    @property
+    def last_frame(self) -> CameraFrame | None:
+        """The camera frame the lane estimate came from, or None."""
+
+    @property
+    def timings_s(self) -> Mapping[str, float]:
+        """Wall time per perception stage so far [s] (``EpisodeResult.timings_s`` as ``perception.<stage>``)."""
+
+    def observe(self, time_s: float, pose: EgoPose, vehicles: Sequence[VehicleState]) -> Observation:
+        """Sense and perceive at ``time_s`` [s] what is due; hold the rest."""
+
+    def velocity_rmse_mps(self) -> float | None:
+        """RMS velocity error of its tracks against the true cars [m/s], or None (ground truth)."""
+
+    def close(self) -> None:
+        """Free what it holds (a camera's GL context)."""
 
 
 def surroundings(
@@ -128,29 +167,38 @@ def true_surroundings(
 
 @dataclass(slots=True)
 class GroundTruthObserver:
-    """Perfect perception at the sensors' rates.
+    """Perfect perception at the sensors' rates (an :class:`Observer`).
 
     Args:
-        road, camera: the road and the (ideal) camera whose lane lines are computed.
+        road, camera_spec: the road and the (ideal) camera whose lane lines are computed.
         lane_rate_hz, cars_rate_hz: how often lanes and cars are refreshed [Hz].
     """
 
     road: RoadGeometry
-    camera: CameraSpec
+    camera_spec: CameraSpec
     lane_rate_hz: float = 10.0
     cars_rate_hz: float = 10.0
-    _next_lanes_s: float = 0.0
-    _next_cars_s: float = 0.0
-    _estimate: LaneEstimate | None = None
+    camera: None = None
+    last_frame: None = None
+    timings_s: Mapping[str, float] = field(default_factory=dict)
+    _lanes: Rate = field(init=False)
+    _cars: Rate = field(init=False)
+    _estimate: LaneEstimate = field(default_factory=lambda: LaneEstimate(0.0, None, None))
     _tracks: tuple[Track, ...] = ()
 
+    def __post_init__(self) -> None:
+        self._lanes, self._cars = Rate(self.lane_rate_hz), Rate(self.cars_rate_hz)
+
     def observe(self, time_s: float, pose: EgoPose, vehicles: Sequence[VehicleState]) -> Observation:
-        lanes_due = time_s + 1e-9 >= self._next_lanes_s
-        cars_due = time_s + 1e-9 >= self._next_cars_s
-        if lanes_due or self._estimate is None:
-            self._estimate = true_lane_estimate(pose, self.road, self.camera, time_s)
-            self._next_lanes_s += 1.0 / self.lane_rate_hz
+        lanes_due, cars_due = self._lanes.due(time_s), self._cars.due(time_s)  # both due at 0 s
+        if lanes_due:
+            self._estimate = true_lane_estimate(pose, self.road, self.camera_spec, time_s)
         if cars_due:
             self._tracks = tuple(to_ego_frame(pose, vehicles))
-            self._next_cars_s += 1.0 / self.cars_rate_hz
         return Observation(self._estimate, self._tracks, lanes_due, cars_due)
+
+    def velocity_rmse_mps(self) -> None:
+        return None
+
+    def close(self) -> None:
+        pass

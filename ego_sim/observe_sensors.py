@@ -17,7 +17,8 @@ import math
 import time
 from collections.abc import Sequence
 
-from ego_sim import seeding
+from ego_sim import seeding, vtypes
+from ego_sim.clock import TIME_TOLERANCE_S, Rate
 from ego_sim.observe import Observation, to_ego_frame
 from ego_sim.perception import lanes
 from ego_sim.perception.occupancy import perceive_vehicles
@@ -35,27 +36,36 @@ MATCH_RADIUS_M = 2.5
 
 
 class SensorObserver:
-    """Camera + lidar + perception on the ego car of ``world``.
+    """Camera + lidar + perception on the ego car of ``world`` (an :class:`~ego_sim.observe.Observer`).
 
     Args:
         world: the MuJoCo world (the sensors render and ray-cast in it).
         camera_spec, lidar_spec: the sensors.
         seed: the episode's seed; camera noise, lidar noise and K-means draw from
             their own streams of it.
+        car: the other cars' vehicle type: the lidar's car model has its footprint.
     """
 
-    def __init__(self, world: World, camera_spec: CameraSpec, lidar_spec: LidarSpec, seed: int) -> None:
+    def __init__(
+        self,
+        world: World,
+        camera_spec: CameraSpec,
+        lidar_spec: LidarSpec,
+        seed: int,
+        car: vtypes.VehicleType | None = None,
+    ) -> None:
         self.camera_spec = camera_spec
         self.lidar_spec = lidar_spec
         self.seed = seed
+        self.car = car or vtypes.car()
         self.timings_s: dict[str, float] = {}
         self.last_frame: CameraFrame | None = None
         self.last_scan: LidarScan | None = None
         self.camera = Camera(world, camera_spec, seeding.stream(seed, "camera"))
         self._lidar = Lidar(world, lidar_spec, seeding.stream(seed, "lidar"))
         self._tracker = Tracker(1.0 / lidar_spec.rate_hz)
-        self._next_camera_s = 0.0
-        self._next_lidar_s = 0.0
+        self._camera_rate = Rate(camera_spec.rate_hz)
+        self._lidar_rate = Rate(lidar_spec.rate_hz)
         self._estimate = LaneEstimate(0.0, None, None)
         self._tracks: tuple[Track, ...] = ()
         self._vel_sq_sum = 0.0
@@ -67,17 +77,14 @@ class SensorObserver:
         return now
 
     def observe(self, time_s: float, pose: EgoPose, vehicles: Sequence[VehicleState]) -> Observation:
-        camera_due = time_s + 1e-9 >= self._next_camera_s
-        lidar_due = time_s + 1e-9 >= self._next_lidar_s
+        camera_due, lidar_due = self._camera_rate.due(time_s), self._lidar_rate.due(time_s)
         t0 = time.perf_counter()
         if camera_due:
-            self._next_camera_s += 1.0 / self.camera_spec.rate_hz
             self.last_frame = self.camera.capture(time_s)
             t0 = self._tick("render", t0)
             self._estimate = lanes.detect_lanes(self.last_frame.image, self.camera_spec, time_s)
             t0 = self._tick("lanes", t0)
         if lidar_due:
-            self._next_lidar_s += 1.0 / self.lidar_spec.rate_hz
             self.last_scan = self._lidar.scan(time_s)
             t0 = self._tick("raycast", t0)
             tracks = perceive_vehicles(
@@ -88,6 +95,8 @@ class SensorObserver:
                 ego_speed_mps=pose.speed_mps,
                 ego_yaw_rate_radps=pose.yaw_rate_radps,
                 azimuth_step_deg=self.lidar_spec.azimuth_step_deg,
+                car_length_m=self.car.length_m,
+                car_width_m=self.car.width_m,
             )
             self._tracks = tuple(tracks)
             t0 = self._tick("tracking", t0)
@@ -95,7 +104,7 @@ class SensorObserver:
         return Observation(self._estimate, self._tracks, camera_due, lidar_due)
 
     def _score(self, pose: EgoPose, vehicles: Sequence[VehicleState]) -> None:
-        old = [t for t in self._tracks if t.age_s >= VELOCITY_AGE_S - 1e-9]
+        old = [t for t in self._tracks if t.age_s >= VELOCITY_AGE_S - TIME_TOLERANCE_S]
         if not old:
             return
         truth = to_ego_frame(pose, vehicles)

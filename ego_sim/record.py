@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import csv
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 from ego_sim.control import behavior
@@ -21,7 +21,7 @@ from ego_sim.control.behavior import Command
 from ego_sim.observe import Observation, true_surroundings
 from ego_sim.regions import RegionGeometry
 from ego_sim.spec import EpisodeResult
-from ego_sim.types import Contact, EgoPose, RoadGeometry, Surroundings, Track, VehicleState
+from ego_sim.types import CONFIG_REGIONS, Contact, CrashKind, EgoPose, RoadGeometry, Surroundings, Track, VehicleState
 
 SETTLE_S = 5.0
 """Lane-keeping error is scored only on straight driving: at least this long after a lane change [s]."""
@@ -31,12 +31,12 @@ END_OF_ROAD_MARGIN_M = 40.0
 
 TRACE_HEADER = [
     "time_s", "x_m", "y_m", "heading_rad", "speed_mps", "lane", "behavior", "phase",
-    "true_N", "true_NW", "true_SW", "true_W", "policy_state", "gap_ahead_m", "speed_cmd_mps", "steer_rad",
+    *(f"true_{r}" for r in CONFIG_REGIONS), "policy_state", "gap_ahead_m", "speed_cmd_mps", "steer_rad",
 ]  # fmt: skip
 TRACE_SENSOR_HEADER = ["perceived_state", "e_rho_px", "e_theta_rad", "tracks"]
 
 
-def classify_crash(pose: EgoPose, contact: Contact, other: VehicleState | None) -> str:
+def classify_crash(pose: EgoPose, contact: Contact, other: VehicleState | None) -> CrashKind:
     """``rear``: the ego's front runs into a car ahead; ``rear_struck``: a car runs into the ego's back;
     ``side``: lateral contact (typically during a lane change)."""
     c, s = math.cos(pose.heading_rad), math.sin(pose.heading_rad)
@@ -70,10 +70,6 @@ def _fmt(x: float) -> str:
     return "" if not math.isfinite(x) else f"{x:.4f}"
 
 
-def _tf(free: bool) -> str:
-    return "T" if free else "F"
-
-
 def _format_tracks(tracks: Sequence[Track], pose: EgoPose) -> str:
     """``id:x:y:vx:vy`` per track (ego frame [m]; vx as absolute speed along the ego's axis [m/s])."""
     return ";".join(f"{t.id}:{t.x_m:.2f}:{t.y_m:.2f}:{t.vx_mps + pose.speed_mps:.2f}:{t.vy_mps:.2f}" for t in tracks)
@@ -92,8 +88,10 @@ class Recorder:
         trace_path: Path | None,
         start: EgoPose,
         first_behavior: str,
+        scenario_ids: Iterable[str] = (),
     ) -> None:
         self.result = result
+        self.scenario_ids = frozenset(scenario_ids)
         self.road = road
         self.geometry = geometry
         self.sensors = sensors
@@ -105,18 +103,25 @@ class Recorder:
         result.timeline.append((0.0, first_behavior))
         self._policy_state = ""
         self._speed_sum, self._steps, self._min_ttc = 0.0, 0, math.inf
-        self._occ_hits = [0, 0, 0, 0]  # per region, in scenario.CONFIG_REGIONS order
+        self._occ_hits = [0] * len(CONFIG_REGIONS)
         self._occ_decisions = 0
         self._lane_sq, self._lane_n = 0.0, 0
         self._last_manoeuvre_s = -math.inf
         self._sumo_collisions = 0
 
-    def sumo(self, collisions: int) -> None:
-        """Collisions SUMO reported among its own cars in the last step."""
+    def sumo(self, collisions: int, lost: Iterable[tuple[str, str]]) -> bool:
+        """SUMO's last step: how many collisions it reported among its own cars, and the cars it lost
+        (id, why). Returns True, with the end reason set, when it lost a scenario car."""
         self._sumo_collisions += collisions
+        gone = next(((vid, why) for vid, why in lost if vid in self.scenario_ids), None)
+        if gone is not None:
+            self.result.end_reason = f"sumo: vehicle {gone[0]} {gone[1]}"
+        return gone is not None
 
-    def decision(self, action: str, s: Surroundings, pose: EgoPose, vehicles: Sequence[VehicleState]) -> None:
-        """The policy was consulted on ``s`` and answered ``action``."""
+    def decision(self, action: str | None, s: Surroundings, pose: EgoPose, vehicles: Sequence[VehicleState]) -> None:
+        """The policy was consulted on ``s`` and answered ``action`` (None: the driver did not consult it)."""
+        if action is None:
+            return
         r = self.result
         self._policy_state = s.occupancy.config()
         if not r.chosen_action:  # the first decision is the episode's chosen action
@@ -139,8 +144,9 @@ class Recorder:
         obs: Observation,
         errors: tuple[float, float],
         contacts: Sequence[Contact],
-    ) -> str | None:
-        """Record the state after the step that ended at ``t`` [s]; return why the episode ends, if it does."""
+    ) -> bool:
+        """Record the state after the step that ended at ``t`` [s]; returns True, with the result's
+        ``end_reason`` set, when the episode ends here."""
         road, r = self.road, self.result
         if command.behavior != self._behavior:
             self._times[self._behavior] += t - self._since
@@ -160,13 +166,22 @@ class Recorder:
             truth = true_surroundings(pose, vehicles, road, self.geometry).occupancy
             row: list[object] = [
                 f"{t:.3f}", f"{pose.x_m:.4f}", f"{pose.y_m:.4f}", f"{pose.heading_rad:.5f}", f"{pose.speed_mps:.4f}",
-                lane, command.behavior, command.phase,
-                _tf(truth.free_N), _tf(truth.free_NW), _tf(truth.free_SW), _tf(truth.free_W),
+                lane, command.behavior, command.phase, *truth.config(),
                 self._policy_state, _fmt(gap), f"{command.speed_mps:.4f}", f"{steer_rad:.5f}",
             ]  # fmt: skip
             if self.sensors:
                 row += [s.occupancy.config(), _fmt(errors[0]), _fmt(errors[1]), _format_tracks(obs.tracks, pose)]
             self._rows.append(row)
+        end = self._end(t, pose, vehicles, contacts)
+        if end is not None:
+            r.end_reason = end
+        return end is not None
+
+    def _end(
+        self, t: float, pose: EgoPose, vehicles: Sequence[VehicleState], contacts: Sequence[Contact]
+    ) -> str | None:
+        """Why the episode ends after the step that ended at ``t`` [s], if it does."""
+        road, r = self.road, self.result
         if contacts:
             first = contacts[0]
             others = {v.id: v for v in vehicles}
@@ -200,10 +215,9 @@ class Recorder:
         if self.sensors:
             if self._occ_decisions:
                 n = self._occ_decisions
-                r.occupancy_accuracy = sum(self._occ_hits) / (4 * n)
-                r.occupancy_accuracy_N, r.occupancy_accuracy_NW, r.occupancy_accuracy_SW, r.occupancy_accuracy_W = (
-                    hits / n for hits in self._occ_hits
-                )
+                r.occupancy_accuracy = sum(self._occ_hits) / (len(CONFIG_REGIONS) * n)
+                for region, hits in zip(CONFIG_REGIONS, self._occ_hits, strict=True):
+                    setattr(r, f"occupancy_accuracy_{region}", hits / n)
             r.lane_offset_rms_m = math.sqrt(self._lane_sq / self._lane_n) if self._lane_n else None
             r.velocity_rmse_mps = velocity_rmse_mps
         if self.trace_path is not None:

@@ -21,13 +21,14 @@ change.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
 from ego_sim.types import FloatArray, Occupancy
 
-REGIONS = ("N", "NW", "W", "SW", "NE", "E", "SE")
+REGIONS: tuple[str, ...] = tuple(f.name.removeprefix("free_") for f in fields(Occupancy))
+"""Every region :class:`~ego_sim.types.Occupancy` reports: the paper's four and their mirror on the right."""
 
 
 @dataclass(frozen=True, slots=True)

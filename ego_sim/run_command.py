@@ -5,29 +5,28 @@ from __future__ import annotations
 import argparse
 import json
 import math
-from pathlib import Path
+from typing import Any
 
-from ego_sim.paths import DEFAULT_RULES
 from ego_sim.policy import sandbox
-from ego_sim.scenario import CONFIG_REGIONS
-from ego_sim.spec import EpisodeResult, EpisodeSpec, check_band, check_config
+from ego_sim.spec import EpisodeResult, EpisodeSpec, check_spec, choices, input_type, param, spec_fields
+from ego_sim.types import CONFIG_REGIONS
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", required=True, help="scenario: four letters T/F for N, NW, SW, W (e.g. FTFT)")
-    parser.add_argument("--band", default="slow", help="other cars' speed band: slow [3.5, 5] m/s or fast [5, 10] m/s")
-    parser.add_argument("--seed", type=int, default=0, help="episode seed (SUMO --seed and every random draw)")
-    parser.add_argument("--duration", type=float, default=20.0, help="simulated seconds (default 20)")
-    parser.add_argument("--rules", type=Path, default=DEFAULT_RULES, help="MDP-ProbLog program for the policy")
-    parser.add_argument(
-        "--perception", choices=("sensors", "ground_truth"), default="sensors",
-        help="where the ego's knowledge comes from (default: its camera and lidar)",
-    )  # fmt: skip
-    parser.add_argument("--step-length", type=float, default=0.05, help="SUMO and co-simulation step [s]")
-    parser.add_argument("--decision-hz", type=float, default=10.0, help="how often the policy is consulted [Hz]")
-    parser.add_argument("--trace", type=Path, help="write one CSV row per step here")
-    parser.add_argument("--sumo-output", type=Path, help="write SUMO's FCD and collision output and a replay .sumocfg")
-    parser.add_argument("--video", type=Path, help="write the camera beside a top-down view to this .mp4")
+    """One flag per :class:`EpisodeSpec` field that has one, with the field's help, default and choices."""
+    defaults = EpisodeSpec()
+    for name, f in spec_fields().items():
+        p = param(f)
+        if p.flag is None:
+            continue
+        default = getattr(defaults, name)
+        options: dict[str, Any] = {"dest": name, "type": input_type(name), "help": p.help, "choices": choices(name)}
+        if name == "config":
+            options["required"] = True  # the scenario is what a run is about
+        elif default is not None:
+            shown = default.name if name == "band" else default
+            options.update(default=shown, help=f"{p.help} (default {shown})")
+        parser.add_argument(p.flag, **options)
     parser.add_argument("--json", action="store_true", help="print exactly one JSON object instead of the summary")
     sandbox.add_arguments(parser)
 
@@ -35,20 +34,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     from ego_sim.episode import run_episode
 
-    spec = EpisodeSpec(
-        kind="paper",
-        seed=args.seed,
-        config=check_config(args.config),
-        band=check_band(args.band),
-        duration_s=args.duration,
-        rules=args.rules,
-        perception=args.perception,
-        step_length_s=args.step_length,
-        decision_hz=args.decision_hz,
-        trace_path=args.trace,
-        sumo_output_dir=args.sumo_output,
-        video_path=args.video,
-    )
+    values = {name: getattr(args, name) for name, f in spec_fields().items() if param(f).flag is not None}
+    # The one validator of every episode, naming the flags: the same checks as a campaign spec's.
+    spec = check_spec(EpisodeSpec(kind="paper", **values))
     result = run_episode(spec, limits=sandbox.from_args(args))
     print(json.dumps(summary_json(result)) if args.json else summary_text(result))
     return 0 if not result.end_reason.startswith("error") else 1

@@ -20,20 +20,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ego_sim import vtypes
 from ego_sim.regions import RegionGeometry
-from ego_sim.spec import BANDS, check_band, check_config
-from ego_sim.types import EgoPose, RoadGeometry
-
-# The ego's cruise speed per band [m/s]: faster than every car of the band, so
-# a car ahead is always caught up with and overtaking has something to pass.
-EGO_CRUISE_MPS: dict[str, float] = {"slow": 8.0, "fast": 13.0}
-
-# Config letters in the paper's column order, and the region each one names.
-CONFIG_REGIONS = ("N", "NW", "SW", "W")
-
-# Chassis of the ego car and of SUMO's "car" type [m] (sumo_net/vtypes.add.xml).
-EGO_LENGTH_M = 4.5
-EGO_WIDTH_M = 1.8
+from ego_sim.spec import check_config
+from ego_sim.types import CONFIG_REGIONS, Band, EgoPose, RoadGeometry
 
 
 @dataclass(frozen=True, slots=True)
@@ -50,7 +40,7 @@ class ScenarioCar:
 @dataclass(frozen=True, slots=True)
 class Scenario:
     config: str
-    band: str
+    band: Band
     ego_start: EgoPose
     ego_cruise_mps: float
     cars: tuple[ScenarioCar, ...]
@@ -58,7 +48,7 @@ class Scenario:
 
 def paper_scenario(
     config: str,
-    band: str,
+    band: Band,
     road: RoadGeometry,
     rng: np.random.Generator,
     *,
@@ -66,23 +56,25 @@ def paper_scenario(
     first_decision_s: float = 1.0,
     ego_start_x_m: float = 80.0,
     jitter_m: float = 2.0,
+    ego_type: vtypes.VehicleType | None = None,
 ) -> Scenario:
     """Build scenario ``config`` in speed band ``band`` on ``road``.
 
     Args:
         rng: the episode's ``"scenario"`` stream; it draws each car's speed
-            (uniform in the band) and its jitter, in the fixed order N, NW, SW, W.
+            (uniform in the band) and its jitter, in the fixed order of ``CONFIG_REGIONS``.
         first_decision_s: when the policy is first consulted [s].
         ego_start_x_m: the ego's start, measured from the road's start [m].
         jitter_m: half-width of the uniform placement jitter along the road [m].
+        ego_type: the ego's vehicle type (its size); default: the project road's.
     """
     check_config(config)
-    check_band(band)
     geometry = geometry or RegionGeometry()
+    ego_type = ego_type or vtypes.ego()
     if road.n_lanes < 2:
         raise ValueError("the paper's scenarios need a road with two lanes")
-    low, high = BANDS[band]
-    cruise = EGO_CRUISE_MPS[band]
+    low, high = band.speed_mps
+    cruise = band.ego_cruise_mps
     x0 = road.x_start_m + ego_start_x_m
     ego = EgoPose(
         x_m=x0,
@@ -90,8 +82,8 @@ def paper_scenario(
         heading_rad=0.0,
         speed_mps=cruise,
         yaw_rate_radps=0.0,
-        length_m=EGO_LENGTH_M,
-        width_m=EGO_WIDTH_M,
+        length_m=ego_type.length_m,
+        width_m=ego_type.width_m,
     )
     cars = []
     for letter, region in zip(config, CONFIG_REGIONS, strict=True):

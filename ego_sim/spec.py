@@ -3,86 +3,402 @@
 These two records are the whole contract between the episode runner
 (``ego_sim.episode.run_episode``) and everything that drives many episodes
 (``ego_sim.campaign``) or prints one (``ego_sim.cli``).
+
+:class:`EpisodeSpec` is also the schema of an episode's parameters: each field
+carries a :class:`Param` (what it means, its range, its ``ego-sim run`` flag,
+whether a campaign may set and sweep it). The campaign spec reader, the
+``run`` command's flags, the one validator :func:`check_spec`, the campaign
+record and the columns of ``episodes.csv`` all read it from there, so a new
+episode parameter is one new field.
 """
 
 from __future__ import annotations
 
+import functools
+import math
 import re
-from dataclasses import asdict, dataclass, field
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import Field, dataclass, field, fields, replace
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal, get_args, get_origin, get_type_hints
 
 from ego_sim import paths
+from ego_sim.clock import TIME_TOLERANCE_S
 from ego_sim.errors import UserError
+from ego_sim.policy import DEFAULT_GAMMA
+from ego_sim.types import CONFIG_REGIONS, Band, CameraSpec, CrashKind, LidarSpec
+from ego_sim.vtypes import VTYPE_FILE
 
-PerceptionMode = Literal["ground_truth", "sensors"]
+PerceptionMode = Literal["sensors", "ground_truth"]
 ScenarioKind = Literal["paper", "density"]
 
-BANDS: dict[str, tuple[float, float]] = {
-    # The paper's speed bands for the other cars, uniform in [low, high] m/s.
-    "slow": (3.5, 5.0),
-    "fast": (5.0, 10.0),
+BANDS: dict[str, Band] = {
+    # The paper's speed bands for the other cars (Sect. 5). The ego's cruise speed is faster than
+    # every car of its band, so a car ahead is always caught up with and overtaking has something to pass.
+    "slow": Band("slow", (3.5, 5.0), ego_cruise_mps=8.0),
+    "fast": Band("fast", (5.0, 10.0), ego_cruise_mps=13.0),
 }
 
-_CONFIG_RE = re.compile(r"^[TF]{4}$")
-
-ALL_CONFIGS: tuple[str, ...] = tuple("".join("T" if (i >> (3 - b)) & 1 else "F" for b in range(4)) for i in range(16))
+NET_FILE = "road.net.xml"
 
 
-def check_config(config: str, where: str = "--config") -> str:
-    """Validate a paper scenario code (four letters T/F in the order N, NW, SW, W)."""
-    if not _CONFIG_RE.match(config):
-        raise UserError(
-            f"unknown scenario {config!r}",
-            where=where,
-            hint="use four letters T (free) or F (occupied) in the order N, NW, SW, W, e.g. FTFT",
-        )
-    return config
+def default_net() -> Path:
+    """The project's road, ``sumo_net/road.net.xml``; ``ego_sim.traffic.ensure_net`` rebuilds it from its
+    sources when it is stale or missing (in the user's cache for an installed package)."""
+    return paths.SUMO_NET_DIR / NET_FILE
 
 
-def check_band(band: str, where: str = "--band") -> str:
-    if band not in BANDS:
-        raise UserError(f"unknown speed band {band!r}", where=where, hint=f"use one of: {', '.join(BANDS)}")
-    return band
+SUMO_MIN_STEP_S = 0.001
+"""SUMO counts time in milliseconds: a shorter step length is zero to it [s]."""
+
+_CONFIG_RE = re.compile(f"[TF]{{{len(CONFIG_REGIONS)}}}")
+
+ALL_CONFIGS: tuple[str, ...] = tuple(
+    "".join("T" if (i >> (len(CONFIG_REGIONS) - 1 - b)) & 1 else "F" for b in range(len(CONFIG_REGIONS)))
+    for i in range(2 ** len(CONFIG_REGIONS))
+)
+
+_CAMERA, _LIDAR = CameraSpec(), LidarSpec()
+
+
+# ----------------------------------------------------------------------------- the schema
+
+
+@dataclass(frozen=True, slots=True)
+class Param:
+    """What the schema knows about one :class:`EpisodeSpec` field.
+
+    Attributes:
+        help: one line for ``--help`` and the docs.
+        flag: the ``ego-sim run`` flag, or None when ``run`` does not set it.
+        campaign: a campaign spec may set it (a list of values sweeps it, see ``sweep``).
+        sweep: a campaign may give a list of values.
+        at_least, above, below, at_most: the range of a number (inclusive, exclusive, exclusive, inclusive).
+        file: for a path that must exist: what the file is called in messages ("rules file").
+        output: for a path the episode writes: ``"file"`` or ``"dir"``.
+        per_step: for a rate [Hz]: what happens at it ("decision"); it must not exceed one per step.
+    """
+
+    help: str
+    flag: str | None = None
+    campaign: bool = True
+    sweep: bool = True
+    at_least: float | None = None
+    above: float | None = None
+    below: float | None = None
+    at_most: float | None = None
+    file: str | None = None
+    output: Literal["file", "dir"] | None = None
+    per_step: str | None = None
+
+
+def _p(help: str, **kw: Any) -> dict[str, Param]:
+    """A field's metadata: its :class:`Param`."""
+    return {"param": Param(help, **kw)}
 
 
 @dataclass(frozen=True, slots=True)
 class EpisodeSpec:
-    """One episode.
+    """One episode. Each field's :class:`Param` (its metadata) says what it is; units are in the names.
 
-    Attributes:
-        kind: ``"paper"`` (one of the 16 occupancy scenarios) or ``"density"``
-            (SUMO flows on both lanes at ``density_veh_per_km_per_lane``).
-        seed: the episode's seed; SUMO gets it as ``--seed`` and every random
-            draw of the episode comes from streams derived from it.
-        config: paper scenario code (N, NW, SW, W; T = free), for ``kind="paper"``.
-        band: ``"slow"`` or ``"fast"``: the other cars' speed band.
-        density_veh_per_km_per_lane: traffic density for ``kind="density"`` [veh/km/lane].
-        duration_s: simulated time limit [s].
-        rules: the MDP-ProbLog program the policy is solved from.
-        perception: ``"ground_truth"`` or ``"sensors"``.
-        step_length_s: SUMO step, also the co-simulation step [s].
-        decision_hz: how often the policy is consulted [Hz].
-        trace_path: write a per-step CSV trace here.
-        sumo_output_dir: write SUMO's FCD and collision output and a replay .sumocfg here.
-        video_path: write the camera + top-down video here (sensors mode).
-        labels: free-form identity (campaign, episode id, repetition) copied into the result.
+    ``labels`` is free-form identity (campaign, episode id, repetition) copied into the result.
     """
 
-    kind: ScenarioKind = "paper"
-    seed: int = 0
-    config: str | None = "FTTT"
-    band: str = "slow"
-    density_veh_per_km_per_lane: float | None = None
-    duration_s: float = 20.0
-    rules: Path = field(default_factory=lambda: paths.DEFAULT_RULES)
-    perception: PerceptionMode = "sensors"
-    step_length_s: float = 0.05
-    decision_hz: float = 10.0
-    trace_path: Path | None = None
-    sumo_output_dir: Path | None = None
-    video_path: Path | None = None
+    kind: ScenarioKind = field(
+        default="paper", metadata=_p("paper: one of the 16 scenarios; density: SUMO flows on both lanes", sweep=False)
+    )
+    seed: int = field(
+        default=0,
+        metadata=_p(
+            "episode seed (SUMO --seed and every random draw)", flag="--seed", campaign=False, at_least=0, below=2**31
+        ),
+    )
+    config: str | None = field(
+        default="FTTT", metadata=_p("scenario: four letters T/F for N, NW, SW, W (e.g. FTFT)", flag="--config")
+    )
+    band: Band = field(
+        default=BANDS["slow"],
+        metadata=_p(
+            "the other cars' speed band: " + ", ".join(f"{b} {list(BANDS[b].speed_mps)} m/s" for b in BANDS),
+            flag="--band",
+        ),
+    )
+    density_veh_per_km_per_lane: float | None = field(
+        default=None, metadata=_p("traffic density of a density episode [veh/km/lane]", above=0)
+    )
+    duration_s: float = field(default=20.0, metadata=_p("simulated time limit [s]", flag="--duration", above=0))
+    rules: Path = field(
+        default_factory=lambda: paths.DEFAULT_RULES,
+        metadata=_p("MDP-ProbLog program the policy is solved from", flag="--rules", file="rules file"),
+    )
+    gamma: float = field(
+        default=DEFAULT_GAMMA, metadata=_p("discount factor of value iteration", flag="--gamma", at_least=0, below=1)
+    )
+    net: Path = field(
+        default_factory=default_net,
+        metadata=_p(f"SUMO net of the road ({VTYPE_FILE} beside it)", flag="--net", file="net file"),
+    )
+    perception: PerceptionMode = field(
+        default="sensors",
+        metadata=_p("where the ego's knowledge comes from: its camera and lidar, or ground truth", flag="--perception"),
+    )
+    step_length_s: float = field(
+        default=0.05, metadata=_p("SUMO and co-simulation step [s]", flag="--step-length", at_least=SUMO_MIN_STEP_S)
+    )
+    decision_hz: float = field(
+        default=10.0,
+        metadata=_p("how often the policy is consulted [Hz]", flag="--decision-hz", above=0, per_step="decision"),
+    )
+    camera_hz: float = field(
+        default=_CAMERA.rate_hz,
+        metadata=_p("camera frame rate [Hz]", flag="--camera-hz", above=0, per_step="camera frame"),
+    )
+    camera_noise_std_frac: float = field(
+        default=_CAMERA.noise_std_frac,
+        metadata=_p("camera pixel noise std, a fraction of 255", flag="--camera-noise", at_least=0, at_most=1),
+    )
+    lidar_hz: float = field(
+        default=_LIDAR.rate_hz, metadata=_p("lidar scan rate [Hz]", flag="--lidar-hz", above=0, per_step="lidar scan")
+    )
+    lidar_noise_std_m: float = field(
+        default=_LIDAR.noise_std_m, metadata=_p("lidar range noise std [m]", flag="--lidar-noise", at_least=0)
+    )
+    trace_path: Path | None = field(
+        default=None, metadata=_p("write one CSV row per step here", flag="--trace", campaign=False, output="file")
+    )
+    sumo_output_dir: Path | None = field(
+        default=None,
+        metadata=_p(
+            "write SUMO's FCD and collision output and a replay .sumocfg here",
+            flag="--sumo-output",
+            campaign=False,
+            output="dir",
+        ),
+    )
+    video_path: Path | None = field(
+        default=None,
+        metadata=_p(
+            "write the camera beside a top-down view to this .mp4", flag="--video", campaign=False, output="file"
+        ),
+    )
     labels: tuple[tuple[str, str], ...] = ()
+
+
+def param(f: Field[Any]) -> Param:
+    """The :class:`Param` of an :class:`EpisodeSpec` field."""
+    return f.metadata["param"]
+
+
+@functools.cache
+def spec_fields() -> dict[str, Field[Any]]:
+    """The schema's fields (every :class:`EpisodeSpec` field but ``labels``), in declaration order."""
+    return {f.name: f for f in fields(EpisodeSpec) if "param" in f.metadata}
+
+
+def campaign_fields() -> tuple[str, ...]:
+    """The fields a campaign spec may set (every parameter but the seed and the outputs)."""
+    return tuple(n for n, f in spec_fields().items() if param(f).campaign)
+
+
+@functools.cache
+def _types() -> dict[str, Any]:
+    return get_type_hints(EpisodeSpec)
+
+
+def choices(name: str) -> tuple[str, ...] | None:
+    """The values a ``Literal`` field allows, or None."""
+    kind = _types()[name]
+    return get_args(kind) if get_origin(kind) is Literal else None
+
+
+def _optional(name: str) -> bool:
+    return type(None) in get_args(_types()[name])
+
+
+def input_type(name: str) -> type:
+    """What field ``name`` is written as on a command line: int, float, Path, or str (a name or a code)."""
+    kind = _types()[name]
+    args = [a for a in get_args(kind) if a is not type(None)]
+    base = args[0] if _optional(name) else kind
+    return base if base in (int, float, Path) else str
+
+
+def flag_or_name(name: str) -> str:
+    """Where ``ego-sim run`` sets field ``name`` (its flag), for messages."""
+    return param(spec_fields()[name]).flag or name
+
+
+# ----------------------------------------------------------------------------- checking values
+
+
+def show(value: Any) -> str:
+    """A value as a message names it: ``a string 'x'``, ``a boolean true``, ``a list``."""
+    kinds = {bool: "a boolean", int: "an integer", float: "a number", str: "a string", list: "a list", dict: "a table"}
+    name = kinds.get(type(value), type(value).__name__)
+    text = {True: "true", False: "false"}[value] if isinstance(value, bool) else repr(value)
+    return f"{name} {text}" if len(text) <= 40 else name
+
+
+def check_number(
+    value: Any,
+    where: str,
+    *,
+    integer: bool = False,
+    at_least: float | None = None,
+    above: float | None = None,
+    below: float | None = None,
+    at_most: float | None = None,
+) -> Any:
+    """A finite number (an int if ``integer``) in the given range, else a one-line UserError at ``where``."""
+    if isinstance(value, bool) or not isinstance(value, int if integer else int | float):
+        raise UserError(f"must be {'an integer' if integer else 'a number'}, got {show(value)}", where=where)
+    number = value if integer else float(value)
+    if not math.isfinite(number):
+        raise UserError(f"must be finite, got {value}", where=where)
+    for bound, ok, sign in (
+        (at_least, lambda b: number >= b, ">="),
+        (above, lambda b: number > b, ">"),
+        (below, lambda b: number < b, "<"),
+        (at_most, lambda b: number <= b, "<="),
+    ):
+        if bound is not None and not ok(bound):
+            shown = str(int(bound)) if float(bound).is_integer() else f"{bound:g}"
+            raise UserError(f"must be {sign} {shown}, got {value}", where=where)
+    return number
+
+
+def check_config(config: Any, where: str = "--config") -> str:
+    """A paper scenario code: one letter T (free) or F (occupied) per region of :data:`CONFIG_REGIONS`."""
+    if not isinstance(config, str) or not _CONFIG_RE.fullmatch(config):
+        raise UserError(
+            f"unknown scenario {config!r}",
+            where=where,
+            hint=f"use {len(CONFIG_REGIONS)} letters T (free) or F (occupied) in the order "
+            f"{', '.join(CONFIG_REGIONS)}, e.g. FTFT",
+        )
+    return config
+
+
+def check_band(band: Any, where: str = "--band", bands: Mapping[str, Band] = BANDS) -> Band:
+    """A band by name (built-in, or in ``bands``), or a :class:`Band` whose numbers make sense."""
+    if isinstance(band, str):
+        if band not in bands:
+            raise UserError(f"unknown speed band {band!r}", where=where, hint=f"use one of: {', '.join(bands)}")
+        return bands[band]
+    if not isinstance(band, Band):
+        raise UserError(f"must be a band name, got {show(band)}", where=where)
+    low, high = band.speed_mps
+    check_number(low, f"{where}.speed_mps[0]", above=0)
+    check_number(high, f"{where}.speed_mps[1]", at_least=low)
+    cruise = check_number(band.ego_cruise_mps, f"{where}.ego_cruise_mps", above=0)
+    return Band(band.name, (float(low), float(high)), cruise)
+
+
+def _check_path(name: str, value: Any, where: str, search: Sequence[Path]) -> Path | None:
+    p = param(spec_fields()[name])
+    if value is None and _optional(name):
+        return None
+    if not isinstance(value, str | Path):
+        raise UserError(f"must be a string, got {show(value)}", where=where)
+    given = Path(value)
+    if p.output == "file" and given.is_dir():
+        raise UserError(f"{str(given)!r} is a folder", where=where, hint="give a file name")
+    if p.output == "dir" and given.exists() and not given.is_dir():
+        raise UserError(f"{str(given)!r} is a file", where=where, hint="give a folder")
+    if p.file is None:
+        return given
+    if name == "net" and given.resolve() == default_net().resolve():
+        return given  # ensure_net builds it when it is missing
+    candidates = [given] if given.is_absolute() or not search else [Path(d) / given for d in search]
+    found = next((c for c in candidates if c.is_file()), None)
+    if found is None:
+        looked = f" (looked for {' or '.join(map(str, candidates))})" if search else ""
+        raise UserError(f"{p.file} {str(value)!r} not found{looked}", where=where)
+    if name == "net" and not (found.parent / VTYPE_FILE).is_file():
+        raise UserError(f"the net needs its vehicle types in {VTYPE_FILE} beside it", where=where)
+    return found.resolve() if search else found
+
+
+def check_field(
+    name: str,
+    value: Any,
+    *,
+    where: str | None = None,
+    bands: Mapping[str, Band] = BANDS,
+    search: Sequence[Path] = (),
+) -> Any:
+    """Field ``name``'s value checked against the schema and made its type (a band name becomes the Band).
+
+    ``value`` may come from TOML, from a flag or from Python. ``search``: folders a relative
+    input file is looked for in (a campaign's folder, the repository); without it, the path as given.
+    Raises one-line :class:`UserError` at ``where`` (default: the ``run`` flag).
+    """
+    where = where or flag_or_name(name)
+    p = param(spec_fields()[name])
+    if name == "config":
+        return None if value is None else check_config(value, where)
+    if name == "band":
+        return check_band(value, where, bands)
+    if value is None and _optional(name):
+        return None
+    allowed = choices(name)
+    if allowed is not None:
+        if value not in allowed:
+            raise UserError(f"must be one of {', '.join(map(repr, allowed))}, got {show(value)}", where=where)
+        return value
+    if input_type(name) is Path:
+        return _check_path(name, value, where, search)
+    bounds = {"at_least": p.at_least, "above": p.above, "below": p.below, "at_most": p.at_most}
+    return check_number(value, where, integer=input_type(name) is int, **bounds)
+
+
+def check_relations(spec: EpisodeSpec, where: Callable[[str], str] = flag_or_name) -> None:
+    """The checks between fields: what the kind needs, the step against the duration and the rates."""
+    if spec.kind == "paper" and spec.config is None:
+        raise UserError("a paper episode needs a scenario code", where=where("config"))
+    if spec.kind == "density" and spec.density_veh_per_km_per_lane is None:
+        raise UserError("a density episode needs a density", where=where("density_veh_per_km_per_lane"))
+    step = spec.step_length_s
+    if step > spec.duration_s:
+        raise UserError(f"{step:g} s is longer than duration_s {spec.duration_s:g} s", where=where("step_length_s"))
+    for name, f in spec_fields().items():
+        what = param(f).per_step
+        rate_hz = getattr(spec, name)
+        if what is not None and rate_hz * step > 1.0 + TIME_TOLERANCE_S:
+            raise UserError(
+                f"{rate_hz:g} Hz is faster than one {what} per {step:g} s step",
+                where=where(name),
+                hint=f"lower {name} or step_length_s",
+            )
+
+
+def check_spec(spec: EpisodeSpec, where: Callable[[str], str] = flag_or_name) -> EpisodeSpec:
+    """The one validator of an episode (``ego-sim run``, campaigns, the Python API): every field, then
+    :func:`check_relations`. Returns the spec with each value in its type (ints made floats, ...)."""
+    checked = {name: check_field(name, getattr(spec, name), where=where(name)) for name in spec_fields()}
+    spec = replace(spec, **checked)
+    check_relations(spec, where)
+    return spec
+
+
+# ----------------------------------------------------------------------------- the result
+
+
+IDENTITY = ("kind", "seed", "config", "band", "density_veh_per_km_per_lane", "perception")
+"""The spec fields an :class:`EpisodeResult` holds as its own first fields (the CSV's first columns)."""
+
+
+def parameter_columns(spec: EpisodeSpec) -> dict[str, object]:
+    """The episode's other parameters as ``episodes.csv`` cells: the band's numbers, then every
+    schema field but the identity and the outputs, in declaration order."""
+    low, high = spec.band.speed_mps
+    out: dict[str, object] = {"band_speed_low_mps": low, "band_speed_high_mps": high}
+    out["ego_cruise_mps"] = spec.band.ego_cruise_mps
+    for name, f in spec_fields().items():
+        if name not in IDENTITY and param(f).output is None:
+            value = getattr(spec, name)
+            out[name] = str(value) if isinstance(value, Path) else value
+    return out
 
 
 @dataclass(slots=True)
@@ -90,13 +406,16 @@ class EpisodeResult:
     """What an episode reports. ``as_row`` flattens it for ``episodes.csv``.
 
     Attributes (units in the names):
+        kind, seed, config, band, density_veh_per_km_per_lane, perception: the spec's identity
+            (config "" for density episodes, density 0.0 for paper ones, band by name).
+        parameters: the spec's other parameters (:func:`parameter_columns`).
         ideal_action: Table 1's action for the scenario, from the solved policy
             ("" for density episodes).
         chosen_action: the behavior the decision module committed to (see
             ``ego_sim.episode`` for the definition).
         correct: chosen_action == ideal_action.
-        crash: None, or the ego's first crash type: "rear", "side", "other".
-        end_reason: "duration", "crash", "off_road", "end_of_road", or "error: ...".
+        crash: None, or how the ego's first crash happened (:data:`~ego_sim.types.CrashKind`).
+        end_reason: "duration", "crash", "off_road", "end_of_road", "sumo: ...", or "error: ...".
         occupancy_accuracy: sensors only: the share of the four regions perception got
             right at the policy's decisions, against ground truth; ``occupancy_accuracy_N``
             and its siblings: the same per region.
@@ -110,10 +429,11 @@ class EpisodeResult:
     band: str
     density_veh_per_km_per_lane: float
     perception: str
+    parameters: dict[str, object] = field(default_factory=dict)
     ideal_action: str = ""
     chosen_action: str = ""
     correct: bool = False
-    crash: str | None = None
+    crash: CrashKind | None = None
     crash_time_s: float | None = None
     crash_other: str = ""
     end_reason: str = "duration"
@@ -143,12 +463,28 @@ class EpisodeResult:
     labels: dict[str, str] = field(default_factory=dict)
     timings_s: dict[str, float] = field(default_factory=dict)
 
+    @classmethod
+    def of(cls, spec: EpisodeSpec, **figures: Any) -> EpisodeResult:
+        """The result of episode ``spec`` before it ran (``figures``: fields to set now)."""
+        return cls(
+            kind=spec.kind,
+            seed=spec.seed,
+            config=(spec.config or "") if spec.kind == "paper" else "",
+            band=spec.band.name,
+            density_veh_per_km_per_lane=float(spec.density_veh_per_km_per_lane or 0.0),
+            perception=spec.perception,
+            parameters=parameter_columns(spec),
+            labels=dict(spec.labels),
+            **figures,
+        )
+
     def as_row(self) -> dict[str, object]:
-        """A flat dict of scalars (labels first), for CSV and JSON."""
+        """A flat dict of scalars (labels first, then the spec, then the figures), for CSV and JSON."""
         row: dict[str, object] = dict(self.labels)
-        data = asdict(self)
-        for key in ("labels", "timeline", "timings_s"):
-            data.pop(key)
-        row.update(data)
+        for f in fields(self):
+            if f.name == "parameters":
+                row.update(self.parameters)
+            elif f.name not in ("labels", "timeline", "timings_s"):
+                row[f.name] = getattr(self, f.name)
         row["timeline"] = ";".join(f"{t:.2f}:{b}" for t, b in self.timeline)
         return row

@@ -19,12 +19,37 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
 
 FloatArray = npt.NDArray[np.float64]
+
+CONFIG_REGIONS: tuple[str, ...] = ("N", "NW", "SW", "W")
+"""The paper's four regions in the column order of its Table 1. A scenario code such as ``FTFT``
+has one letter per region in this order (T = free, F = occupied); the rules file's fluents are
+``free_<region>``. Every other place reads the order from here."""
+
+CrashKind = Literal["rear", "rear_struck", "side"]
+"""How the ego's first crash happened (``ego_sim.record.classify_crash``): ``rear``, its front ran
+into a car ahead; ``rear_struck``, a car ran into its back; ``side``, a lateral contact."""
+
+
+@dataclass(frozen=True, slots=True)
+class Band:
+    """A speed band: how fast the other cars drive and how fast the ego cruises among them.
+
+    Attributes:
+        name: what campaign specs, the CLI and the CSV call it (``slow``, ``fast``, ...).
+        speed_mps: (low, high): each other car's desired speed is uniform in [low, high] [m/s].
+        ego_cruise_mps: the ego's steady-motion and overtaking speed [m/s].
+    """
+
+    name: str
+    speed_mps: tuple[float, float]
+    ego_cruise_mps: float
 
 
 @dataclass(frozen=True, slots=True)
@@ -273,13 +298,18 @@ class Occupancy:
     free_E: bool = True
     free_SE: bool = True
 
+    @classmethod
+    def from_config(cls, config: str) -> Occupancy:
+        """The occupancy a scenario code describes (one letter per :data:`CONFIG_REGIONS`; the right side free)."""
+        return cls(**{f"free_{r}": c == "T" for r, c in zip(CONFIG_REGIONS, config, strict=True)})
+
     def fluents(self) -> dict[str, bool]:
-        """The MDP state: the four fluents of the paper's program."""
-        return {"free_N": self.free_N, "free_NW": self.free_NW, "free_W": self.free_W, "free_SW": self.free_SW}
+        """The MDP state: the four fluents of the paper's program, ``free_<region>``."""
+        return {f"free_{r}": getattr(self, f"free_{r}") for r in CONFIG_REGIONS}
 
     def config(self) -> str:
-        """The paper's four-letter code in its column order N, NW, SW, W (T = free)."""
-        return "".join("T" if f else "F" for f in (self.free_N, self.free_NW, self.free_SW, self.free_W))
+        """The paper's four-letter code (:data:`CONFIG_REGIONS` order, T = free)."""
+        return "".join("T" if getattr(self, f"free_{r}") else "F" for r in CONFIG_REGIONS)
 
 
 @dataclass(frozen=True, slots=True)
@@ -301,10 +331,3 @@ class Surroundings:
     lane: int
     offset_in_lane_m: float
     lane_width_m: float
-
-
-@dataclass(frozen=True, slots=True)
-class StepTimings:
-    """Wall time spent per stage over an episode [s]."""
-
-    seconds: dict[str, float] = field(default_factory=dict)

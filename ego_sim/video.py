@@ -23,6 +23,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from ego_sim import vtypes
 from ego_sim.errors import UserError
 from ego_sim.geometry.camera import Line, horizon_row, u_at_row
 from ego_sim.observe import Observation
@@ -36,9 +37,6 @@ TOPDOWN_SPAN_M = 60.0
 
 VELOCITY_LOOKAHEAD_S = 0.5
 """A track's velocity line ends where the car will be after this time [s]."""
-
-TRACK_BOX_M = (4.5, 1.8)
-"""Length and width of a track's box in the top-down view [m] (a typical car)."""
 
 DETECTED: RGB = (0, 230, 0)
 DESIRED: RGB = (0, 230, 230)
@@ -153,12 +151,24 @@ class VideoRecorder:
         fps: frames per second of the file (the camera rate plays it in real time) [Hz].
         scale: output pixels per camera pixel; 2 makes a 320x240 camera a 1920x480 video
             whose text and lines stay legible in a browser.
+        car: the other cars' vehicle type: a track's box in the top-down view has its size
+            (default: SUMO's ``car`` type).
     """
 
-    def __init__(self, path: Path, camera: VideoCamera, road: RoadGeometry, fps: float, *, scale: int = 2) -> None:
+    def __init__(
+        self,
+        path: Path,
+        camera: VideoCamera,
+        road: RoadGeometry,
+        fps: float,
+        *,
+        scale: int = 2,
+        car: vtypes.VehicleType | None = None,
+    ) -> None:
         if scale < 1:
             raise ValueError(f"scale must be >= 1, got {scale}")
         self.camera = camera
+        self.car = car or vtypes.car()
         self.road = road
         self.scale = scale
         self._writer = H264Writer(path, fps)
@@ -197,7 +207,7 @@ class VideoRecorder:
         top = self.camera.render_topdown(self.top_w, self.top_h, centre_x, TOPDOWN_SPAN_M).copy()
         px_per_m = self.top_w / TOPDOWN_SPAN_M
         c, s = math.cos(pose.heading_rad), math.sin(pose.heading_rad)
-        half_l, half_w = round(TRACK_BOX_M[0] / 2 * px_per_m), round(TRACK_BOX_M[1] / 2 * px_per_m)
+        half_l, half_w = round(self.car.length_m / 2 * px_per_m), round(self.car.width_m / 2 * px_per_m)
         for t in obs.tracks:
             wx, wy = pose.x_m + c * t.x_m - s * t.y_m, pose.y_m + s * t.x_m + c * t.y_m
             u = round(self.top_w / 2 + (wx - centre_x) * px_per_m)

@@ -22,17 +22,17 @@ def test_paper_campaign_is_the_papers_protocol() -> None:
     spec = load_spec(CAMPAIGNS_DIR / "paper.toml")
     episodes = expand(spec)
     assert spec.kind == "paper"
-    assert spec.perception == "sensors"
+    assert spec.template.perception == "sensors"
     assert len(episodes) == 320 == spec.n_episodes
     assert {e.config for e in episodes} == set(ALL_CONFIGS)
     for band in ("slow", "fast"):
         for config in ALL_CONFIGS:
-            assert sum(1 for e in episodes if e.band == band and e.config == config) == 10
+            assert sum(1 for e in episodes if e.band.name == band and e.config == config) == 10
     ids = [_labels(e)["episode_id"] for e in episodes]
     assert len(set(ids)) == 320
     assert len({e.seed for e in episodes}) == 320  # 31-bit crc seeds: no collision among these
     assert all(e.rules == DEFAULT_RULES.resolve() for e in episodes)
-    assert all(e.perception == "sensors" and e.duration_s == spec.duration_s for e in episodes)
+    assert all(e.perception == "sensors" and e.duration_s == spec.template.duration_s for e in episodes)
 
 
 def test_episode_seeds_derive_from_campaign_seed_and_identity() -> None:
@@ -40,7 +40,7 @@ def test_episode_seeds_derive_from_campaign_seed_and_identity() -> None:
     first, again = expand(spec), expand(load_spec(CAMPAIGNS_DIR / "paper.toml"))
     assert first == again
     e = next(e for e in first if _labels(e)["episode_id"] == "FTFT-fast-r03")
-    assert (e.config, e.band, _labels(e)["repetition"]) == ("FTFT", "fast", "3")
+    assert (e.config, e.band.name, _labels(e)["repetition"]) == ("FTFT", "fast", "3")
     assert e.seed == derive_seed(spec.seed, "paper", "FTFT", "fast", 3)
     assert _labels(e)["campaign"] == "paper"
 
@@ -48,16 +48,16 @@ def test_episode_seeds_derive_from_campaign_seed_and_identity() -> None:
 def test_density_and_smoke_campaigns() -> None:
     density = load_spec(CAMPAIGNS_DIR / "density.toml")
     assert density.kind == "density"
-    assert len(density.densities_veh_per_km_per_lane) >= 5
+    assert len(density.values("density_veh_per_km_per_lane")) >= 5
     episodes = expand(density)
     assert len(episodes) == density.n_episodes
     assert all(e.kind == "density" and e.config is None and e.density_veh_per_km_per_lane for e in episodes)
     assert {_labels(e)["episode_id"] for e in episodes} >= {"d5-fast-r00", "d60-fast-r02"}
 
     smoke = load_spec(CAMPAIGNS_DIR / "smoke.toml")
-    assert smoke.perception == "ground_truth"
+    assert smoke.template.perception == "ground_truth"
     assert smoke.n_episodes <= 10
-    assert smoke.duration_s <= 5
+    assert smoke.template.duration_s <= 5
 
 
 def _write(tmp_path: Path, body: str) -> Path:
@@ -69,7 +69,7 @@ def _write(tmp_path: Path, body: str) -> Path:
 
 def test_rules_path_relative_to_the_spec(tmp_path: Path) -> None:
     spec = load_spec(_write(tmp_path, 'configs = ["TTTT"]\nbands = ["slow"]\n'))
-    assert spec.rules == (tmp_path / "mine.pl").resolve()
+    assert spec.template.rules == (tmp_path / "mine.pl").resolve()
     assert [e.config for e in expand(spec)] == ["TTTT"]
 
 

@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from ego_sim.scenario import EGO_LENGTH_M, EGO_WIDTH_M
+from ego_sim import vtypes
 from ego_sim.traffic import Traffic, ensure_net
 from ego_sim.types import Controls, EgoPose
 from ego_sim.world import World
@@ -18,7 +18,9 @@ DT_S = 0.05
 def cosim() -> tuple[Traffic, World]:
     traffic = Traffic(ensure_net(), seed=5, step_length_s=DT_S)
     road = traffic.road
-    start = EgoPose(road.x_start_m + 200.0, road.lane_center_y_m[0], 0.0, 10.0, 0.0, EGO_LENGTH_M, EGO_WIDTH_M)
+    start = EgoPose(
+        road.x_start_m + 200.0, road.lane_center_y_m[0], 0.0, 10.0, 0.0, vtypes.ego().length_m, vtypes.ego().width_m
+    )
     traffic.add_ego(start)
     # A SUMO car behind the ego in its lane, wanting to go faster than the ego ever will.
     traffic.add_car("follower", lane=0, x_m=start.x_m - 25.0, speed_mps=10.0, keep_lane=True)

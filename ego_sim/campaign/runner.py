@@ -18,7 +18,7 @@ import os
 import sys
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import TextIO
 
@@ -27,8 +27,9 @@ from ego_sim.campaign.log import EPISODES_CSV, EpisodeLog
 from ego_sim.campaign.spec import CampaignSpec, expand, label
 from ego_sim.campaign.worker import columns
 from ego_sim.errors import UserError
-from ego_sim.policy import Limits, Policy
-from ego_sim.spec import EpisodeSpec
+from ego_sim.policy import DEFAULT_GAMMA, Limits, Policy
+from ego_sim.spec import EpisodeSpec, campaign_fields
+from ego_sim.types import Band
 
 
 @dataclass(frozen=True, slots=True)
@@ -188,34 +189,33 @@ def _check_same_campaign(log: EpisodeLog, episodes: Sequence[EpisodeSpec]) -> No
 
 
 def spec_record(spec: CampaignSpec) -> dict[str, object]:
-    """The resolved spec as plain JSON values (``campaign.json``)."""
-    return {
+    """The resolved spec as plain JSON values (``campaign.json``): the campaign's own keys, every
+    episode parameter the sweep leaves alone, and the sweep (field -> its values)."""
+    swept = dict(spec.sweep)
+    template = {k: v for k, v in asdict(spec.template).items() if k in campaign_fields() and k not in swept}
+    record: dict[str, object] = {
         "name": spec.name,
         "description": spec.description,
-        "kind": spec.kind,
         "spec_file": str(spec.path),
-        "rules": str(spec.rules),
-        "perception": spec.perception,
-        "duration_s": spec.duration_s,
         "seed": spec.seed,
         "repetitions": spec.repetitions,
         "seeds": list(spec.seeds),
-        "configs": list(spec.configs),
-        "bands": list(spec.bands),
-        "densities_veh_per_km_per_lane": list(spec.densities_veh_per_km_per_lane),
-        "step_length_s": spec.step_length_s,
-        "decision_hz": spec.decision_hz,
+        "episode_timeout_s": spec.episode_timeout_s,
         "episodes": spec.n_episodes,
+        **template,
+        "sweep": {k: [asdict(v) if isinstance(v, Band) else v for v in values] for k, values in spec.sweep},
     }
+    return json.loads(json.dumps(record, default=str))
 
 
-def solve_policy(rules: Path, limits: Limits) -> Policy:
-    """Solve ``rules`` under ``limits`` in a child process, refused unless the car executes every action."""
-    from ego_sim.control.behavior import BEHAVIORS
-    from ego_sim.policy import check_executable, solve
+def solve_policy(rules: Path, limits: Limits, gamma: float = DEFAULT_GAMMA) -> Policy:
+    """Solve ``rules`` with discount ``gamma`` under ``limits`` in a child process, refused unless the
+    simulator can drive it (:func:`ego_sim.episode.check_policy`)."""
+    from ego_sim.episode import check_policy
+    from ego_sim.policy import solve
 
-    policy = solve(rules, limits=limits)
-    check_executable(policy.actions, BEHAVIORS, where=rules)
+    policy = solve(rules, gamma=gamma, limits=limits)
+    check_policy(policy, rules)
     return policy
 
 
@@ -226,6 +226,7 @@ def write_policy(rules: Path, out_dir: Path, policy: Policy | None = None) -> Pa
         policy = solve_policy(rules, Limits())
     record = {
         "rules": str(rules),
+        "gamma": policy.gamma,
         "fluents": list(policy.fluents),
         "actions": list(policy.actions),
         "rows": policy.rows(),
@@ -269,11 +270,13 @@ def run_campaign(
 
     out_dir.mkdir(parents=True, exist_ok=True)
     episodes = expand(spec)
-    # Solve first, under the limits and on resume too: a rules file the solver rejects, or one that
-    # outgrows them, stops the campaign before any episode runs; the workers then solve it in-process.
-    policy = solve_policy(spec.rules, limits if limits is not None else Limits())
+    # Solve first, under the limits and on resume too, every rules file and discount of the campaign: one
+    # the solver rejects, one that outgrows the limits or one the simulator cannot drive stops the campaign
+    # before any episode runs; the workers then solve in-process. The report shows the first one's policy.
+    limits = limits if limits is not None else Limits()
+    policies = [solve_policy(r, limits, g) for r in spec.values("rules") for g in spec.values("gamma")]
     if not (resume and (out_dir / "policy.json").exists()):
-        write_policy(spec.rules, out_dir, policy)
+        write_policy(spec.values("rules")[0], out_dir, policies[0])
     try:
         source = spec.path.read_text(encoding="utf-8")
     except OSError:

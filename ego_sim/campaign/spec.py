@@ -1,45 +1,86 @@
 """Campaign specs: TOML files in ``campaigns/`` loaded into a frozen, validated :class:`CampaignSpec`.
 
-A spec is flat: every key is top level. Keys (units in the names)::
+A campaign is an episode *template* and a *sweep*. Every top-level key is either
+one of the campaign's own keys or a field of :class:`~ego_sim.spec.EpisodeSpec`
+(the same names, units and ranges as ``ego-sim run``'s flags). A field given one
+value sets it for every episode; a field given a list is swept: the episodes are
+every combination of the lists, times the repetitions::
 
-    name = "paper"                  # campaign name; the default output dir is reports/<name>/
+    name = "sweep"                  # campaign name; the default output dir is reports/<name>/
     description = "..."             # free text, shown in the report
-    kind = "paper"                  # "paper" (the 16 occupancy scenarios) or "density" (SUMO flows)
-    rules = "rules/driving.pl"      # relative to the spec's folder, else to the repository
-    perception = "sensors"          # "sensors" or "ground_truth"
-    duration_s = 20.0               # simulated time limit of one episode [s]
     seed = 2024                     # the campaign seed; every episode's seed derives from it
-    repetitions = 10                # episodes per cell (config x band, or density x band) ...
-    # seeds = [7, 8, 9]             # ... or, instead, these exact episode seeds in every cell
-    configs = "all"                 # "all" or a list of codes like "FTFT" (paper kind)
-    bands = ["slow", "fast"]
-    densities_veh_per_km_per_lane = [5, 10, 20]   # density kind only
-    step_length_s = 0.05            # SUMO / co-simulation step [s]
-    decision_hz = 10.0              # how often the policy is consulted [Hz]
+    repetitions = 10                # episodes per combination ...
+    # seeds = [7, 8, 9]             # ... or, instead, these exact episode seeds in every combination
     episode_timeout_s = 900.0       # wall time after which a running episode is killed [s]
 
-Every mistake is one :class:`~ego_sim.errors.UserError` line naming the file, the line
-in it, the field and the problem.
+    kind = "paper"                  # "paper" (the occupancy scenarios) or "density" (SUMO flows)
+    config = "all"                  # paper: "all", one code like "FTFT", or a list of codes
+    band = ["slow", "fast"]         # speed bands (default: every band, built-in and defined below)
+    # density_veh_per_km_per_lane = [5, 10, 20]   # density kind only
+    rules = "rules/driving.pl"      # relative to the spec's folder, else to the project's data
+    perception = "sensors"
+    duration_s = 20.0
+    gamma = [0.5, 0.9, 0.99]        # any other EpisodeSpec field, one value or a sweep:
+    lidar_noise_std_m = [0.1, 0.3]  # step_length_s, decision_hz, camera_hz, lidar_hz,
+                                    # camera_noise_std_frac, net, ...
+
+    [bands.crawl]                   # a band of your own, beside the built-in slow and fast
+    speed_mps = [1.0, 3.0]          # the other cars' speeds, uniform in [low, high] [m/s]
+    ego_cruise_mps = 5.0            # the ego's cruise speed [m/s]
+
+The older plural spellings ``configs``, ``bands = [...]`` and
+``densities_veh_per_km_per_lane`` are the same keys. The scenario (or the
+density) and the band always name an episode (``FTFT-slow-r03``,
+``d20-fast-r01``); another field enters the episode's id and seed only when it
+is swept (``FTFT-slow-gamma=0.5-r03``). Every mistake is one
+:class:`~ego_sim.errors.UserError` line naming the file, the line in it, the
+field and the problem.
 """
 
 from __future__ import annotations
 
+import difflib
+import itertools
 import math
 import re
 import tomllib
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Iterator
+from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any, Literal, cast
+from typing import Any
 
 from ego_sim.errors import UserError
-from ego_sim.paths import data_file
+from ego_sim.paths import data_root
 from ego_sim.seeding import derive_seed
-from ego_sim.spec import ALL_CONFIGS, BANDS, EpisodeSpec, PerceptionMode, check_band, check_config
+from ego_sim.spec import (
+    ALL_CONFIGS,
+    BANDS,
+    EpisodeSpec,
+    campaign_fields,
+    check_field,
+    check_number,
+    check_relations,
+    param,
+    show,
+    spec_fields,
+)
+from ego_sim.types import Band
 
-CampaignKind = Literal["paper", "density"]
+CAMPAIGN_KEYS = ("name", "description", "seed", "repetitions", "seeds", "episode_timeout_s", "bands")
+"""The campaign's own keys; every other key is an :class:`EpisodeSpec` field (``bands`` may be either)."""
 
-_NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
+ALIASES = {"configs": "config", "bands": "band", "densities_veh_per_km_per_lane": "density_veh_per_km_per_lane"}
+"""Older plural spellings of three fields (``bands`` only as a list: as tables it defines bands)."""
+
+CELL = {"paper": "config", "density": "density_veh_per_km_per_lane"}
+"""The field whose values are a campaign kind's cells; the cell and the band always name an episode."""
+
+MAX_EPISODES = 10_000_000
+"""A campaign with more episodes is refused before it is expanded."""
+
+_NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
+_BAND_NAME_RE = re.compile(r"[A-Za-z][A-Za-z0-9_]*")
+_BAND_KEYS = ("speed_mps", "ego_cruise_mps")
 
 
 @dataclass(frozen=True, slots=True)
@@ -49,165 +90,94 @@ class CampaignSpec:
     Attributes:
         path: the TOML file it was read from.
         name: campaign name, also the default output folder ``reports/<name>/``.
-        kind: ``"paper"`` or ``"density"``.
-        rules: the rules file, resolved to an absolute path.
-        perception: ``"sensors"`` or ``"ground_truth"``.
-        duration_s: simulated time limit of one episode [s].
+        template: every episode's parameters before the sweep (seed and labels are set per episode).
+        sweep: (field, values) of every swept field in expansion order: the band, the cell (config or
+            density), then the other swept fields in :class:`EpisodeSpec` order.
         seed: campaign seed.
-        repetitions: episodes per cell.
-        seeds: explicit episode seeds per cell (then ``repetitions == len(seeds)``), or empty.
-        configs: paper scenario codes (empty for density campaigns).
-        bands: speed bands.
-        densities_veh_per_km_per_lane: traffic densities (empty for paper campaigns) [veh/km/lane].
-        step_length_s: SUMO step [s].
-        decision_hz: decision rate [Hz].
+        repetitions: episodes per combination of the sweep.
+        seeds: explicit episode seeds per combination (then ``repetitions == len(seeds)``), or empty.
         episode_timeout_s: wall-time limit of one episode in a worker [s].
+        bands: the bands the spec defines under ``[bands.<name>]``.
         description: free text.
     """
 
     path: Path
     name: str
-    kind: CampaignKind
-    rules: Path
-    perception: PerceptionMode
-    duration_s: float
+    template: EpisodeSpec
+    sweep: tuple[tuple[str, tuple[Any, ...]], ...]
     seed: int
     repetitions: int
     seeds: tuple[int, ...]
-    configs: tuple[str, ...]
-    bands: tuple[str, ...]
-    densities_veh_per_km_per_lane: tuple[float, ...]
-    step_length_s: float
-    decision_hz: float
     episode_timeout_s: float
+    bands: tuple[Band, ...] = ()
     description: str = ""
 
     @property
+    def kind(self) -> str:
+        return self.template.kind
+
+    def values(self, name: str) -> tuple[Any, ...]:
+        """Every value field ``name`` takes in the campaign (its sweep, or the template's one value)."""
+        return dict(self.sweep).get(name, (getattr(self.template, name),))
+
+    @property
     def n_episodes(self) -> int:
-        cells = len(self.configs) if self.kind == "paper" else len(self.densities_veh_per_km_per_lane)
-        return cells * len(self.bands) * self.repetitions
+        return math.prod(len(values) for _, values in self.sweep) * self.repetitions
 
 
 # ----------------------------------------------------------------------------- locating fields
 
 
-def _line_of(text: str, field: str) -> int | None:
-    """The 1-based line where top-level key ``field`` is set in TOML ``text``, if it can be found."""
-    table = ""
+def _line_of(text: str, key: str, table: str = "") -> int | None:
+    """The 1-based line where ``key`` is set in ``table`` ("" = top level) of TOML ``text``, or where
+    the table ``[key]`` starts."""
+    current = ""
     key_re = re.compile(r"""^\s*(?:"([^"]*)"|'([^']*)'|([A-Za-z0-9_-]+))\s*=""")
     for number, line in enumerate(text.splitlines(), start=1):
         stripped = line.strip()
         if stripped.startswith("["):
-            table = stripped.strip("[] ")
+            current = stripped.strip("[] ")
+            if current == (f"{table}.{key}" if table else key):
+                return number
             continue
         m = key_re.match(line)
-        if m and table == "" and next(g for g in m.groups() if g is not None) == field:
+        if m and current == table and next(g for g in m.groups() if g is not None) == key:
             return number
     return None
 
 
 class _Reader:
-    """Reads typed fields from the parsed TOML, raising one-line errors that name file, line and field."""
+    """Where a key is, for one-line errors that name file, line and field."""
 
     def __init__(self, path: Path, text: str, data: dict[str, Any]):
         self.path = path
         self.text = text
         self.data = data
 
+    def where(self, field: str) -> str:
+        """``file:line: field`` (``field`` may be ``key[i]`` or ``table.name.key``)."""
+        dotted = field.split("[", 1)[0].split(".")
+        line = _line_of(self.text, dotted[-1], ".".join(dotted[:-1]))
+        return f"{self.path}:{line}: {field}" if line else f"{self.path}: {field}"
+
     def fail(self, field: str, problem: str, hint: str | None = None) -> UserError:
-        top = field.split("[", 1)[0]
-        line = _line_of(self.text, top)
-        where = f"{self.path}:{line}: {field}" if line else f"{self.path}: {field}"
-        return UserError(problem, where=where, hint=hint)
+        return UserError(problem, where=self.where(field), hint=hint)
 
-    def has(self, key: str) -> bool:
-        return key in self.data
-
-    def _get(self, key: str, default: Any) -> Any:
+    def string(self, key: str, default: str | None = None) -> str:
         if key not in self.data:
-            if default is _REQUIRED:
+            if default is None:
                 raise UserError(f"missing required key {key!r}", where=str(self.path))
             return default
-        return self.data[key]
-
-    def string(self, key: str, default: Any = None) -> str:
-        value = self._get(key, _REQUIRED if default is None else default)
+        value = self.data[key]
         if not isinstance(value, str):
-            raise self.fail(key, f"must be a string, got {_show(value)}")
+            raise self.fail(key, f"must be a string, got {show(value)}")
         return value
 
-    def choice(self, key: str, options: tuple[str, ...], default: str) -> str:
-        value = self.string(key, default)
-        if value not in options:
-            raise self.fail(key, f"must be one of {', '.join(map(repr, options))}, got {value!r}")
-        return value
-
-    def integer(self, key: str, default: Any, *, minimum: int) -> int:
-        value = self._get(key, default)
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise self.fail(key, f"must be an integer, got {_show(value)}")
-        if value < minimum:
-            raise self.fail(key, f"must be >= {minimum}, got {value}")
-        return value
-
-    def number(self, key: str, default: Any, *, positive: bool = True) -> float:
-        value = self._get(key, default)
-        return self._number(key, value, positive=positive)
-
-    def _number(self, field: str, value: Any, *, positive: bool) -> float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise self.fail(field, f"must be a number, got {_show(value)}")
-        number = float(value)
-        if not math.isfinite(number):
-            raise self.fail(field, f"must be finite, got {value}")
-        if positive and number <= 0:
-            raise self.fail(field, f"must be > 0, got {value}")
-        return number
-
-    def array(self, key: str, default: Any, item: Callable[[str, Any], Any]) -> tuple[Any, ...]:
-        value = self._get(key, default)
-        if not isinstance(value, list):
-            raise self.fail(key, f"must be a list, got {_show(value)}")
-        if not value:
-            raise self.fail(key, "must not be empty")
-        out = tuple(item(f"{key}[{i}]", v) for i, v in enumerate(value))
-        seen: set[Any] = set()
-        for i, v in enumerate(out):
-            if v in seen:
-                raise self.fail(f"{key}[{i}]", f"{v!r} is listed twice")
-            seen.add(v)
-        return out
-
-
-_REQUIRED: Any = object()
-
-
-def _show(value: Any) -> str:
-    kind = {bool: "a boolean", int: "an integer", float: "a number", str: "a string", list: "a list", dict: "a table"}
-    name = kind.get(type(value), type(value).__name__)
-    text = repr(value)
-    return f"{name} {text}" if len(text) <= 40 else name
+    def number(self, key: str, default: Any, **bounds: Any) -> Any:
+        return check_number(self.data.get(key, default), self.where(key), **bounds)
 
 
 # ----------------------------------------------------------------------------- loading
-
-_KEYS = (
-    "name",
-    "description",
-    "kind",
-    "rules",
-    "perception",
-    "duration_s",
-    "seed",
-    "repetitions",
-    "seeds",
-    "configs",
-    "bands",
-    "densities_veh_per_km_per_lane",
-    "step_length_s",
-    "decision_hz",
-    "episode_timeout_s",
-)
 
 
 def load_spec(path: str | Path) -> CampaignSpec:
@@ -231,163 +201,217 @@ def load_spec(path: str | Path) -> CampaignSpec:
 def parse_spec(data: dict[str, Any], *, path: Path, text: str = "") -> CampaignSpec:
     """Validate already-parsed TOML ``data`` (``text`` is the source, used to find line numbers)."""
     r = _Reader(path, text, data)
+    fields = set(campaign_fields())
+    known = (*CAMPAIGN_KEYS, *ALIASES, *campaign_fields())
     for key in data:
-        if key not in _KEYS:
-            close = [k for k in _KEYS if k.split("_")[0] == key.split("_")[0]]
-            hint = f"did you mean {close[0]!r}?" if close else f"known keys: {', '.join(_KEYS)}"
+        if key not in known:
+            close = difflib.get_close_matches(key, known, n=1)
+            hint = f"did you mean {close[0]!r}?" if close else f"known keys: {', '.join(known)}"
             raise r.fail(key, f"unknown key {key!r}", hint=hint)
 
     name = r.string("name")
-    if not _NAME_RE.match(name):
+    if not _NAME_RE.fullmatch(name):
         raise r.fail("name", f"{name!r} is not a usable folder name", hint="use letters, digits, '_', '-', '.'")
-    kind = cast(CampaignKind, r.choice("kind", ("paper", "density"), "paper"))
-    perception = cast(PerceptionMode, r.choice("perception", ("sensors", "ground_truth"), "sensors"))
-    rules = _resolve_rules(r, path)
+    custom = _custom_bands(r)
+    bands = {**BANDS, **{b.name: b for b in custom}}
+    keys = _keys(r, fields)  # field -> the key it is written as
 
-    if r.has("repetitions") and r.has("seeds"):
+    search = (path.parent, data_root())  # a relative file: beside the spec, else the project's
+
+    def values(field: str) -> Any:
+        """The field's checked value, or a tuple of its checked values when the spec lists several."""
+        key = keys[field]
+        raw = data[key]
+        if field == "config" and raw == "all":
+            return ALL_CONFIGS
+        if not isinstance(raw, list):
+            return check_field(field, raw, where=r.where(key), bands=bands, search=search)
+        if not param(spec_fields()[field]).sweep:
+            raise r.fail(key, "cannot be swept: give one value")
+        if not raw:
+            raise r.fail(key, "must not be empty")
+        out = tuple(
+            check_field(field, v, where=r.where(f"{key}[{i}]"), bands=bands, search=search) for i, v in enumerate(raw)
+        )
+        for i, v in enumerate(out):
+            if v in out[:i]:
+                raise r.fail(f"{key}[{i}]", f"{raw[i]!r} is listed twice")
+        return out
+
+    given = {field: values(field) for field in keys}
+    kind = given.pop("kind", EpisodeSpec().kind)
+    cell, other_cell = CELL[kind], CELL["density" if kind == "paper" else "paper"]
+    if other_cell in keys:
+        problem = (
+            "only a density campaign has densities" if kind == "paper" else "a density campaign has no paper scenarios"
+        )
+        raise r.fail(
+            keys[other_cell], problem, hint="kind = 'density'" if kind == "paper" else f"remove {keys[other_cell]!r}"
+        )
+    if kind == "density" and cell not in given:
+        raise UserError("missing required key 'density_veh_per_km_per_lane'", where=str(path))
+    axes = {
+        "band": _as_tuple(given.pop("band", tuple(bands.values()))),
+        cell: _as_tuple(given.pop(cell, ALL_CONFIGS)),
+        **{f: v for f, v in given.items() if isinstance(v, tuple)},
+    }
+    order = ["band", cell, *(f for f in spec_fields() if f in axes and f not in ("band", cell))]
+    sweep = tuple((f, axes[f]) for f in order)
+    template = replace(
+        EpisodeSpec(), kind=kind, config=None, **{f: v for f, v in given.items() if not isinstance(v, tuple)}
+    )
+    _check_ids(r, keys, sweep)
+    first = {"band": axes["band"][0], cell: axes[cell][0]}
+    for combination in _relation_combinations(sweep):
+        check_relations(replace(template, **first, **combination), where=lambda f: r.where(keys.get(f, f)))
+
+    if "repetitions" in data and "seeds" in data:
         raise r.fail("seeds", "give either 'repetitions' or 'seeds', not both")
     seeds: tuple[int, ...] = ()
-    if r.has("seeds"):
-        seeds = r.array("seeds", None, lambda f, v: _int_item(r, f, v))
+    if "seeds" in data:
+        if not isinstance(data["seeds"], list) or not data["seeds"]:
+            raise r.fail("seeds", f"must be a list of episode seeds, got {show(data['seeds'])}")
+        seeds = tuple(check_field("seed", v, where=r.where(f"seeds[{i}]")) for i, v in enumerate(data["seeds"]))
         repetitions = len(seeds)
     else:
-        repetitions = r.integer("repetitions", 1, minimum=1)
-
-    def band_item(field: str, value: Any) -> str:
-        if not isinstance(value, str):
-            raise r.fail(field, f"must be a string, got {_show(value)}")
-        if value not in BANDS:
-            raise r.fail(field, f"unknown speed band {value!r}", hint=f"use one of: {', '.join(BANDS)}")
-        return check_band(value, where=field)
-
-    bands = r.array("bands", list(BANDS), band_item)
-
-    configs: tuple[str, ...] = ()
-    densities: tuple[float, ...] = ()
-    if kind == "paper":
-        if r.has("densities_veh_per_km_per_lane"):
-            raise r.fail(
-                "densities_veh_per_km_per_lane", "only a density campaign has densities", hint="kind = 'density'"
-            )
-        configs = _configs(r)
-    else:
-        if r.has("configs"):
-            raise r.fail("configs", "a density campaign has no paper scenarios", hint="remove 'configs'")
-        densities = r.array("densities_veh_per_km_per_lane", _REQUIRED, lambda f, v: r._number(f, v, positive=True))
-
+        repetitions = r.number("repetitions", 1, integer=True, at_least=1)
     spec = CampaignSpec(
         path=path,
         name=name,
-        kind=kind,
-        rules=rules,
-        perception=perception,
-        duration_s=r.number("duration_s", 20.0),
-        seed=r.integer("seed", 0, minimum=0),
+        template=template,
+        sweep=sweep,
+        seed=r.number("seed", 0, integer=True, at_least=0),
         repetitions=repetitions,
         seeds=seeds,
-        configs=configs,
-        bands=bands,
-        densities_veh_per_km_per_lane=densities,
-        step_length_s=r.number("step_length_s", 0.05),
-        decision_hz=r.number("decision_hz", 10.0),
-        episode_timeout_s=r.number("episode_timeout_s", 900.0),
+        episode_timeout_s=r.number("episode_timeout_s", 900.0, above=0),
+        bands=custom,
         description=r.string("description", ""),
     )
-    if spec.decision_hz * spec.step_length_s > 1.0 + 1e-9:
+    if spec.n_episodes > MAX_EPISODES:
         raise r.fail(
-            "decision_hz",
-            f"{spec.decision_hz:g} Hz is faster than one decision per {spec.step_length_s:g} s step",
-            hint="lower decision_hz or step_length_s",
+            "seeds" if seeds else "repetitions",
+            f"the campaign has {spec.n_episodes} episodes, more than the limit of {MAX_EPISODES}",
+            hint="sweep fewer values or run fewer repetitions",
         )
-    if spec.step_length_s > spec.duration_s:
-        raise r.fail("step_length_s", f"{spec.step_length_s:g} s is longer than duration_s {spec.duration_s:g} s")
     return spec
 
 
-def _int_item(r: _Reader, field: str, value: Any) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise r.fail(field, f"must be an integer, got {_show(value)}")
-    if not 0 <= value < 2**31:
-        raise r.fail(field, f"must be in [0, 2^31), got {value}")
-    return value
+def _keys(r: _Reader, fields: set[str]) -> dict[str, str]:
+    """Which key the spec writes each episode field as (its name, or an older plural)."""
+    keys: dict[str, str] = {}
+    for key in r.data:
+        field = ALIASES.get(key, key)
+        if key == "bands" and isinstance(r.data[key], dict):
+            continue  # [bands.<name>] tables define bands
+        if field not in fields:
+            continue
+        if field in keys:
+            raise r.fail(key, f"give either {keys[field]!r} or {key!r}, not both")
+        keys[field] = key
+    return keys
 
 
-def _configs(r: _Reader) -> tuple[str, ...]:
-    if not r.has("configs") or r.data["configs"] == "all":
-        return ALL_CONFIGS
-    if isinstance(r.data["configs"], str):
-        raise r.fail("configs", f'must be "all" or a list of codes, got {r.data["configs"]!r}')
-
-    def item(field: str, value: Any) -> str:
-        if not isinstance(value, str):
-            raise r.fail(field, f"must be a string, got {_show(value)}")
-        try:
-            return check_config(value, where=field)
-        except UserError as exc:
-            raise r.fail(field, exc.message, hint=exc.hint) from None
-
-    return r.array("configs", None, item)
+def _as_tuple(value: Any) -> tuple[Any, ...]:
+    return value if isinstance(value, tuple) else (value,)
 
 
-def _resolve_rules(r: _Reader, path: Path) -> Path:
-    value = r.string("rules", "rules/driving.pl")
-    given = Path(value)
-    candidates = [given] if given.is_absolute() else [path.parent / given, data_file(given)]
-    for candidate in candidates:
-        if candidate.is_file():
-            return candidate.resolve()
-    tried = " or ".join(str(c) for c in candidates)
-    raise r.fail("rules", f"rules file {value!r} not found (looked for {tried})")
+def _custom_bands(r: _Reader) -> tuple[Band, ...]:
+    """The bands defined under ``[bands.<name>]``."""
+    tables = r.data.get("bands")
+    if not isinstance(tables, dict):
+        return ()
+    out = []
+    for name, table in tables.items():
+        where = f"bands.{name}"
+        if not isinstance(table, dict):
+            raise r.fail(where, f"must be a table with {' and '.join(_BAND_KEYS)}, got {show(table)}")
+        if not _BAND_NAME_RE.fullmatch(name):
+            raise r.fail(where, f"{name!r} is not a usable band name", hint="use letters, digits and '_'")
+        if name in BANDS:
+            raise r.fail(where, f"{name!r} is a built-in band", hint="give yours another name")
+        for key in table:
+            if key not in _BAND_KEYS:
+                raise r.fail(f"{where}.{key}", f"unknown key {key!r}", hint=f"a band has {' and '.join(_BAND_KEYS)}")
+        for key in _BAND_KEYS:
+            if key not in table:
+                raise r.fail(where, f"missing {key!r}")
+        speeds = table["speed_mps"]
+        if not isinstance(speeds, list) or len(speeds) != 2:
+            raise r.fail(f"{where}.speed_mps", f"must be [low, high] in m/s, got {show(speeds)}")
+        low = check_number(speeds[0], r.where(f"{where}.speed_mps[0]"), above=0)
+        high = check_number(speeds[1], r.where(f"{where}.speed_mps[1]"), at_least=low)
+        cruise = check_number(table["ego_cruise_mps"], r.where(f"{where}.ego_cruise_mps"), above=0)
+        out.append(Band(name, (low, high), cruise))
+    return tuple(out)
+
+
+def _relation_combinations(sweep: tuple[tuple[str, tuple[Any, ...]], ...]) -> Iterator[dict[str, Any]]:
+    """Every combination of the swept fields :func:`~ego_sim.spec.check_relations` compares
+    (step, duration, rates); the cells and the band are never None, so they do not matter to it."""
+    related = [(f, v) for f, v in sweep if f in ("step_length_s", "duration_s") or param(spec_fields()[f]).per_step]
+    for combination in itertools.product(*(values for _, values in related)):
+        yield dict(zip((f for f, _ in related), combination, strict=True))
+
+
+def _check_ids(r: _Reader, keys: dict[str, str], sweep: tuple[tuple[str, tuple[Any, ...]], ...]) -> None:
+    """Two values of a swept field must not name an episode alike (0.1 and 0.10000001, a/x.net.xml and b/x.net.xml)."""
+    for field, values in sweep:
+        texts = [id_text(v) for v in values]
+        for i, text in enumerate(texts):
+            if text in texts[:i]:
+                raise r.fail(
+                    f"{keys.get(field, field)}[{i}]", f"gives the same episode id {text!r} as an earlier value"
+                )
 
 
 # ----------------------------------------------------------------------------- expansion
 
 
-def episode_id(cell: str, band: str, repetition: int) -> str:
-    """The identity of one episode within a campaign, e.g. ``FTFT-slow-r03`` or ``d20-fast-r01``."""
-    return f"{cell}-{band}-r{repetition:02d}"
+def id_text(value: Any) -> str:
+    """A swept value as it appears in an episode id: ``0.5``, ``slow``, ``road.net.xml``."""
+    if isinstance(value, Band):
+        return value.name
+    if isinstance(value, Path):
+        return value.name
+    if isinstance(value, float):
+        return f"{value:g}"
+    return str(value)
 
 
-def _density_cell(density: float) -> str:
-    return f"d{density:g}"
+def episode_id(cell: str, band: str, repetition: int, swept: tuple[str, ...] = ()) -> str:
+    """The identity of one episode within a campaign, e.g. ``FTFT-slow-r03``, ``d20-fast-r01``, or with
+    swept fields ``FTFT-slow-gamma=0.5-lidar_noise_std_m=0.3-r03``."""
+    return "-".join((cell, band, *swept, f"r{repetition:02d}"))
+
+
+def _cell_text(kind: str, value: Any) -> str:
+    return f"d{value:g}" if kind == "density" else str(value)
 
 
 def expand(spec: CampaignSpec) -> list[EpisodeSpec]:
-    """Every episode of the campaign, in canonical order (band, cell, repetition).
+    """Every episode of the campaign, in canonical order (band, cell, other swept fields, repetition).
 
-    Each episode's seed is ``derive_seed(campaign seed, kind, cell, band, repetition)`` where the
-    cell is the scenario code or the density; with ``seeds = [...]`` the listed seed is used as is.
+    Each episode's seed is ``derive_seed(campaign seed, kind, cell, band, *swept, repetition)`` where
+    the cell is the scenario code or ``d<density>`` and ``swept`` the ``field=value`` texts of the
+    other swept fields (none in the paper's and the density campaigns); with ``seeds = [...]`` the
+    listed seed is used as is.
     """
-    cells: list[tuple[str, str | None, float | None]]
-    if spec.kind == "paper":
-        cells = [(c, c, None) for c in spec.configs]
-    else:
-        cells = [(_density_cell(d), None, d) for d in spec.densities_veh_per_km_per_lane]
+    (_, bands), (cell_field, cells), *others = spec.sweep
     out: list[EpisodeSpec] = []
-    for band in spec.bands:
-        for cell, config, density in cells:
-            for rep in range(spec.repetitions):
-                seed = spec.seeds[rep] if spec.seeds else derive_seed(spec.seed, spec.kind, cell, band, rep)
-                labels = (
-                    ("campaign", spec.name),
-                    ("episode_id", episode_id(cell, band, rep)),
-                    ("repetition", str(rep)),
-                )
-                out.append(
-                    EpisodeSpec(
-                        kind=spec.kind,
-                        seed=seed,
-                        config=config,
-                        band=band,
-                        density_veh_per_km_per_lane=density,
-                        duration_s=spec.duration_s,
-                        rules=spec.rules,
-                        perception=spec.perception,
-                        step_length_s=spec.step_length_s,
-                        decision_hz=spec.decision_hz,
-                        labels=labels,
-                    )
-                )
+    for band, cell, *combination in itertools.product(bands, cells, *(values for _, values in others)):
+        swept = tuple(f"{f}={id_text(v)}" for (f, _), v in zip(others, combination, strict=True))
+        changes = {"band": band, cell_field: cell, **{f: v for (f, _), v in zip(others, combination, strict=True)}}
+        cell_text = _cell_text(spec.kind, cell)
+        for rep in range(spec.repetitions):
+            seed = (
+                spec.seeds[rep] if spec.seeds else derive_seed(spec.seed, spec.kind, cell_text, band.name, *swept, rep)
+            )
+            labels = (
+                ("campaign", spec.name),
+                ("episode_id", episode_id(cell_text, band.name, rep, swept)),
+                ("repetition", str(rep)),
+            )
+            out.append(replace(spec.template, seed=seed, labels=labels, **changes))
     return out
 
 

@@ -28,7 +28,7 @@ def columns(label_keys: tuple[str, ...] = ("campaign", "episode_id", "repetition
 
 
 def _template() -> EpisodeResult:
-    return EpisodeResult(kind="paper", seed=0, config="", band="", density_veh_per_km_per_lane=0.0, perception="")
+    return EpisodeResult.of(EpisodeSpec())
 
 
 def result_row(result: EpisodeResult) -> Row:
@@ -43,17 +43,7 @@ def result_row(result: EpisodeResult) -> Row:
 
 def failed_row(spec: EpisodeSpec, reason: str, wall_time_s: float = 0.0) -> Row:
     """The CSV row of an episode that raised, timed out or whose worker died."""
-    result = EpisodeResult(
-        kind=spec.kind,
-        seed=spec.seed,
-        config=spec.config or "",
-        band=spec.band,
-        density_veh_per_km_per_lane=float(spec.density_veh_per_km_per_lane or 0.0),
-        perception=spec.perception,
-        end_reason=f"error: {reason}",
-        wall_time_s=wall_time_s,
-        labels=dict(spec.labels),
-    )
+    result = EpisodeResult.of(spec, end_reason=f"error: {reason}", wall_time_s=wall_time_s)
     row = result_row(result)
     row["error"] = " ".join(reason.split())
     return row

@@ -32,6 +32,7 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
+from ego_sim import vtypes
 from ego_sim.types import Surroundings, Track
 
 STEADY = "steady_motion"
@@ -56,8 +57,9 @@ class DriverConfig:
         k_gap_per_s: gain from gap error to speed [1/s].
         accel_max_mps2: largest speed-command increase rate [m/s^2].
         decel_max_mps2: largest speed-command decrease rate [m/s^2].
-        other_length_m: assumed length of a perceived car (centre to bumper is half of it) [m].
-        ego_length_m: the ego's length [m].
+        other_length_m: assumed length of a perceived car (centre to bumper is half of it) [m];
+            default: SUMO's ``car`` type.
+        ego_length_m: the ego's length [m]; default: SUMO's ``ego`` type (the MuJoCo chassis).
         return_behind_m: the overtaken lane counts as clear behind once no car's centre
             is within this distance behind the ego's centre in it [m].
         merge_time_s: how long a return to the right lane takes; a car in that lane must
@@ -72,8 +74,8 @@ class DriverConfig:
     k_gap_per_s: float = 0.6
     accel_max_mps2: float = 2.5
     decel_max_mps2: float = 7.0
-    other_length_m: float = 4.5
-    ego_length_m: float = 4.5
+    other_length_m: float = field(default_factory=lambda: vtypes.car().length_m)
+    ego_length_m: float = field(default_factory=lambda: vtypes.ego().length_m)
     return_behind_m: float = 9.0
     merge_time_s: float = 3.0
     settle_offset_m: float = 0.35
@@ -124,16 +126,18 @@ class Driver:
         action = self.policy(s.occupancy.fluents())
         self.counters.decisions += 1
         self.last_decision = action
+        if action not in BEHAVIORS:
+            # ego_sim.episode.check_policy refuses such a policy before an episode starts.
+            raise ValueError(f"the policy answered {action!r}, which no behavior carries out")
         if action == OVERTAKE and self.n_lanes > 1:
             self.behavior = OVERTAKE
-            if s.occupancy.free_W and _closing_ok(s):
+            if s.occupancy.free_W and self._closing_ok(s):
                 self.phase, self.target_lane = "change_left", s.lane + 1
                 self.counters.overtakes_started += 1
             else:
                 self.phase = "prepare"
-        else:
-            # An action the FSM has no behavior for keeps a safe gap.
-            self.behavior, self.phase = (action if action in (KEEP, STEADY) else KEEP), "lane_follow"
+        else:  # keep distance, steady motion, or an overtake on a one-lane road (it keeps a safe gap)
+            self.behavior, self.phase = (KEEP if action == OVERTAKE else action), "lane_follow"
         return action
 
     def step(self, s: Surroundings, dt_s: float) -> Command:
@@ -147,7 +151,7 @@ class Driver:
             if s.lane == self.target_lane:
                 if settled:
                     self.phase = "pass"
-            elif not s.occupancy.free_W or not _closing_ok(s):
+            elif not s.occupancy.free_W or not self._closing_ok(s):
                 # The target lane filled up beside or just behind us before we crossed: go back.
                 self.phase, self.target_lane = "change_right", s.lane
                 self.counters.overtakes_aborted += 1
@@ -181,6 +185,17 @@ class Driver:
                     return False
         return True
 
+    def _closing_ok(self, s: Surroundings, horizon_s: float = 3.0) -> bool:
+        """No car behind in the lane to the left would reach the ego within ``horizon_s`` [s]."""
+        half = s.lane_width_m / 2
+        centres_m = (self.config.other_length_m + self.config.ego_length_m) / 2
+        for t in s.tracks:
+            if t.x_m < 0.0 and half <= t.y_m + s.offset_in_lane_m < 3 * half and t.vx_mps > 0.0:
+                gap_m = -t.x_m - centres_m
+                if gap_m < t.vx_mps * horizon_s:
+                    return False
+        return True
+
     def _speed(self, s: Surroundings, dt_s: float) -> float:
         cfg = self.config
         target = cfg.cruise_mps
@@ -201,14 +216,3 @@ def _leader(s: Surroundings) -> Track | None:
     half = s.lane_width_m / 2
     ahead = [t for t in s.tracks if t.x_m > 0.0 and abs(t.y_m + s.offset_in_lane_m) < half]
     return min(ahead, key=lambda t: t.x_m, default=None)
-
-
-def _closing_ok(s: Surroundings, horizon_s: float = 3.0) -> bool:
-    """No car behind in the lane to the left would reach the ego within ``horizon_s`` [s]."""
-    half = s.lane_width_m / 2
-    for t in s.tracks:
-        if t.x_m < 0.0 and half <= t.y_m + s.offset_in_lane_m < 3 * half and t.vx_mps > 0.0:
-            gap_m = -t.x_m - 4.5
-            if gap_m < t.vx_mps * horizon_s:
-                return False
-    return True

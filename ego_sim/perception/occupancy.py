@@ -12,7 +12,7 @@ from collections.abc import Sequence
 import numpy as np
 import numpy.typing as npt
 
-from ego_sim.perception.tracking import CAR_LENGTH_M, CAR_WIDTH_M, EgoBox, Tracker, cluster, filter_points
+from ego_sim.perception.tracking import EgoBox, Tracker, cluster, filter_points
 from ego_sim.regions import RegionGeometry, occupancy
 from ego_sim.types import Occupancy, Track
 
@@ -51,8 +51,8 @@ def perceive_vehicles(
     ego_box: EgoBox | None = None,
     ground_z_m: float = 0.3,
     azimuth_step_deg: float = 1.0,
-    car_length_m: float = CAR_LENGTH_M,
-    car_width_m: float = CAR_WIDTH_M,
+    car_length_m: float | None = None,
+    car_width_m: float | None = None,
 ) -> list[Track]:
     """One lidar scan through the paper's steps: filter -> cluster -> track; returns the confirmed tracks.
 
@@ -64,7 +64,7 @@ def perceive_vehicles(
         ego_speed_mps, ego_yaw_rate_radps: the ego's odometry [m/s], [rad/s].
         ego_box, ground_z_m: see :func:`~ego_sim.perception.tracking.filter_points`.
         azimuth_step_deg: the lidar's horizontal resolution [deg].
-        car_length_m, car_width_m: the other cars' footprint [m].
+        car_length_m, car_width_m: the other cars' footprint [m] (default: SUMO's ``car`` type).
     """
     kept = filter_points(points_m, ground_z_m=ground_z_m, ego_box=ego_box)
     centres = cluster(

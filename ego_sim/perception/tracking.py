@@ -91,6 +91,7 @@ from scipy.spatial import cKDTree
 from sklearn.cluster import KMeans
 from threadpoolctl import ThreadpoolController
 
+from ego_sim import vtypes
 from ego_sim.errors import UserError
 from ego_sim.types import FloatArray, Track
 
@@ -98,8 +99,14 @@ IntArray = npt.NDArray[np.int64]
 
 _GRID_M = 0.25
 
-CAR_LENGTH_M = 4.5
-CAR_WIDTH_M = 1.8
+
+def car_size_m(length_m: float | None = None, width_m: float | None = None) -> tuple[float, float]:
+    """A car's footprint (length, width) [m]: as given, else SUMO's ``car`` type (``ego_sim.vtypes``)."""
+    if length_m is None or width_m is None:
+        car = vtypes.car()
+        length_m = car.length_m if length_m is None else length_m
+        width_m = car.width_m if width_m is None else width_m
+    return length_m, width_m
 
 
 @dataclass(frozen=True, slots=True)
@@ -180,8 +187,8 @@ def cluster_labels(
     *,
     link_m: float = 1.0,
     azimuth_step_deg: float = 1.0,
-    car_length_m: float = CAR_LENGTH_M,
-    car_width_m: float = CAR_WIDTH_M,
+    car_length_m: float | None = None,
+    car_width_m: float | None = None,
     slack_m: float = 0.6,
     max_k: int = 12,
 ) -> IntArray:
@@ -196,6 +203,7 @@ def cluster_labels(
         slack_m: tolerance on the footprint for noise and slight yaw [m].
         max_k: at most this many clusters per component.
     """
+    car_length_m, car_width_m = car_size_m(car_length_m, car_width_m)
     pts = _as_points(points_m, "cluster")
     n = len(pts)
     if n == 0:
@@ -326,9 +334,10 @@ def _face(vs: FloatArray, low: bool) -> float:
 
 
 def car_centre(
-    points_xy_m: npt.ArrayLike, *, car_length_m: float = CAR_LENGTH_M, car_width_m: float = CAR_WIDTH_M
+    points_xy_m: npt.ArrayLike, *, car_length_m: float | None = None, car_width_m: float | None = None
 ) -> tuple[float, float]:
     """The centre (x, y) [m] of a car whose visible faces produced ``points_xy_m`` (see module docstring)."""
+    car_length_m, car_width_m = car_size_m(car_length_m, car_width_m)
     xy = _as_points(points_xy_m, "car_centre")[:, :2]
     if len(xy) == 0:
         raise UserError("a car cluster needs at least one point", where="car_centre")
@@ -350,8 +359,8 @@ def cluster(
     points_m: npt.ArrayLike,
     rng_or_seed: int | np.random.Generator,
     *,
-    car_length_m: float = CAR_LENGTH_M,
-    car_width_m: float = CAR_WIDTH_M,
+    car_length_m: float | None = None,
+    car_width_m: float | None = None,
     min_points: int = 3,
     link_m: float = 1.0,
     azimuth_step_deg: float = 1.0,
@@ -361,6 +370,7 @@ def cluster(
     Clusters with fewer than ``min_points`` points are ignored (stray returns).
     See :func:`cluster_labels` and :func:`car_centre`.
     """
+    car_length_m, car_width_m = car_size_m(car_length_m, car_width_m)
     pts = _as_points(points_m, "cluster")
     labels = cluster_labels(
         pts,

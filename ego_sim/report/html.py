@@ -40,6 +40,7 @@ from ego_sim.report.tables import (
     stage_columns,
     timings,
 )
+from ego_sim.types import CONFIG_REGIONS
 
 VIDEOS_DIR = "videos"
 """A campaign folder's videos: ``videos/<episode_id>.mp4``, shown beside the episode's row."""
@@ -505,7 +506,7 @@ def _policy(policy: dict[str, Any] | None) -> str:
     fluents = [str(f) for f in policy.get("fluents") or sorted(policy["rows"][0].get("state", {}))]
     actions = [str(a) for a in policy.get("actions") or sorted(policy["rows"][0].get("q", {}))]
     actions.sort(key=lambda a: ACTIONS.index(a) if a in ACTIONS else len(ACTIONS))  # the paper's order
-    code = [f"free_{r}" for r in ("N", "NW", "SW", "W")]
+    code = [f"free_{r}" for r in CONFIG_REGIONS]
     has_code = all(c in fluents for c in code)
     head = (
         "<tr>"

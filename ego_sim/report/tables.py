@@ -13,11 +13,13 @@ import math
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import get_args
 
 import pandas as pd
 
 from ego_sim.report.stats import Share, poisson_score, wilson
 from ego_sim.scenario import CONFIG_REGIONS
+from ego_sim.types import CrashKind
 
 Row = dict[str, str]
 
@@ -29,7 +31,7 @@ ACTION_TITLES: dict[str, str] = {
     "overtaking": "Overtaking",
 }
 OTHER = "(other)"
-CRASH_TYPES: tuple[str, ...] = ("rear", "side", "other")
+CRASH_TYPES: tuple[str, ...] = get_args(CrashKind)
 
 # The paper's results (Sect. 5): 160 runs per band, 10 per configuration.
 PAPER_CONFUSION: dict[str, tuple[tuple[int, ...], ...]] = {

@@ -26,8 +26,9 @@ grass.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
+from ego_sim import vtypes
 from ego_sim.types import CameraSpec, LidarSpec, RoadGeometry
 
 GROUP_GROUND = 0
@@ -79,7 +80,7 @@ class CarParams:
     """The ego car's physical parameters (a mid-size saloon).
 
     Attributes:
-        length_m, width_m: chassis footprint [m].
+        length_m, width_m: chassis footprint [m]; default: the ego twin's in ``sumo_net/vtypes.add.xml``.
         height_m: top of the chassis above the road [m].
         clearance_m: bottom of the chassis box above the road [m].
         chassis_mass_kg: sprung mass [kg]; the wheels and knuckles add ``4 * wheel_mass_kg + 2 * knuckle_mass_kg``.
@@ -102,8 +103,8 @@ class CarParams:
             (2 * max_wheel_torque + 2 * max_brake_torque) / radius / mass (6.6 m/s^2).
     """
 
-    length_m: float = 4.5
-    width_m: float = 1.8
+    length_m: float = field(default_factory=lambda: vtypes.ego().length_m)
+    width_m: float = field(default_factory=lambda: vtypes.ego().width_m)
     height_m: float = 1.45
     clearance_m: float = 0.30
     chassis_mass_kg: float = 1420.0
