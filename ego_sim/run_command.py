@@ -20,7 +20,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         if p.flag is None:
             continue
         default = getattr(defaults, name)
-        options: dict[str, Any] = {"dest": name, "type": input_type(name), "help": p.help, "choices": choices(name)}
+        options: dict[str, Any] = {"dest": name, "type": input_type(name), "help": p.help}
+        if choices(name):  # shown, and checked by check_spec like every other value
+            options["metavar"] = "{" + ",".join(choices(name) or ()) + "}"
         if name == "config":
             options["required"] = True  # the scenario is what a run is about
         elif default is not None:

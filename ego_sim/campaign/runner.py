@@ -24,7 +24,7 @@ from typing import TextIO
 
 from ego_sim.campaign.executors import Executor
 from ego_sim.campaign.log import EPISODES_CSV, EpisodeLog
-from ego_sim.campaign.spec import CampaignSpec, expand, label
+from ego_sim.campaign.spec import CELL, CampaignSpec, expand, label
 from ego_sim.campaign.worker import columns
 from ego_sim.errors import UserError
 from ego_sim.policy import DEFAULT_GAMMA, Limits, Policy
@@ -191,8 +191,8 @@ def _check_same_campaign(log: EpisodeLog, episodes: Sequence[EpisodeSpec]) -> No
 def spec_record(spec: CampaignSpec) -> dict[str, object]:
     """The resolved spec as plain JSON values (``campaign.json``): the campaign's own keys, every
     episode parameter the sweep leaves alone, and the sweep (field -> its values)."""
-    swept = dict(spec.sweep)
-    template = {k: v for k, v in asdict(spec.template).items() if k in campaign_fields() and k not in swept}
+    skip = {*dict(spec.sweep), *CELL.values()}  # the swept fields, and the other kind's cell
+    template = {k: v for k, v in asdict(spec.template).items() if k in campaign_fields() and k not in skip}
     record: dict[str, object] = {
         "name": spec.name,
         "description": spec.description,

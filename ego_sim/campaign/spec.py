@@ -136,7 +136,7 @@ def _line_of(text: str, key: str, table: str = "") -> int | None:
     for number, line in enumerate(text.splitlines(), start=1):
         stripped = line.strip()
         if stripped.startswith("["):
-            current = stripped.strip("[] ")
+            current = stripped.strip("[] ").replace('"', "").replace("'", "")
             if current == (f"{table}.{key}" if table else key):
                 return number
             continue
@@ -202,7 +202,7 @@ def parse_spec(data: dict[str, Any], *, path: Path, text: str = "") -> CampaignS
     """Validate already-parsed TOML ``data`` (``text`` is the source, used to find line numbers)."""
     r = _Reader(path, text, data)
     fields = set(campaign_fields())
-    known = (*CAMPAIGN_KEYS, *ALIASES, *campaign_fields())
+    known = tuple(dict.fromkeys((*CAMPAIGN_KEYS, *ALIASES, *campaign_fields())))
     for key in data:
         if key not in known:
             close = difflib.get_close_matches(key, known, n=1)
