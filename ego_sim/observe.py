@@ -178,9 +178,9 @@ class GroundTruthObserver:
     camera_spec: CameraSpec
     lane_rate_hz: float = 10.0
     cars_rate_hz: float = 10.0
-    camera: None = None
-    last_frame: None = None
-    timings_s: Mapping[str, float] = field(default_factory=dict)
+    camera: None = field(default=None, init=False)  # it renders nothing
+    last_frame: None = field(default=None, init=False)
+    timings_s: Mapping[str, float] = field(default_factory=dict, init=False)
     _lanes: Rate = field(init=False)
     _cars: Rate = field(init=False)
     _estimate: LaneEstimate = field(default_factory=lambda: LaneEstimate(0.0, None, None))
