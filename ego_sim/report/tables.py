@@ -18,8 +18,7 @@ from typing import get_args
 import pandas as pd
 
 from ego_sim.report.stats import Share, poisson_score, wilson
-from ego_sim.scenario import CONFIG_REGIONS
-from ego_sim.types import CrashKind
+from ego_sim.types import CONFIG_REGIONS, CrashKind
 
 Row = dict[str, str]
 
