@@ -41,7 +41,7 @@ def main() -> None:
         end_offsets: list[float] = []
         for config in ALL_CONFIGS:
             for seed in range(args.seeds):
-                spec = EpisodeSpec(config=config, band=BANDS[band], seed=seed, perception=args.perception,
+                spec = EpisodeSpec(config=config, band=band, seed=seed, perception=args.perception,
                                    duration_s=args.duration, rules=DEFAULT_RULES)  # fmt: skip
                 r = run_episode(spec)
                 n += 1

@@ -61,7 +61,7 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=20.0)
     ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args()
-    spec = EpisodeSpec(config=args.config, band=BANDS[args.band], seed=1, perception=args.perception,
+    spec = EpisodeSpec(config=args.config, band=args.band, seed=1, perception=args.perception,
                        duration_s=args.duration, rules=DEFAULT_RULES)  # fmt: skip
     best = None
     for _ in range(args.repeats):

@@ -101,6 +101,7 @@ def _p(help: str, **kw: Any) -> dict[str, Param]:
 class EpisodeSpec:
     """One episode. Each field's :class:`Param` (its metadata) says what it is; units are in the names.
 
+    ``band`` may be given as a built-in band's name (``"fast"``); it is replaced by its :class:`Band`.
     ``labels`` is free-form identity (campaign, episode id, repetition) copied into the result.
     """
 
@@ -182,6 +183,10 @@ class EpisodeSpec:
         ),
     )
     labels: tuple[tuple[str, str], ...] = ()
+
+    def __post_init__(self) -> None:
+        if isinstance(self.band, str):  # a built-in band by name, as the CLI and a campaign spec write it
+            object.__setattr__(self, "band", check_band(self.band, where="band"))
 
 
 def param(f: Field[Any]) -> Param:

@@ -25,7 +25,7 @@ from ego_sim.campaign.spec import expand, load_spec
 from ego_sim.campaign.worker import WALL_CLOCK_COLUMNS, run_one
 from ego_sim.errors import UserError
 from ego_sim.paths import DEFAULT_RULES
-from ego_sim.spec import BANDS, EpisodeSpec
+from ego_sim.spec import EpisodeSpec
 
 SPEC = f"""
 name = "tiny"
@@ -177,7 +177,7 @@ def test_killed_worker_ctrl_c_and_resume(reference: Path, spec_file: Path, tmp_p
 def test_an_episode_that_raises_is_recorded_and_the_others_run(tmp_path: Path) -> None:
     def episode(name: str, config: str) -> EpisodeSpec:
         return EpisodeSpec(
-            config=config, band=BANDS["slow"], duration_s=3.0, perception="ground_truth", rules=DEFAULT_RULES,
+            config=config, band="slow", duration_s=3.0, perception="ground_truth", rules=DEFAULT_RULES,
             labels=(("campaign", "t"), ("episode_id", name), ("repetition", "0")),
         )  # fmt: skip
 
@@ -222,7 +222,7 @@ def test_an_episode_past_its_timeout_is_killed_and_recorded(tmp_path: Path) -> N
     episodes = [
         EpisodeSpec(
             config="FTFT",
-            band=BANDS["slow"],
+            band="slow",
             duration_s=600.0,
             perception="ground_truth",
             rules=DEFAULT_RULES,

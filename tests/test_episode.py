@@ -12,7 +12,7 @@ from ego_sim.cli import main
 from ego_sim.episode import run_episode
 from ego_sim.paths import DEFAULT_RULES
 from ego_sim.record import classify_crash
-from ego_sim.spec import BANDS, EpisodeSpec
+from ego_sim.spec import EpisodeSpec
 from ego_sim.types import Contact, EgoPose
 
 pytestmark = pytest.mark.slow
@@ -29,7 +29,7 @@ SUBSET = [
 
 
 def _spec(config: str, band: str, seed: int = 3, **kw: object) -> EpisodeSpec:
-    return EpisodeSpec(config=config, band=BANDS[band], seed=seed, perception="ground_truth", rules=DEFAULT_RULES, **kw)  # type: ignore[arg-type]
+    return EpisodeSpec(config=config, band=band, seed=seed, perception="ground_truth", rules=DEFAULT_RULES, **kw)  # type: ignore[arg-type]
 
 
 @pytest.mark.parametrize(("config", "band", "ideal"), SUBSET)

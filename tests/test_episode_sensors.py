@@ -13,14 +13,14 @@ from conftest import RunTwice
 
 from ego_sim.episode import run_episode
 from ego_sim.paths import DEFAULT_RULES
-from ego_sim.spec import BANDS, EpisodeSpec
+from ego_sim.spec import EpisodeSpec
 from ego_sim.types import CONFIG_REGIONS
 
 pytestmark = pytest.mark.slow
 
 
 def _spec(config: str, band: str, seed: int, **kw: object) -> EpisodeSpec:
-    return EpisodeSpec(config=config, band=BANDS[band], seed=seed, perception="sensors", rules=DEFAULT_RULES, **kw)  # type: ignore[arg-type]
+    return EpisodeSpec(config=config, band=band, seed=seed, perception="sensors", rules=DEFAULT_RULES, **kw)  # type: ignore[arg-type]
 
 
 @pytest.mark.parametrize(

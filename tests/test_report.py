@@ -39,7 +39,7 @@ from ego_sim.report.tables import (
     scenario_table,
     timings,
 )
-from ego_sim.spec import BANDS, EpisodeResult, EpisodeSpec
+from ego_sim.spec import EpisodeResult, EpisodeSpec
 
 IDEAL = {"TTTT": "steady_motion", "FFFF": "keep_distance", "FTTT": "overtaking"}
 
@@ -94,8 +94,7 @@ def write_campaign(out: Path, results: list[EpisodeResult], extra: list[dict[str
 
 def test_tables_reproduce_the_papers_figures_from_the_papers_outcomes(tmp_path: Path) -> None:
     failed = failed_row(
-        EpisodeSpec(config="FTFT", band=BANDS["slow"], labels=(("campaign", "t"), ("episode_id", "FTFT-slow-x"))),
-        "boom",
+        EpisodeSpec(config="FTFT", band="slow", labels=(("campaign", "t"), ("episode_id", "FTFT-slow-x"))), "boom"
     )
     write_campaign(tmp_path, papers_outcomes("slow") + papers_outcomes("fast"), [failed])
     rows = read_rows(tmp_path / "episodes.csv")
@@ -237,7 +236,7 @@ EVIL = '<script>alert("pwn")</script>&<img src=x onerror=alert(1)>'
 def test_every_string_from_files_is_escaped(tmp_path: Path) -> None:
     results = papers_outcomes("slow", name=EVIL)[:5]
     evil_failure = failed_row(
-        EpisodeSpec(config="FTFT", band=BANDS["slow"], labels=(("campaign", EVIL), ("episode_id", EVIL))), EVIL
+        EpisodeSpec(config="FTFT", band="slow", labels=(("campaign", EVIL), ("episode_id", EVIL))), EVIL
     )
     write_campaign(tmp_path, results, [evil_failure])
     evil_provenance = {"git_commit": EVIL, "command_line": EVIL, "rules_file": EVIL, "road_sha256": EVIL}

@@ -111,6 +111,12 @@ def test_check_spec_makes_values_their_type_and_refuses_what_python_callers_get_
         check_spec(EpisodeSpec(band=Band("odd", (3.0, 2.0), 5.0)))
 
 
+def test_a_built_in_band_may_be_given_by_name() -> None:
+    assert EpisodeSpec(band="fast").band == BANDS["fast"]  # type: ignore[arg-type]
+    with pytest.raises(UserError, match="band: unknown speed band 'medium'"):
+        EpisodeSpec(band="medium")  # type: ignore[arg-type]
+
+
 def test_episodes_csv_has_a_column_for_every_episode_parameter() -> None:
     header = columns()
     for name, f in spec_fields().items():
