@@ -9,7 +9,6 @@ import pytest
 
 from ego_sim.control import behavior
 from ego_sim.control.behavior import Driver, DriverConfig
-from ego_sim.errors import UserError
 from ego_sim.paths import DEFAULT_RULES
 from ego_sim.policy import Policy, solve
 from ego_sim.types import Occupancy, Surroundings, Track
@@ -97,10 +96,8 @@ def test_the_policy_is_not_consulted_while_changing_lanes(policy: Policy) -> Non
     assert d.counters.decisions == 1
 
 
-def test_an_action_no_behavior_carries_out_is_refused_not_driven_as_keep_distance() -> None:
-    with pytest.raises(UserError, match=r"rules\.pl: action 'dance' has no behavior to carry it out"):
-        behavior.check_actions(("keep_distance", "dance"), where="rules.pl")
-    behavior.check_actions(behavior.BEHAVIORS, where="rules.pl")
+def test_an_action_no_behavior_carries_out_is_not_driven_as_keep_distance() -> None:
+    """(ego_sim.episode.check_policy refuses such a policy before an episode starts; tests/test_policy_sandbox.py.)"""
     d = Driver(lambda state: "dance", DriverConfig(cruise_mps=EGO_MPS))
     with pytest.raises(ValueError, match="'dance', which no behavior carries out"):
         d.decide(_around([LEADER], free_N=False))

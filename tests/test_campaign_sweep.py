@@ -1,5 +1,6 @@
 """A campaign that sweeps episode parameters, with the real episode (SUMO + MuJoCo + ProbLog, sensors on),
-and rules files the simulator cannot drive, refused before any episode runs."""
+and a rules file whose fluents the simulator does not perceive, refused before any episode runs (actions
+no behavior carries out: tests/test_policy_sandbox.py)."""
 
 from __future__ import annotations
 
@@ -7,7 +8,6 @@ from pathlib import Path
 
 import pytest
 
-from ego_sim import cli
 from ego_sim.campaign.executors import LocalExecutor
 from ego_sim.campaign.log import read_rows
 from ego_sim.campaign.runner import run_campaign
@@ -74,25 +74,12 @@ def _rules(tmp_path: Path, after: str, line: str) -> Path:
     return path
 
 
-def test_an_action_no_behavior_carries_out_is_refused_before_anything_runs(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
-    rules = _rules(tmp_path, "action(steady_motion).", "action(dance).")
-    problem = f"{rules}: action 'dance' has no behavior to carry it out"
-    with pytest.raises(UserError, match=problem):
-        run_episode(EpisodeSpec(config="FTFT", rules=rules))
-    assert cli.main(["run", "--config", "FTFT", "--rules", str(rules)]) == 2
-    assert capsys.readouterr().err.strip().splitlines() == [
-        f"ego-sim run: {problem} (the simulator drives the actions steady_motion, keep_distance, overtaking)"
-    ]
-    spec = tmp_path / "c.toml"
-    spec.write_text(f'name = "c"\nrules = "{rules}"\nconfigs = ["FTFT"]\n')
-    with pytest.raises(UserError, match=problem):
-        run_campaign(load_spec(spec), tmp_path / "out", LocalExecutor(workers=1), progress=None)
-    assert not (tmp_path / "out" / "episodes.csv").exists()
-
-
 def test_a_fluent_the_simulator_does_not_perceive_is_refused(tmp_path: Path) -> None:
     rules = _rules(tmp_path, "state_fluent(free_W).", "state_fluent(free_E).\n0.5::free_E(1) :- free_E(0).")
     with pytest.raises(UserError, match="fluent 'free_E' is not one the simulator perceives"):
         run_episode(EpisodeSpec(config="FTFT", rules=rules))
+    spec = tmp_path / "c.toml"
+    spec.write_text(f'name = "c"\nrules = "{rules}"\nconfigs = ["FTFT"]\n')
+    with pytest.raises(UserError, match="fluent 'free_E' is not one the simulator perceives"):
+        run_campaign(load_spec(spec), tmp_path / "out", LocalExecutor(workers=1), progress=None)
+    assert not (tmp_path / "out" / "episodes.csv").exists()
