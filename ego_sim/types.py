@@ -187,6 +187,23 @@ class SumoCollision:
 
 
 @dataclass(frozen=True, slots=True)
+class SsmSummary:
+    """SUMO's surrogate safety measures of the ego over one run (:mod:`ego_sim.traffic.ssm`).
+
+    Attributes:
+        min_ttc_s: smallest time to collision over the ego's SSM conflicts [s]; None: no conflict had one.
+        max_drac_mps2: largest deceleration rate to avoid a crash [m/s^2]; None: none.
+        min_pet_s: smallest post-encroachment time [s]; None: none (on a straight road PET rarely applies).
+        conflicts: the number of SSM conflicts (encounters past one of SUMO's thresholds).
+    """
+
+    min_ttc_s: float | None = None
+    max_drac_mps2: float | None = None
+    min_pet_s: float | None = None
+    conflicts: int = 0
+
+
+@dataclass(frozen=True, slots=True)
 class CameraSpec:
     """Pinhole RGB camera on the ego car.
 

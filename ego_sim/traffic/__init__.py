@@ -11,6 +11,8 @@ each importing only those before it:
 * :mod:`~ego_sim.traffic.cars`: inserting and commanding SUMO's cars;
 * :mod:`~ego_sim.traffic.twin`: the ego car's twin and its shadow;
 * :mod:`~ego_sim.traffic.replay`: the output directory and its replay;
+* :mod:`~ego_sim.traffic.ssm`: SUMO's SSM device on the twin and its output
+  (pure: options and the reader);
 * :mod:`~ego_sim.traffic.sim`: :class:`Traffic`, one SUMO run (start, step,
   subscriptions, vehicle states, collisions, close), composed of the above.
 

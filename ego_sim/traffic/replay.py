@@ -32,7 +32,7 @@ so (facts of SUMO 1.28, its ``fcd-replay`` device and options):
   the run and does name the shadow (type ``ego.shadow``) when a car overlaps
   it; the bridge ignores those.
 * SUMO writes outputs with ``--precision`` digits after the point (default
-  2, which also shortens time stamps); a run writes :data:`FCD_PRECISION`,
+  2, which also shortens time stamps); every run writes :data:`FCD_PRECISION`,
   so that replayed positions, and the step a car at the road's end arrives,
   are the run's and not a rounding's.
 * FCD time ``t`` is the state after the step that began at ``t``
@@ -95,8 +95,6 @@ class SumoOutput:
             str(self.dir / FCD_FILE),
             "--collision-output",
             str(self.dir / COLLISION_FILE),
-            "--precision",
-            str(FCD_PRECISION),
         ]
 
     def start(self) -> None:

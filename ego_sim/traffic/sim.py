@@ -22,6 +22,8 @@ Facts about SUMO this module relies on:
 
 from __future__ import annotations
 
+import shutil
+import tempfile
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -30,7 +32,7 @@ import libsumo
 import numpy as np
 
 from ego_sim.errors import EpisodeError, UserError
-from ego_sim.traffic import flows
+from ego_sim.traffic import flows, ssm
 from ego_sim.traffic.cars import Cars, car_type
 from ego_sim.traffic.conventions import (
     CAR_TYPE,
@@ -43,9 +45,9 @@ from ego_sim.traffic.conventions import (
     processing_options,
 )
 from ego_sim.traffic.net import read_road, vtypes_path
-from ego_sim.traffic.replay import SumoOutput
+from ego_sim.traffic.replay import FCD_PRECISION, SumoOutput
 from ego_sim.traffic.twin import EgoTwin
-from ego_sim.types import EgoPose, RoadGeometry, SumoCollision, VehicleState
+from ego_sim.types import EgoPose, RoadGeometry, SsmSummary, SumoCollision, VehicleState
 
 _VARS = (libsumo.VAR_POSITION, libsumo.VAR_ANGLE, libsumo.VAR_SPEED, libsumo.VAR_LANE_INDEX)
 _SIM_VARS = (
@@ -69,6 +71,7 @@ def _sumo_command(net_path: Path, vtypes: Path, *, seed: int, step_length_s: flo
         "step-length": repr(step_length_s),
         "begin": "0",
         **processing_options(lc_duration_s),
+        "precision": str(FCD_PRECISION),
         "no-step-log": "true",
         "no-warnings": "true",
         "duration-log.disable": "true",
@@ -88,7 +91,10 @@ class Traffic:
         step_length_s: SUMO step, also the co-simulation step [s].
         output_dir: when given, SUMO writes its FCD output (``fcd.xml``) and
             collision output (``collisions.xml``) there, with a
-            ``replay.sumocfg`` that replays the run (:mod:`~ego_sim.traffic.replay`).
+            ``replay.sumocfg`` that replays the run (:mod:`~ego_sim.traffic.replay`),
+            and SUMO's SSM output (``ssm.xml``, :mod:`~ego_sim.traffic.ssm`);
+            without it the SSM output goes to a temporary directory, read and
+            removed at :meth:`close`.
         lane_change_duration_s: how long a SUMO car's lane change takes [s].
             0 (SUMO's default): it changes lanes within one step. > 0: SUMO's
             continuous lane changing, smooth sideways motion, at about 5x the
@@ -141,6 +147,7 @@ class Traffic:
                 lane_change_duration_s=float(lane_change_duration_s),
             )  # fmt: skip
             cmd += self._output.sumo_options()
+        self._ssm: SsmSummary | None = None
         self._time_s = 0.0
         self._view_range_m = None if view_range_m is None else float(view_range_m)
         self._size_m: dict[str, tuple[float, float]] = {}  # vehicle id -> (length, width) [m]
@@ -153,9 +160,14 @@ class Traffic:
         self._closed = True  # until SUMO runs
         if libsumo.simulation.isLoaded():
             raise EpisodeError("libsumo already runs a simulation in this process (not one of ours)")
+        # SUMO's SSM output goes beside the others, or to a directory of our own, removed at close().
+        self._ssm_tmp = self._output is None
+        self._ssm_dir = Path(tempfile.mkdtemp(prefix="ego_sim_ssm_")) if self._output is None else self._output.dir
         try:
-            libsumo.start(cmd)
+            libsumo.start(cmd + ssm.sumo_options(self._ssm_dir / ssm.SSM_FILE))
         except libsumo.TraCIException as exc:
+            if self._ssm_tmp:
+                shutil.rmtree(self._ssm_dir, ignore_errors=True)
             raise UserError(f"SUMO did not start: {exc}", where=net_path) from exc
         _open.append(self)
         self._closed = False
@@ -401,8 +413,20 @@ class Traffic:
         if self._closed:
             raise EpisodeError("this Traffic is closed")
 
+    def ssm(self) -> SsmSummary:
+        """SUMO's surrogate safety measures of the ego over the run, read from its SSM output at :meth:`close`.
+
+        Raises:
+            EpisodeError: the run is not closed yet (SUMO writes the output at its end), or the output is unreadable.
+        """
+        if self._ssm is None:
+            if not getattr(self, "_closed", True):
+                raise EpisodeError("SUMO's SSM output is complete only after close()")
+            raise EpisodeError("SUMO wrote no SSM output")
+        return self._ssm
+
     def close(self) -> None:
-        """End the SUMO run (output files are complete after this). Safe to call twice."""
+        """End the SUMO run (output files are complete after this) and read its SSM output. Safe to call twice."""
         if getattr(self, "_closed", True):
             return
         self._closed = True
@@ -415,6 +439,20 @@ class Traffic:
             finally:
                 if self in _open:
                     _open.remove(self)
+                self._read_ssm()
+
+    def _read_ssm(self) -> None:
+        path = self._ssm_dir / ssm.SSM_FILE
+        try:
+            if path.exists():  # SUMO writes the file when the first equipped vehicle is built
+                self._ssm = ssm.summarize(ssm.read_conflicts(path))
+            elif self._twin.added:
+                self._ssm = None
+            else:
+                self._ssm = SsmSummary()
+        finally:
+            if self._ssm_tmp:
+                shutil.rmtree(self._ssm_dir, ignore_errors=True)
 
     def __enter__(self) -> Traffic:
         return self

@@ -1,0 +1,127 @@
+"""SUMO's SSM device on the ego twin, against real SUMO: hand-worked TTC and DRAC, the shadow, the file."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from ego_sim.errors import EpisodeError
+from ego_sim.traffic import ssm
+from ego_sim.traffic.net import ensure_net
+from ego_sim.traffic.sim import Traffic
+from ego_sim.types import EgoPose
+
+DT_S = 0.05
+
+
+def pose(x_m: float, y_m: float, speed_mps: float) -> EgoPose:
+    return EgoPose(x_m, y_m, 0.0, speed_mps, 0.0, 4.5, 1.8)
+
+
+def approach(out: Path | None) -> Traffic:
+    """The ego at 10 m/s, 25.5 m behind a car at 4 m/s; after 61 steps (gap 7.2 m) it slows to 4 m/s."""
+    t = Traffic(ensure_net(), seed=3, step_length_s=DT_S, output_dir=out)
+    x0, y0 = t.road.x_start_m + 50.0, t.road.lane_center_y_m[0]
+    t.add_ego(pose(x0, y0, 10.0))
+    t.add_car("lead", lane=0, x_m=x0 + 30.0, speed_mps=4.0)
+    x, v = x0, 10.0
+    for k in range(160):
+        t.step()
+        if k == 61:
+            v = 4.0
+        x += v * DT_S
+        t.move_ego(pose(x, y0, v))
+    t.close()
+    return t
+
+
+def test_ttc_and_drac_of_an_approach_are_the_hand_worked_values(tmp_path: Path) -> None:
+    t = approach(tmp_path)
+    s = t.ssm()
+    # Closest: 7.2 m bumper to bumper closing at 6 m/s: TTC 1.2 s, DRAC 6^2 / (2 * 7.2) = 2.5 m/s^2.
+    assert s.min_ttc_s == pytest.approx(1.2, abs=0.06)
+    assert s.max_drac_mps2 == pytest.approx(2.5, abs=0.15)
+    assert s.min_pet_s is None  # no crossing or merging zone on a straight edge
+    assert s.conflicts == 1
+    # The figures are SUMO's own file's: read it here independently.
+    import xml.etree.ElementTree as ET
+
+    (conflict,) = ET.parse(tmp_path / ssm.SSM_FILE).getroot().iter("conflict")
+    assert (conflict.get("ego"), conflict.get("foe")) == ("ego", "lead")
+    assert float(conflict.find("minTTC").get("value")) == s.min_ttc_s  # type: ignore[union-attr]
+    assert float(conflict.find("maxDRAC").get("value")) == s.max_drac_mps2  # type: ignore[union-attr]
+
+
+def test_without_an_output_dir_the_file_goes_to_a_temporary_dir_that_is_removed() -> None:
+    t = approach(None)
+    assert t.ssm().conflicts == 1
+    assert not t._ssm_dir.exists()
+
+
+def test_the_figures_are_there_only_after_close() -> None:
+    with Traffic(ensure_net(), seed=3, step_length_s=DT_S) as t, pytest.raises(EpisodeError, match="after close"):
+        t.ssm()
+    assert t.ssm() == ssm.summarize([])
+
+
+def test_a_lane_change_behind_a_slow_car_is_a_conflict_of_the_shadow(tmp_path: Path) -> None:
+    # The ego crosses to the left lane in 3 s at 10 m/s behind a car at 5 m/s there; it stays 10 m/s
+    # only while its front is still in the right lane, then slows to 5 m/s on arrival.
+    t = Traffic(ensure_net(), seed=3, step_length_s=DT_S, output_dir=tmp_path)
+    road = t.road
+    x0, y0, y1 = road.x_start_m + 50.0, road.lane_center_y_m[0], road.lane_center_y_m[1]
+    t.add_ego(pose(x0, y0, 10.0))
+    t.add_car("left", lane=1, x_m=x0 + 25.0, speed_mps=5.0)
+    x, y, v = x0, y0, 10.0
+    for k in range(140):
+        t.step()
+        if 20 <= k < 80:
+            y += (y1 - y0) / 60
+        if k == 60:
+            v = 5.0
+        x += v * DT_S
+        t.move_ego(pose(x, y, v))
+    t.close()
+    conflicts = ssm.read_conflicts(tmp_path / ssm.SSM_FILE)
+    assert {c.ego for c in conflicts} == {"ego", "ego.shadow"}
+    assert {c.foe for c in conflicts} == {"left"}
+    shadow = next(c for c in conflicts if c.ego == "ego.shadow")
+    twin = next(c for c in conflicts if c.ego == "ego")
+    # Until the twin's front crosses the lane line (y = -3.2 m at 2.5 s, ego at x0 + 25 m, the car at
+    # x0 + 37.5 m) only the shadow is on the car's lane: 37.5 - 25 - 4.5 = 8 m closing at 5 m/s, 1.6 s
+    # (SUMO sees the step before: 1.65 s).
+    assert shadow.min_ttc_s == pytest.approx(1.65, abs=0.06)
+    # Then the twin: at 3.05 s (ego x0 + 30 m, the car x0 + 40.25 m) 5.75 m at 5 m/s before it slows.
+    assert twin.min_ttc_s == pytest.approx(1.15, abs=0.06)
+    assert t.ssm().min_ttc_s == min(c.min_ttc_s for c in conflicts if c.min_ttc_s is not None)
+    assert t.ssm().conflicts == 1  # the twin's and the shadow's encounters with "left" overlap: one conflict
+
+
+def test_read_conflicts_drops_pairs_of_twin_and_shadow_and_reads_na(tmp_path: Path) -> None:
+    path = tmp_path / "ssm.xml"
+    path.write_text(
+        """<SSMLog>
+    <conflict begin="0" end="4" ego="ego" foe="ego.shadow"><minTTC value="0.1"/></conflict>
+    <conflict begin="1" end="5" ego="ego" foe="a"><minTTC value="2.0"/><maxDRAC value="NA"/><PET value="NA"/></conflict>
+    <conflict begin="4.5" end="6" ego="ego.shadow" foe="a"><minTTC value="1.5"/><maxDRAC value="3.5"/></conflict>
+    <conflict begin="9" end="12" ego="ego" foe="a"><minTTC value="NA"/><maxDRAC value="4.0"/></conflict>
+    <conflict begin="2" end="3" ego="ego" foe="b"><PET value="1.25"/></conflict>
+</SSMLog>
+""",
+        encoding="utf-8",
+    )
+    conflicts = ssm.read_conflicts(path)
+    assert [(c.ego, c.foe) for c in conflicts] == [("ego", "a"), ("ego.shadow", "a"), ("ego", "a"), ("ego", "b")]
+    assert conflicts[0].max_drac_mps2 is None
+    assert conflicts[2].min_ttc_s is None
+    s = ssm.summarize(conflicts)
+    assert (s.min_ttc_s, s.max_drac_mps2, s.min_pet_s) == (1.5, 4.0, 1.25)
+    # a: [1, 5] and [4.5, 6] overlap (one), [9, 12] is another; b: one.
+    assert s.conflicts == 3
+
+
+def test_an_unreadable_file_is_an_episode_error(tmp_path: Path) -> None:
+    (tmp_path / "ssm.xml").write_text("<SSMLog><conflict", encoding="utf-8")
+    with pytest.raises(EpisodeError, match="SSM output"):
+        ssm.read_conflicts(tmp_path / "ssm.xml")
