@@ -5,8 +5,10 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Sequence
 
+import numpy as np
 import pytest
 
+from ego_sim import regions
 from ego_sim.control import behavior
 from ego_sim.control.behavior import Driver, DriverConfig
 from ego_sim.paths import DEFAULT_RULES
@@ -102,3 +104,56 @@ def test_an_action_no_behavior_carries_out_is_not_driven_as_keep_distance() -> N
     with pytest.raises(ValueError, match="'dance', which no behavior carries out"):
         d.decide(_around([LEADER], free_N=False))
     assert (d.behavior, d.phase) == (behavior.STEADY, "lane_follow")
+
+
+def _seen(tracks: Sequence[Track], *, offset_m: float = 0.0) -> Surroundings:
+    """Surroundings whose occupancy is the regions' own verdict on the tracks (as ground truth gives it)."""
+    xy = np.array([[t.x_m, t.y_m + offset_m] for t in tracks]).reshape(-1, 2)
+    occupancy = regions.occupancy(xy, LANE_M, regions.RegionGeometry(), right_lane_exists=False)
+    return Surroundings(occupancy, tracks, EGO_MPS, 0, offset_m, LANE_M)
+
+
+def test_a_same_speed_car_on_the_w_sw_border_does_not_make_the_ego_start_and_abort(policy: Policy) -> None:
+    # A left-lane car at the ego's speed drifting +-0.2 m about the W/SW border (6 m behind), 5 s of
+    # decisions at 10 Hz and steps at 20 Hz: before the start margin, it started and aborted about once a
+    # second (the border case of issue 9).
+    d = Driver(policy.action, DriverConfig(cruise_mps=EGO_MPS))
+    for k in range(50):
+        border = Track(id=4, x_m=-6.0 + 0.2 * (-1) ** k, y_m=LANE_M, vx_mps=0.0, vy_mps=0.0, age_s=2.0)
+        s = _seen([LEADER, border])
+        d.decide(s)
+        for _ in range(2):
+            d.step(s, 0.05)
+    assert (d.counters.overtakes_started, d.counters.overtakes_aborted) == (0, 0)
+    assert (d.behavior, d.phase) == (behavior.OVERTAKE, "prepare")
+    # Once the car has dropped back beyond the margin, the overtake starts.
+    far = Track(id=4, x_m=-8.5, y_m=LANE_M, vx_mps=0.0, vy_mps=0.0, age_s=2.0)
+    d.decide(_seen([LEADER, far]))
+    assert d.phase == "change_left"
+
+
+def test_the_crossing_watches_the_left_lane_ahead_and_aborts_for_a_short_gap(policy: Policy) -> None:
+    d = Driver(policy.action, DriverConfig(cruise_mps=EGO_MPS))
+    s = _around([LEADER], free_N=False)
+    d.decide(s)
+    d.step(s, 0.05)
+    assert d.phase == "change_left"
+    # Half-way across, a slower car ahead-left 10 m bumper to bumper (keep-distance gap: 4 + 1 s * 13 m/s).
+    slow_left = Track(id=5, x_m=14.5, y_m=LANE_M - 1.0, vx_mps=-3.0, vy_mps=0.0, age_s=0.5)
+    command = d.step(_around([LEADER, slow_left], offset_m=1.0, free_N=False, free_NW=False), 0.05)
+    assert (command.phase, command.target_lane) == ("change_right", 0)
+    assert d.counters.overtakes_aborted == 1
+
+
+def test_the_crossing_does_not_accelerate_towards_a_slower_car_ahead_left(policy: Policy) -> None:
+    # The leader in the ego's lane is far; in the left lane a slower car 25 m ahead bumper to bumper
+    # (more than the 17 m keep-distance gap, so the change goes on) sets the speed while crossing.
+    far_leader = dataclasses.replace(LEADER, x_m=60.0)
+    ahead_left = Track(id=6, x_m=29.5, y_m=LANE_M, vx_mps=-4.0, vy_mps=0.0, age_s=2.0)
+    d = Driver(policy.action, DriverConfig(cruise_mps=EGO_MPS + 3.0))
+    s = _around([far_leader, ahead_left], free_N=False)
+    d.decide(s)
+    speeds = [d.step(_around([far_leader, ahead_left], offset_m=0.5, free_N=False), 0.05).speed_mps for _ in range(10)]
+    assert d.phase == "change_left"
+    # Gap law on the car ahead-left: 9 + 0.6 * (25 - 17) = 13.8 m/s, above the ego's 13 but below the cruise.
+    assert max(speeds) <= 13.8 + 1e-9

@@ -8,11 +8,18 @@ out. Behaviors and their manoeuvre phases:
   gap (constant time-gap law), whatever its speed.
 * ``overtaking``: a manoeuvre in four phases: ``prepare``, keeping distance
   in the right lane until a decision finds the left lane safe to enter (free
-  beside the ego, nobody behind in it closing in within 3 s), as a driver
-  waits for a gap before indicating; ``change_left`` to the left lane;
-  ``pass`` the slower car; ``change_right`` back to the right lane once it is
-  clear behind. It aborts back to the right lane if the left lane fills up
-  while the ego is still crossing into it.
+  beside the ego with a margin, nobody behind in it closing in within 3 s,
+  nobody ahead in it nearer than the keep-distance gap), as a driver waits
+  for a gap before indicating; ``change_left`` to the left lane; ``pass`` the
+  slower car; ``change_right`` back to the right lane once it is clear
+  behind. It aborts back to the right lane if, while the ego is still
+  crossing, the left lane fills up beside it, a car closes in from behind, or
+  a car ahead in it comes nearer than the keep-distance gap. While crossing,
+  the speed law keeps its gap to the nearest car ahead in either lane.
+
+  Starting needs a margin that aborting does not (hysteresis): a car level
+  with the ego's lane change, on the border of the W region, would otherwise
+  start and abort the manoeuvre at every decision as it drifts across.
 
 The policy is consulted only while lane-following in the right lane, which
 includes ``prepare`` (the ego is still in its lane; the policy may call the
@@ -66,6 +73,10 @@ class DriverConfig:
             not close the gap within it [s].
         settle_offset_m: a lane change is complete when the ego's lateral offset from the
             target lane's centre is below this [m].
+        start_clearance_m: a lane change starts only when no car in the target lane has its
+            centre within this distance of the ego's centre along the road [m]; it aborts only
+            when one enters the W region (6 m, ``RegionGeometry.beside_half_m``), so a car
+            drifting along that border does not make the ego start and abort over and over.
     """
 
     cruise_mps: float
@@ -79,6 +90,7 @@ class DriverConfig:
     return_behind_m: float = 9.0
     merge_time_s: float = 3.0
     settle_offset_m: float = 0.35
+    start_clearance_m: float = 8.0
 
 
 @dataclass(slots=True)
@@ -131,7 +143,7 @@ class Driver:
             raise ValueError(f"the policy answered {action!r}, which no behavior carries out")
         if action == OVERTAKE and self.n_lanes > 1:
             self.behavior = OVERTAKE
-            if s.occupancy.free_W and self._closing_ok(s):
+            if s.occupancy.free_W and self._closing_ok(s) and self._left_lane_open(s, starting=True):
                 self.phase, self.target_lane = "change_left", s.lane + 1
                 self.counters.overtakes_started += 1
             else:
@@ -151,8 +163,8 @@ class Driver:
             if s.lane == self.target_lane:
                 if settled:
                     self.phase = "pass"
-            elif not s.occupancy.free_W or not self._closing_ok(s):
-                # The target lane filled up beside or just behind us before we crossed: go back.
+            elif not s.occupancy.free_W or not self._closing_ok(s) or not self._left_lane_open(s, starting=False):
+                # The target lane filled up beside, just behind or just ahead of us before we crossed: go back.
                 self.phase, self.target_lane = "change_right", s.lane
                 self.counters.overtakes_aborted += 1
         elif self.phase == "pass":
@@ -196,23 +208,50 @@ class Driver:
                     return False
         return True
 
+    def _left_lane_open(self, s: Surroundings, *, starting: bool) -> bool:
+        """The lane to the left has room: when ``starting``, no car level with the ego within
+        ``start_clearance_m``; always, no car ahead in it nearer than the keep-distance gap unless
+        it pulls away."""
+        cfg, half = self.config, s.lane_width_m / 2
+        for t in s.tracks:
+            if not half <= t.y_m + s.offset_in_lane_m < 3 * half:
+                continue
+            if starting and abs(t.x_m) <= cfg.start_clearance_m:
+                return False
+            if t.x_m > 0.0 and t.vx_mps <= 0.0 and self._gap_m(t) < self._desired_gap_m(s):
+                return False
+        return True
+
+    def _gap_m(self, leader: Track) -> float:
+        """Bumper-to-bumper gap to a car ahead [m]."""
+        return leader.x_m - (self.config.other_length_m + self.config.ego_length_m) / 2
+
+    def _desired_gap_m(self, s: Surroundings) -> float:
+        """The keep-distance gap at the ego's speed [m]."""
+        return self.config.standstill_gap_m + self.config.time_gap_s * s.ego_speed_mps
+
     def _speed(self, s: Surroundings, dt_s: float) -> float:
         cfg = self.config
         target = cfg.cruise_mps
-        leader = _leader(s)
-        if leader is not None and (self.behavior in (KEEP, OVERTAKE) or self.phase != "lane_follow"):
-            gap_m = leader.x_m - (cfg.other_length_m + cfg.ego_length_m) / 2
-            v_lead = max(0.0, s.ego_speed_mps + leader.vx_mps)
-            desired_gap_m = cfg.standstill_gap_m + cfg.time_gap_s * s.ego_speed_mps
-            target = min(target, max(0.0, v_lead + cfg.k_gap_per_s * (gap_m - desired_gap_m)))
+        leaders = [_leader(s)]
+        if self.phase == "change_left" and self.target_lane != s.lane:
+            leaders.append(_leader(s, lanes_left=self.target_lane - s.lane))  # crossing: both lanes ahead
+        if self.behavior in (KEEP, OVERTAKE) or self.phase != "lane_follow":
+            for leader in leaders:
+                if leader is None:
+                    continue
+                v_lead = max(0.0, s.ego_speed_mps + leader.vx_mps)
+                gap_error_m = self._gap_m(leader) - self._desired_gap_m(s)
+                target = min(target, max(0.0, v_lead + cfg.k_gap_per_s * gap_error_m))
         prev = s.ego_speed_mps if self._speed_cmd_mps is None else self._speed_cmd_mps
         cmd = min(prev + cfg.accel_max_mps2 * dt_s, max(prev - cfg.decel_max_mps2 * dt_s, target))
         self._speed_cmd_mps = cmd
         return cmd
 
 
-def _leader(s: Surroundings) -> Track | None:
-    """The nearest perceived car ahead in the ego's current lane."""
+def _leader(s: Surroundings, lanes_left: int = 0) -> Track | None:
+    """The nearest perceived car ahead in the ego's current lane, or in the lane ``lanes_left`` to its left."""
     half = s.lane_width_m / 2
-    ahead = [t for t in s.tracks if t.x_m > 0.0 and abs(t.y_m + s.offset_in_lane_m) < half]
+    centre_m = lanes_left * s.lane_width_m
+    ahead = [t for t in s.tracks if t.x_m > 0.0 and abs(t.y_m + s.offset_in_lane_m - centre_m) < half]
     return min(ahead, key=lambda t: t.x_m, default=None)
