@@ -20,6 +20,7 @@ from ego_sim.control import behavior
 from ego_sim.control.behavior import Command
 from ego_sim.observe import Observation, true_surroundings
 from ego_sim.regions import RegionGeometry
+from ego_sim.safety import crash_kind
 from ego_sim.spec import EpisodeResult
 from ego_sim.types import CONFIG_REGIONS, Contact, CrashKind, EgoPose, RoadGeometry, Surroundings, Track, VehicleState
 
@@ -38,7 +39,12 @@ TRACE_SENSOR_HEADER = ["perceived_state", "e_rho_px", "e_theta_rad", "tracks"]
 
 def classify_crash(pose: EgoPose, contact: Contact, other: VehicleState | None) -> CrashKind:
     """``rear``: the ego's front runs into a car ahead; ``rear_struck``: a car runs into the ego's back;
-    ``side``: lateral contact (typically during a lane change)."""
+    ``side``: lateral contact (typically during a lane change).
+
+    From the two footprints (:func:`ego_sim.safety.crash_kind`); only when the other car's state is
+    unknown, from where MuJoCo's contact point lies on the ego's footprint."""
+    if other is not None:
+        return crash_kind(pose, other)
     c, s = math.cos(pose.heading_rad), math.sin(pose.heading_rad)
     dx, dy = contact.x_m - pose.x_m, contact.y_m - pose.y_m
     along, across = c * dx + s * dy, -s * dx + c * dy

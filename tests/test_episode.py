@@ -123,3 +123,15 @@ def test_crash_classification() -> None:
     # Heading matters: the same contact point seen from an ego facing -x is at its back.
     flipped = EgoPose(100.0, 0.0, math.pi, 5.0, 0.0, 4.5, 1.8)
     assert classify_crash(flipped, Contact("a", 102.25, 0.1, 0.01), None) == "rear_struck"
+
+
+def test_a_policy_that_never_brakes_rear_ends_the_car_ahead_and_it_is_called_rear(tmp_path: Path) -> None:
+    # The paper's model with steady motion made worth +100: it drives on into the slower car ahead
+    # (FFFF, the car ahead 1 m off the ego's line at most). The MuJoCo contact point lands on the ego's
+    # front corner; the footprints say rear-end.
+    rules = tmp_path / "always_steady.pl"
+    rules.write_text(DEFAULT_RULES.read_text() + "\nutility(steady_motion, 100).\n")
+    r = run_episode(EpisodeSpec(config="FFFF", band="fast", seed=5, perception="ground_truth", rules=rules))
+    assert r.chosen_action == "steady_motion"
+    assert r.end_reason == "crash"
+    assert r.crash == "rear", (r.crash, r.crash_other, r.crash_time_s)
