@@ -211,6 +211,7 @@ class _Episode:
                     self.video_camera.close()
                 observer.close()
             recorder.finish(t, pose, driver.counters, observer.velocity_rmse_mps())
+        recorder.ssm(traffic.ssm())  # SUMO writes its SSM output when it closes
         timings = {k: round(v, 6) for k, v in self.timer.seconds.items()}
         timings.update({f"perception.{k}": round(v, 6) for k, v in observer.timings_s.items()})
         self.result.timings_s = timings

@@ -1,8 +1,9 @@
 """What an episode keeps: its figures, its trace, and the checks that end it.
 
 :class:`Recorder` is the last line of the step loop. Every step it scores the
-ego against ground truth (gap and time to collision to the car ahead, lane
-error on straight driving, behavior times), writes a trace row when asked,
+ego against ground truth (gap to the car ahead, time to collision of its
+footprint, braking and jerk, lane error on straight driving, behavior
+times; see :mod:`ego_sim.safety`), writes a trace row when asked,
 and says whether the episode is over: the ego's first crash (a MuJoCo
 contact with another car), the ego off the road, or at the road's end. At
 each decision it scores perceived against true occupancy. :meth:`finish`
@@ -20,9 +21,19 @@ from ego_sim.control import behavior
 from ego_sim.control.behavior import Command
 from ego_sim.observe import Observation, true_surroundings
 from ego_sim.regions import RegionGeometry
-from ego_sim.safety import crash_kind
+from ego_sim.safety import MotionMeter, crash_kind, footprint_ttc
 from ego_sim.spec import EpisodeResult
-from ego_sim.types import CONFIG_REGIONS, Contact, CrashKind, EgoPose, RoadGeometry, Surroundings, Track, VehicleState
+from ego_sim.types import (
+    CONFIG_REGIONS,
+    Contact,
+    CrashKind,
+    EgoPose,
+    RoadGeometry,
+    SsmSummary,
+    Surroundings,
+    Track,
+    VehicleState,
+)
 
 SETTLE_S = 5.0
 """Lane-keeping error is scored only on straight driving: at least this long after a lane change [s]."""
@@ -57,19 +68,13 @@ def classify_crash(pose: EgoPose, contact: Contact, other: VehicleState | None) 
     return "side"
 
 
-def gap_and_ttc(pose: EgoPose, vehicles: Sequence[VehicleState], road: RoadGeometry) -> tuple[float, float]:
-    """Bumper-to-bumper gap to the nearest car ahead in the ego's lane [m] and the time to collision [s]."""
+def gap_ahead(pose: EgoPose, vehicles: Sequence[VehicleState], road: RoadGeometry) -> float:
+    """Bumper-to-bumper gap to the nearest car ahead in the lane under the ego's centre [m]."""
     lane = road.lane_of(pose.y_m)
-    best_gap, ttc = math.inf, math.inf
-    for v in vehicles:
-        if v.lane != lane or v.x_m <= pose.x_m:
-            continue
-        gap = v.x_m - pose.x_m - (v.length_m + pose.length_m) / 2
-        if gap < best_gap:
-            best_gap = gap
-            closing = pose.speed_mps - v.speed_mps
-            ttc = gap / closing if closing > 1e-6 else math.inf
-    return best_gap, ttc
+    gaps = (
+        v.x_m - pose.x_m - (v.length_m + pose.length_m) / 2 for v in vehicles if v.lane == lane and v.x_m > pose.x_m
+    )
+    return min(gaps, default=math.inf)
 
 
 def _fmt(x: float) -> str:
@@ -109,6 +114,7 @@ class Recorder:
         result.timeline.append((0.0, first_behavior))
         self._policy_state = ""
         self._speed_sum, self._steps, self._min_ttc = 0.0, 0, math.inf
+        self._motion = MotionMeter(0.0, start.speed_mps)
         self._occ_hits = [0] * len(CONFIG_REGIONS)
         self._occ_decisions = 0
         self._lane_sq, self._lane_n = 0.0, 0
@@ -160,8 +166,9 @@ class Recorder:
             r.timeline.append((round(t, 3), command.behavior))
         self._steps += 1
         self._speed_sum += pose.speed_mps
-        gap, ttc = gap_and_ttc(pose, vehicles, road)
-        self._min_ttc = min(self._min_ttc, ttc)
+        gap = gap_ahead(pose, vehicles, road)
+        self._min_ttc = min(self._min_ttc, footprint_ttc(pose, vehicles))
+        self._motion.step(t, pose.speed_mps)
         lane = road.lane_of(pose.y_m)
         if command.phase not in behavior.LANE_FOLLOWING:
             self._last_manoeuvre_s = t
@@ -200,6 +207,14 @@ class Recorder:
             return "end_of_road"
         return None
 
+    def ssm(self, summary: SsmSummary) -> None:
+        """SUMO's surrogate safety measures of the run (read once SUMO has closed)."""
+        r = self.result
+        r.min_ttc_s = None if summary.min_ttc_s is None else round(summary.min_ttc_s, 4)
+        r.max_drac_mps2 = None if summary.max_drac_mps2 is None else round(summary.max_drac_mps2, 4)
+        r.min_pet_s = None if summary.min_pet_s is None else round(summary.min_pet_s, 4)
+        r.conflicts = summary.conflicts
+
     def finish(self, t: float, pose: EgoPose, counters: behavior.Counters, velocity_rmse_mps: float | None) -> None:
         """Fill the result's figures; write the trace."""
         r, road = self.result, self.road
@@ -213,7 +228,10 @@ class Recorder:
         r.steady_motion_time_s = round(self._times[behavior.STEADY], 6)
         r.keep_distance_time_s = round(self._times[behavior.KEEP], 6)
         r.overtaking_time_s = round(self._times[behavior.OVERTAKE], 6)
-        r.min_ttc_s = None if not math.isfinite(self._min_ttc) else round(self._min_ttc, 4)
+        r.min_ttc_footprint_s = None if not math.isfinite(self._min_ttc) else round(self._min_ttc, 4)
+        r.max_decel_mps2 = round(self._motion.max_decel_mps2, 4)
+        r.hard_brakes = self._motion.hard_brakes
+        r.max_jerk_mps3 = round(self._motion.max_jerk_mps3, 4)
         r.sumo_collisions = self._sumo_collisions
         r.decisions = counters.decisions
         r.overtakes_started, r.overtakes_completed = counters.overtakes_started, counters.overtakes_completed

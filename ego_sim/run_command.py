@@ -70,6 +70,13 @@ def summary_json(r: EpisodeResult) -> dict[str, object]:
         "velocity_rmse_mps": r.velocity_rmse_mps,
         "lane_offset_rms_m": r.lane_offset_rms_m,
         "min_ttc_s": r.min_ttc_s,
+        "max_drac_mps2": r.max_drac_mps2,
+        "min_pet_s": r.min_pet_s,
+        "conflicts": r.conflicts,
+        "min_ttc_footprint_s": r.min_ttc_footprint_s,
+        "max_decel_mps2": r.max_decel_mps2,
+        "hard_brakes": r.hard_brakes,
+        "max_jerk_mps3": r.max_jerk_mps3,
         "timeline": [[t, b] for t, b in r.timeline],
     }
 

@@ -23,7 +23,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from ego_sim.types import EgoPose, VehicleState
+from ego_sim.types import CrashKind, EgoPose, VehicleState
 
 HARD_BRAKE_MPS2 = 4.0
 """A deceleration beyond this is a hard brake [m/s^2] (about 0.4 g; comfort studies put harsh braking at 3-4 m/s^2)."""
@@ -47,7 +47,7 @@ def _box(v: EgoPose | VehicleState) -> _Box:
     return _Box(v.x_m, v.y_m, v.heading_rad, v.length_m, v.width_m)
 
 
-def crash_kind(ego: EgoPose, other: VehicleState) -> str:
+def crash_kind(ego: EgoPose, other: VehicleState) -> CrashKind:
     """How two touching footprints met: ``"rear"``, ``"rear_struck"`` or ``"side"``.
 
     ``rear``: the ego's front ran into the other car (the other is ahead,
@@ -104,15 +104,15 @@ def footprint_ttc(ego: EgoPose, vehicles: Sequence[VehicleState]) -> float:
 class MotionMeter:
     """The ego's braking and jerk from its forward speed, one sample per step.
 
-    Acceleration and jerk are finite differences over the step ``dt_s``
-    (forward speed sampled after each MuJoCo step). Figures (all >= 0):
-    ``max_decel_mps2``, ``max_jerk_mps3`` (largest absolute jerk), and
-    ``hard_brakes``: the number of hard-braking events, each a run of
-    consecutive steps decelerating beyond :data:`HARD_BRAKE_MPS2`.
+    Acceleration and jerk are finite differences between consecutive samples
+    (forward speed after each MuJoCo step, at the co-simulation step).
+    Figures (all >= 0): ``max_decel_mps2``, ``max_jerk_mps3`` (largest
+    absolute jerk), and ``hard_brakes``: the number of hard-braking events,
+    each a run of consecutive steps decelerating beyond :data:`HARD_BRAKE_MPS2`.
     """
 
-    def __init__(self, dt_s: float, speed0_mps: float) -> None:
-        self._dt = float(dt_s)
+    def __init__(self, time0_s: float, speed0_mps: float) -> None:
+        self._t = float(time0_s)
         self._v = float(speed0_mps)
         self._a: float | None = None
         self._braking = False
@@ -120,12 +120,15 @@ class MotionMeter:
         self.max_jerk_mps3 = 0.0
         self.hard_brakes = 0
 
-    def step(self, speed_mps: float) -> None:
-        a = (speed_mps - self._v) / self._dt
-        self._v = float(speed_mps)
+    def step(self, time_s: float, speed_mps: float) -> None:
+        dt = time_s - self._t
+        if not dt > 0:
+            return
+        a = (speed_mps - self._v) / dt
+        self._t, self._v = float(time_s), float(speed_mps)
         self.max_decel_mps2 = max(self.max_decel_mps2, -a)
         if self._a is not None:
-            self.max_jerk_mps3 = max(self.max_jerk_mps3, abs(a - self._a) / self._dt)
+            self.max_jerk_mps3 = max(self.max_jerk_mps3, abs(a - self._a) / dt)
         self._a = a
         braking = -a > HARD_BRAKE_MPS2
         if braking and not self._braking:

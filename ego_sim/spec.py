@@ -426,6 +426,18 @@ class EpisodeResult:
             and its siblings: the same per region.
         end_lane, end_offset_m: the ego's true lane at the end and its offset from that
             lane's centre, left positive [m].
+        min_ttc_s, max_drac_mps2, min_pet_s, conflicts: SUMO's surrogate safety measures
+            from its SSM device on the ego twin and its shadow (``ego_sim.traffic.ssm``):
+            the smallest time to collision [s], the largest deceleration rate to avoid a
+            crash [m/s^2] and the smallest post-encroachment time [s] over the ego's SSM
+            conflicts (None: no conflict had one; SUMO's thresholds TTC < 3 s, DRAC > 3 m/s^2,
+            PET < 2 s make an encounter a conflict), and the number of conflicts.
+        min_ttc_footprint_s: ours (``ego_sim.safety.footprint_ttc``): the smallest time to
+            collision of the ego's footprint against every car whose path overlaps it, every
+            step, no threshold [s] (None: nobody ever closed in).
+        max_decel_mps2, hard_brakes, max_jerk_mps3: from the ego's MuJoCo speed every step
+            (``ego_sim.safety.MotionMeter``): its largest deceleration [m/s^2], the number of
+            hard-braking events (beyond 4 m/s^2) and its largest absolute jerk [m/s^3].
     """
 
     kind: str
@@ -453,6 +465,13 @@ class EpisodeResult:
     overtakes_completed: int = 0
     overtakes_aborted: int = 0
     min_ttc_s: float | None = None
+    max_drac_mps2: float | None = None
+    min_pet_s: float | None = None
+    conflicts: int = 0
+    min_ttc_footprint_s: float | None = None
+    max_decel_mps2: float = 0.0
+    hard_brakes: int = 0
+    max_jerk_mps3: float = 0.0
     sumo_collisions: int = 0
     decisions: int = 0
     occupancy_accuracy: float | None = None

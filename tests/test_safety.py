@@ -105,13 +105,13 @@ def test_ttc_is_zero_when_touching() -> None:
 
 def test_motion_meter_counts_hard_brake_events_and_finds_the_extremes() -> None:
     dt = 0.05
-    meter = MotionMeter(dt, 10.0)
-    v = 10.0
+    meter = MotionMeter(0.0, 10.0)
+    t, v = 0.0, 10.0
     # 0.5 s at -5 m/s^2, 0.5 s steady, 0.25 s at -6 m/s^2, then -3 m/s^2 (not hard).
     for decel, steps in ((5.0, 10), (0.0, 10), (6.0, 5), (3.0, 10)):
         for _ in range(steps):
-            v -= decel * dt
-            meter.step(v)
+            t, v = t + dt, v - decel * dt
+            meter.step(t, v)
     assert meter.hard_brakes == 2
     assert meter.max_decel_mps2 == pytest.approx(6.0)
     # The largest jump in acceleration: 0 -> -6 m/s^2 within one step.

@@ -125,3 +125,37 @@ def test_an_unreadable_file_is_an_episode_error(tmp_path: Path) -> None:
     (tmp_path / "ssm.xml").write_text("<SSMLog><conflict", encoding="utf-8")
     with pytest.raises(EpisodeError, match="SSM output"):
         ssm.read_conflicts(tmp_path / "ssm.xml")
+
+
+@pytest.mark.slow
+def test_an_episodes_ssm_figures_are_those_of_sumos_file(tmp_path: Path) -> None:
+    # FTFT slow: the ego overtakes; while its rear is still in the right lane the shadow there closes in
+    # on the car ahead (SUMO's one-lane view: the shadow is lane-centred).
+    import xml.etree.ElementTree as ET
+
+    from ego_sim.episode import run_episode
+    from ego_sim.paths import DEFAULT_RULES
+    from ego_sim.spec import EpisodeSpec
+
+    spec = EpisodeSpec(
+        config="FTFT", band="slow", seed=3, perception="ground_truth", rules=DEFAULT_RULES, sumo_output_dir=tmp_path
+    )
+    r = run_episode(spec)
+    assert r.end_reason == "duration"
+    elements = [
+        c
+        for c in ET.parse(tmp_path / ssm.SSM_FILE).getroot().iter("conflict")
+        if c.get("ego") in ("ego", "ego.shadow") and c.get("foe") not in ("ego", "ego.shadow")
+    ]
+    assert elements, "SUMO logged no conflict"
+    ttc = [float(v) for c in elements if (v := c.find("minTTC").get("value")) != "NA"]  # type: ignore[union-attr]
+    drac = [float(v) for c in elements if (v := c.find("maxDRAC").get("value")) != "NA"]  # type: ignore[union-attr]
+    assert r.min_ttc_s == pytest.approx(min(ttc), abs=1e-4)
+    assert r.max_drac_mps2 == pytest.approx(max(drac), abs=1e-4)
+    assert r.min_pet_s is None
+    assert r.conflicts == len({c.get("foe") for c in elements})  # one encounter per foe in this scene
+    assert 0.0 < r.min_ttc_s < ssm.THRESHOLDS[0]
+    # Our own figures of the same run: the ego braked hard once, behind the slower car, after the first decision.
+    assert r.hard_brakes == 1
+    assert r.max_decel_mps2 > 4.0
+    assert r.min_ttc_footprint_s is not None
