@@ -65,9 +65,8 @@ def test_the_figures_are_there_only_after_close() -> None:
     assert t.ssm() == ssm.summarize([])
 
 
-def test_a_lane_change_behind_a_slow_car_is_a_conflict_of_the_shadow(tmp_path: Path) -> None:
-    # The ego crosses to the left lane in 3 s at 10 m/s behind a car at 5 m/s there; it stays 10 m/s
-    # only while its front is still in the right lane, then slows to 5 m/s on arrival.
+def test_a_lane_change_sumo_sees_the_target_lane_only_once_the_twins_front_crosses(tmp_path: Path) -> None:
+    # The ego crosses to the left lane in 3 s at 10 m/s behind a car at 5 m/s there, and slows to 5 m/s at 3.05 s.
     t = Traffic(ensure_net(), seed=3, step_length_s=DT_S, output_dir=tmp_path)
     road = t.road
     x0, y0, y1 = road.x_start_m + 50.0, road.lane_center_y_m[0], road.lane_center_y_m[1]
@@ -83,28 +82,21 @@ def test_a_lane_change_behind_a_slow_car_is_a_conflict_of_the_shadow(tmp_path: P
         x += v * DT_S
         t.move_ego(pose(x, y, v))
     t.close()
-    conflicts = ssm.read_conflicts(tmp_path / ssm.SSM_FILE)
-    assert {c.ego for c in conflicts} == {"ego", "ego.shadow"}
-    assert {c.foe for c in conflicts} == {"left"}
-    shadow = next(c for c in conflicts if c.ego == "ego.shadow")
-    twin = next(c for c in conflicts if c.ego == "ego")
-    # Until the twin's front crosses the lane line (y = -3.2 m at 2.5 s, ego at x0 + 25 m, the car at
-    # x0 + 37.5 m) only the shadow is on the car's lane: 37.5 - 25 - 4.5 = 8 m closing at 5 m/s, 1.6 s
-    # (SUMO sees the step before: 1.65 s).
-    assert shadow.min_ttc_s == pytest.approx(1.65, abs=0.06)
-    # Then the twin: at 3.05 s (ego x0 + 30 m, the car x0 + 40.25 m) 5.75 m at 5 m/s before it slows.
-    assert twin.min_ttc_s == pytest.approx(1.15, abs=0.06)
-    assert t.ssm().min_ttc_s == min(c.min_ttc_s for c in conflicts if c.min_ttc_s is not None)
-    assert t.ssm().conflicts == 1  # the twin's and the shadow's encounters with "left" overlap: one conflict
+    (conflict,) = ssm.read_conflicts(tmp_path / ssm.SSM_FILE)  # the shadow is neither equipped nor a foe
+    assert (conflict.ego, conflict.foe) == ("ego", "left")
+    # Last step before the slow-down, 3.05 s: ego x0 + 30 m, the car x0 + 40.25 m: 5.75 m at 5 m/s (SUMO
+    # reads the step before it: 1.1 s).
+    assert conflict.min_ttc_s == pytest.approx(1.15, abs=0.06)
+    assert t.ssm().conflicts == 1
 
 
-def test_read_conflicts_drops_pairs_of_twin_and_shadow_and_reads_na(tmp_path: Path) -> None:
+def test_read_conflicts_keeps_the_twins_and_reads_na(tmp_path: Path) -> None:
     path = tmp_path / "ssm.xml"
     path.write_text(
         """<SSMLog>
     <conflict begin="0" end="4" ego="ego" foe="ego.shadow"><minTTC value="0.1"/></conflict>
     <conflict begin="1" end="5" ego="ego" foe="a"><minTTC value="2.0"/><maxDRAC value="NA"/><PET value="NA"/></conflict>
-    <conflict begin="4.5" end="6" ego="ego.shadow" foe="a"><minTTC value="1.5"/><maxDRAC value="3.5"/></conflict>
+    <conflict begin="4.5" end="6" ego="other" foe="a"><minTTC value="0.5"/><maxDRAC value="9.5"/></conflict>
     <conflict begin="9" end="12" ego="ego" foe="a"><minTTC value="NA"/><maxDRAC value="4.0"/></conflict>
     <conflict begin="2" end="3" ego="ego" foe="b"><PET value="1.25"/></conflict>
 </SSMLog>
@@ -112,13 +104,11 @@ def test_read_conflicts_drops_pairs_of_twin_and_shadow_and_reads_na(tmp_path: Pa
         encoding="utf-8",
     )
     conflicts = ssm.read_conflicts(path)
-    assert [(c.ego, c.foe) for c in conflicts] == [("ego", "a"), ("ego.shadow", "a"), ("ego", "a"), ("ego", "b")]
+    assert [(c.ego, c.foe, c.begin_s) for c in conflicts] == [("ego", "a", 1.0), ("ego", "a", 9.0), ("ego", "b", 2.0)]
     assert conflicts[0].max_drac_mps2 is None
-    assert conflicts[2].min_ttc_s is None
+    assert conflicts[1].min_ttc_s is None
     s = ssm.summarize(conflicts)
-    assert (s.min_ttc_s, s.max_drac_mps2, s.min_pet_s) == (1.5, 4.0, 1.25)
-    # a: [1, 5] and [4.5, 6] overlap (one), [9, 12] is another; b: one.
-    assert s.conflicts == 3
+    assert (s.min_ttc_s, s.max_drac_mps2, s.min_pet_s, s.conflicts) == (2.0, 4.0, 1.25, 3)
 
 
 def test_an_unreadable_file_is_an_episode_error(tmp_path: Path) -> None:
@@ -129,8 +119,7 @@ def test_an_unreadable_file_is_an_episode_error(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_an_episodes_ssm_figures_are_those_of_sumos_file(tmp_path: Path) -> None:
-    # FTFT slow: the ego overtakes; while its rear is still in the right lane the shadow there closes in
-    # on the car ahead (SUMO's one-lane view: the shadow is lane-centred).
+    # FTTF fast (a paper seed): the ego closes in on the slower car ahead, brakes and keeps distance.
     import xml.etree.ElementTree as ET
 
     from ego_sim.episode import run_episode
@@ -138,24 +127,21 @@ def test_an_episodes_ssm_figures_are_those_of_sumos_file(tmp_path: Path) -> None
     from ego_sim.spec import EpisodeSpec
 
     spec = EpisodeSpec(
-        config="FTFT", band="slow", seed=3, perception="ground_truth", rules=DEFAULT_RULES, sumo_output_dir=tmp_path
-    )
+        config="FTTF", band="fast", seed=2083387866, perception="ground_truth", rules=DEFAULT_RULES,
+        sumo_output_dir=tmp_path,
+    )  # fmt: skip
     r = run_episode(spec)
     assert r.end_reason == "duration"
-    elements = [
-        c
-        for c in ET.parse(tmp_path / ssm.SSM_FILE).getroot().iter("conflict")
-        if c.get("ego") in ("ego", "ego.shadow") and c.get("foe") not in ("ego", "ego.shadow")
-    ]
+    elements = [c for c in ET.parse(tmp_path / ssm.SSM_FILE).getroot().iter("conflict") if c.get("ego") == "ego"]
     assert elements, "SUMO logged no conflict"
     ttc = [float(v) for c in elements if (v := c.find("minTTC").get("value")) != "NA"]  # type: ignore[union-attr]
     drac = [float(v) for c in elements if (v := c.find("maxDRAC").get("value")) != "NA"]  # type: ignore[union-attr]
     assert r.min_ttc_s == pytest.approx(min(ttc), abs=1e-4)
     assert r.max_drac_mps2 == pytest.approx(max(drac), abs=1e-4)
     assert r.min_pet_s is None
-    assert r.conflicts == len({c.get("foe") for c in elements})  # one encounter per foe in this scene
-    assert 0.0 < r.min_ttc_s < ssm.THRESHOLDS[0]
-    # Our own figures of the same run: the ego braked hard once, behind the slower car, after the first decision.
+    assert r.conflicts == len(elements)
+    # Our footprint TTC sees the same approach to the same car in the ego's lane: within a step's change.
+    assert r.min_ttc_footprint_s == pytest.approx(r.min_ttc_s, abs=0.1)
+    # Our own braking figures of the same run: the ego braked hard once, behind the slower car.
     assert r.hard_brakes == 1
     assert r.max_decel_mps2 > 4.0
-    assert r.min_ttc_footprint_s is not None

@@ -5,9 +5,8 @@ passes to SUMO, :func:`read_conflicts` and :func:`summarize` read the file SUMO 
 
 Facts about SUMO's SSM device (SUMO 1.28, ``MSDevice_SSM``) this relies on:
 
-* ``--device.ssm.explicit ID,...`` equips the named vehicles; a vehicle gets
-  its devices when it is built, so an id that is added later (the shadow is
-  added and removed during every lane change) is equipped each time.
+* ``--device.ssm.explicit ID,...`` equips the named vehicles (when they are
+  built).
 * Every equipped vehicle tracks an *encounter* with each vehicle within
   ``--device.ssm.range`` (default 50 m) and writes it as a
   ``<conflict begin= end= ego= foe=>`` element when one of its measures passed
@@ -30,16 +29,20 @@ Facts about SUMO's SSM device (SUMO 1.28, ``MSDevice_SSM``) this relies on:
   simulation, or when SUMO closes: the file is complete only after
   ``libsumo.close()``.
 * With SUMO's standard lane model a vehicle is on one lane only, so the
-  twin's device sees only the cars on the lane under its front bumper. The
-  shadow (:mod:`~ego_sim.traffic.twin`), the twin's stand-in on the lane it
-  overlaps during a lane change, is equipped too: its conflicts with a car
-  are the ego's conflicts on that lane. The twin and its shadow are never
-  foes of each other here (pairs of the two are dropped).
+  twin's device sees only the cars on the lane under its front bumper: during
+  a lane change it misses the other lane (the car ahead in the lane the ego
+  leaves, the car behind in the lane it enters until its front crosses).
+  :func:`ego_sim.safety.footprint_ttc` is the measure over both lanes.
+  Equipping the shadow (:mod:`~ego_sim.traffic.twin`) as well is no remedy:
+  it is lane-centred, so it closes in on the car ahead in the lane the ego is
+  leaving even when the ego's footprint overlaps that lane by a centimetre
+  and clears the car by a metre (tried: a clean FTFT overtake then had a
+  0.81 s "conflict"). Only the twin is equipped, and the shadow is no foe
+  (its encounters with the twin are dropped).
 """
 
 from __future__ import annotations
 
-import math
 import xml.etree.ElementTree as ET
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
@@ -56,15 +59,13 @@ MEASURES = ("TTC", "DRAC", "PET")
 THRESHOLDS = (3.0, 3.0, 2.0)
 """SUMO's default thresholds, in the order of :data:`MEASURES`: TTC < 3 s, DRAC > 3 m/s^2, PET < 2 s."""
 
-_EGO_IDS = frozenset((EGO_ID, SHADOW_ID))
-
 
 @dataclass(frozen=True, slots=True)
 class SsmConflict:
     """One ``<conflict>`` element of SUMO's SSM output.
 
     Attributes:
-        ego: the equipped vehicle (``"ego"`` or ``"ego.shadow"``).
+        ego: the equipped vehicle (``"ego"``).
         foe: the other vehicle.
         begin_s, end_s: SUMO's encounter times [s].
         min_ttc_s: the encounter's smallest time to collision [s] (None: SUMO wrote NA).
@@ -82,9 +83,9 @@ class SsmConflict:
 
 
 def sumo_options(path: Path) -> list[str]:
-    """SUMO's options that equip the twin and its shadow with an SSM device writing to ``path``."""
+    """SUMO's options that equip the twin with an SSM device writing to ``path``."""
     return [
-        "--device.ssm.explicit", f"{EGO_ID},{SHADOW_ID}",
+        "--device.ssm.explicit", EGO_ID,
         "--device.ssm.measures", " ".join(MEASURES),
         "--device.ssm.thresholds", " ".join(repr(t) for t in THRESHOLDS),
         "--device.ssm.file", str(path),
@@ -100,7 +101,7 @@ def _value(conflict: ET.Element, tag: str) -> float | None:
 
 
 def read_conflicts(path: Path) -> list[SsmConflict]:
-    """The ego's conflicts in SUMO's SSM output at ``path`` (the twin's and its shadow's; none between them).
+    """The ego twin's conflicts in SUMO's SSM output at ``path`` (none with its shadow).
 
     Raises:
         EpisodeError: the file is missing or not SUMO's SSM output.
@@ -112,7 +113,7 @@ def read_conflicts(path: Path) -> list[SsmConflict]:
     out = []
     for c in root.iter("conflict"):
         ego, foe = c.get("ego", ""), c.get("foe", "")
-        if ego not in _EGO_IDS or foe in _EGO_IDS:
+        if ego != EGO_ID or foe == SHADOW_ID:
             continue
         conflict = SsmConflict(
             ego=ego, foe=foe, begin_s=float(c.get("begin", "nan")), end_s=float(c.get("end", "nan")),
@@ -120,21 +121,6 @@ def read_conflicts(path: Path) -> list[SsmConflict]:
         )  # fmt: skip
         out.append(conflict)
     return out
-
-
-def count_conflicts(conflicts: Iterable[SsmConflict]) -> int:
-    """Conflicts of the ego: per foe, the twin's and the shadow's encounters that overlap in time count once."""
-    by_foe: dict[str, list[tuple[float, float]]] = {}
-    for c in conflicts:
-        by_foe.setdefault(c.foe, []).append((c.begin_s, c.end_s))
-    n = 0
-    for spans in by_foe.values():
-        end = -math.inf
-        for begin, stop in sorted(spans):
-            if begin > end:
-                n += 1
-            end = max(end, stop)
-    return n
 
 
 def _extreme(values: Iterable[float | None], pick: Callable[[list[float]], float]) -> float | None:
@@ -148,5 +134,5 @@ def summarize(conflicts: Sequence[SsmConflict]) -> SsmSummary:
         min_ttc_s=_extreme((c.min_ttc_s for c in conflicts), min),
         max_drac_mps2=_extreme((c.max_drac_mps2 for c in conflicts), max),
         min_pet_s=_extreme((c.min_pet_s for c in conflicts), min),
-        conflicts=count_conflicts(conflicts),
+        conflicts=len(conflicts),
     )
