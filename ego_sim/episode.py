@@ -194,7 +194,7 @@ class _Episode:
             driver = behavior.Driver(self.policy.action, config, n_lanes=road.n_lanes)
             recorder = Recorder(
                 self.result, road, self.geometry, sensors=spec.perception == "sensors", trace_path=spec.trace_path,
-                start=start, first_behavior=driver.behavior, scenario_ids=scenario_ids,
+                start=start, first_behavior=driver.behavior, scenario_ids=scenario_ids, policy=self.policy.action,
             )  # fmt: skip
             keeper = LaneKeeper(
                 self.camera_spec, road.lane_width_m, world.car.wheelbase_m, n_lanes=road.n_lanes,
@@ -234,7 +234,7 @@ class _Episode:
                 s = self._believe(p, obs, pose, s)  # the believed lane and the regions around it
             with timer(Stage.DECISION):
                 if decisions.due(t):  # the policy, when a decision is due
-                    p.recorder.decision(p.driver.decide(s), s, pose, vehicles)
+                    p.recorder.decision(t, p.driver.decide(s), s, pose, vehicles)
             with timer(Stage.CONTROL):
                 command = p.driver.step(s, dt)  # the behavior FSM: speed and target lane
                 if obs.lanes_new:

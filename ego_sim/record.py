@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import csv
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 
 from ego_sim.control import behavior
@@ -46,6 +46,23 @@ TRACE_HEADER = [
     *(f"true_{r}" for r in CONFIG_REGIONS), "policy_state", "gap_ahead_m", "speed_cmd_mps", "steer_rad",
 ]  # fmt: skip
 TRACE_SENSOR_HEADER = ["perceived_state", "e_rho_px", "e_theta_rad", "tracks"]
+DECISION_HEADER = [
+    "time_s", "x_m", "y_m", "speed_mps", "lane", "true_state", "perceived_state", "true_action", "action", "agree",
+    "wrong_regions",
+]  # fmt: skip
+"""The decision trace (:func:`decision_trace_path`): one row per decision. ``true_action`` is the policy's
+action on ``true_state``, ``action`` its action on ``perceived_state`` (what the ego did); ``wrong_regions``
+lists the regions perceived wrong, space-separated."""
+
+
+# (true, perceived) letter of a region's fluent -> its confusion cell, "free" the positive.
+_CELL = {("T", "T"): "tp", ("F", "T"): "fp", ("T", "F"): "fn", ("F", "F"): "tn"}
+
+
+def decision_trace_path(trace_path: Path) -> Path:
+    """The decision trace beside a per-step trace: ``t.csv`` -> ``t.decisions.csv``."""
+    trace_path = Path(trace_path)
+    return trace_path.with_name(f"{trace_path.stem}.decisions.csv")
 
 
 def classify_crash(pose: EgoPose, contact: Contact, other: VehicleState | None) -> CrashKind:
@@ -100,9 +117,11 @@ class Recorder:
         start: EgoPose,
         first_behavior: str,
         scenario_ids: Iterable[str] = (),
+        policy: Callable[[Mapping[str, bool]], str] | None = None,
     ) -> None:
         self.result = result
         self.scenario_ids = frozenset(scenario_ids)
+        self.policy = policy
         self.road = road
         self.geometry = geometry
         self.sensors = sensors
@@ -120,6 +139,7 @@ class Recorder:
         self._lane_sq, self._lane_n = 0.0, 0
         self._last_manoeuvre_s = -math.inf
         self._sumo_collisions = 0
+        self._decision_rows: list[list[object]] = []
 
     def sumo(self, collisions: int, lost: Iterable[tuple[str, str]]) -> bool:
         """SUMO's last step: how many collisions it reported among its own cars, and the cars it lost
@@ -130,8 +150,17 @@ class Recorder:
             self.result.end_reason = f"sumo: vehicle {gone[0]} {gone[1]}"
         return gone is not None
 
-    def decision(self, action: str | None, s: Surroundings, pose: EgoPose, vehicles: Sequence[VehicleState]) -> None:
-        """The policy was consulted on ``s`` and answered ``action`` (None: the driver did not consult it)."""
+    def decision(
+        self, t: float, action: str | None, s: Surroundings, pose: EgoPose, vehicles: Sequence[VehicleState]
+    ) -> None:
+        """The policy was consulted at ``t`` [s] on the perceived ``s`` and answered ``action`` (None: the
+        driver did not consult it).
+
+        Scores it against ground truth: the policy's action on the true state
+        (agreement), and each region's fluent perceived against true (the
+        confusion counts; a region wrong at a disagreeing decision is one of
+        its causes).
+        """
         if action is None:
             return
         r = self.result
@@ -139,8 +168,27 @@ class Recorder:
         if not r.chosen_action:  # the first decision is the episode's chosen action
             r.chosen_action = action
             r.correct = action == r.ideal_action
+        true_occupancy = true_surroundings(pose, vehicles, self.road, self.geometry).occupancy
+        truth = true_occupancy.config()
+        true_action = self.policy(true_occupancy.fluents()) if self.policy is not None else ""
+        agree = action == true_action
+        r.decisions_agreeing += int(agree)
+        wrong = []
+        for region, true_free, seen_free in zip(CONFIG_REGIONS, truth, self._policy_state, strict=True):
+            key = f"free_{region}_{_CELL[true_free, seen_free]}"
+            setattr(r, key, getattr(r, key) + 1)
+            if true_free != seen_free:
+                wrong.append(region)
+                if not agree:
+                    key = f"disagreements_{region}"
+                    setattr(r, key, getattr(r, key) + 1)
+        if self.trace_path is not None:
+            row: list[object] = [
+                f"{t:.3f}", f"{pose.x_m:.4f}", f"{pose.y_m:.4f}", f"{pose.speed_mps:.4f}", self.road.lane_of(pose.y_m),
+                truth, self._policy_state, true_action, action, int(agree), " ".join(wrong),
+            ]  # fmt: skip
+            self._decision_rows.append(row)
         if self.sensors:
-            truth = true_surroundings(pose, vehicles, self.road, self.geometry).occupancy.config()
             self._occ_decisions += 1
             for i, (a, b) in enumerate(zip(truth, self._policy_state, strict=True)):
                 self._occ_hits[i] += a == b
@@ -251,3 +299,7 @@ class Recorder:
                 writer = csv.writer(fh)
                 writer.writerow(TRACE_HEADER + (TRACE_SENSOR_HEADER if self.sensors else []))
                 writer.writerows(self._rows)
+            with decision_trace_path(path).open("w", newline="") as fh:
+                writer = csv.writer(fh)
+                writer.writerow(DECISION_HEADER)
+                writer.writerows(self._decision_rows)

@@ -69,6 +69,12 @@ def summary_json(r: EpisodeResult) -> dict[str, object]:
         ),
         "velocity_rmse_mps": r.velocity_rmse_mps,
         "lane_offset_rms_m": r.lane_offset_rms_m,
+        "decisions": r.decisions,
+        "decisions_agreeing": r.decisions_agreeing,
+        "fluent_confusion": {
+            f"free_{k}": {c: getattr(r, f"free_{k}_{c}") for c in ("tp", "fp", "fn", "tn")} for k in CONFIG_REGIONS
+        },
+        "disagreements_by_region": {k: getattr(r, f"disagreements_{k}") for k in CONFIG_REGIONS},
         "min_ttc_s": r.min_ttc_s,
         "max_drac_mps2": r.max_drac_mps2,
         "min_pet_s": r.min_pet_s,
@@ -81,6 +87,10 @@ def summary_json(r: EpisodeResult) -> dict[str, object]:
     }
 
 
+def _show(x: float | None, unit: str) -> str:
+    return "-" if x is None else f"{x:.2f} {unit}"
+
+
 def summary_text(r: EpisodeResult) -> str:
     crash = "none" if r.crash is None else f"{r.crash} at {r.crash_time_s:.2f} s with {r.crash_other}"
     rtf = r.sim_time_s / r.wall_time_s if r.wall_time_s > 0 else math.inf
@@ -91,6 +101,10 @@ def summary_text(r: EpisodeResult) -> str:
         f"crash          {crash}",
         f"ended by       {r.end_reason}",
         f"distance       {r.distance_m:.1f} m",
+        f"decisions      {r.decisions}, {r.decisions_agreeing} with the true state's action",
+        f"safety         min TTC {_show(r.min_ttc_s, 's')} (SUMO SSM; footprint {_show(r.min_ttc_footprint_s, 's')}), "
+        f"max DRAC {_show(r.max_drac_mps2, 'm/s^2')}, {r.conflicts} SSM conflicts, "
+        f"max decel {r.max_decel_mps2:.2f} m/s^2, {r.hard_brakes} hard brakes",
         "behaviors      " + " -> ".join(f"{b}@{t:.1f}s" for t, b in r.timeline),
         f"time           {r.sim_time_s:.2f} s simulated in {r.wall_time_s:.2f} s wall ({rtf:.0f}x real time)",
     ]

@@ -418,7 +418,15 @@ class EpisodeResult:
             ("" for density episodes).
         chosen_action: the behavior the decision module committed to (see
             ``ego_sim.episode`` for the definition).
-        correct: chosen_action == ideal_action.
+        correct: chosen_action == ideal_action (the first decision executes the policy).
+        decisions: how often the policy was consulted; decisions_agreeing: at how many of them
+            its action on the perceived state was its action on the true state (the ego
+            executes its policy).
+        free_N_tp, free_N_fp, free_N_fn, free_N_tn (and for NW, SW, W): at the decisions, the
+            region's fluent perceived against true, "free" the positive: fp = perceived free
+            while occupied (the dangerous error), fn = perceived occupied while free.
+        disagreements_N (and NW, SW, W): the disagreeing decisions at which that region was
+            perceived wrong (its share of the causes; one decision can have several).
         crash: None, or how the ego's first crash happened (:data:`~ego_sim.types.CrashKind`).
         end_reason: "duration", "crash", "off_road", "end_of_road", "sumo: ...", or "error: ...".
         occupancy_accuracy: sensors only: the share of the four regions perception got
@@ -427,14 +435,14 @@ class EpisodeResult:
         end_lane, end_offset_m: the ego's true lane at the end and its offset from that
             lane's centre, left positive [m].
         min_ttc_s, max_drac_mps2, min_pet_s, conflicts: SUMO's surrogate safety measures
-            from its SSM device on the ego twin and its shadow (``ego_sim.traffic.ssm``):
+            from its SSM device on the ego twin (``ego_sim.traffic.ssm``; one lane at a time):
             the smallest time to collision [s], the largest deceleration rate to avoid a
             crash [m/s^2] and the smallest post-encroachment time [s] over the ego's SSM
             conflicts (None: no conflict had one; SUMO's thresholds TTC < 3 s, DRAC > 3 m/s^2,
             PET < 2 s make an encounter a conflict), and the number of conflicts.
         min_ttc_footprint_s: ours (``ego_sim.safety.footprint_ttc``): the smallest time to
-            collision of the ego's footprint against every car whose path overlaps it, every
-            step, no threshold [s] (None: nobody ever closed in).
+            collision of the ego's footprint against every car whose path overlaps it (both
+            lanes during a lane change), every step, no threshold [s] (None: nobody closed in).
         max_decel_mps2, hard_brakes, max_jerk_mps3: from the ego's MuJoCo speed every step
             (``ego_sim.safety.MotionMeter``): its largest deceleration [m/s^2], the number of
             hard-braking events (beyond 4 m/s^2) and its largest absolute jerk [m/s^3].
@@ -474,6 +482,27 @@ class EpisodeResult:
     max_jerk_mps3: float = 0.0
     sumo_collisions: int = 0
     decisions: int = 0
+    decisions_agreeing: int = 0
+    free_N_tp: int = 0
+    free_N_fp: int = 0
+    free_N_fn: int = 0
+    free_N_tn: int = 0
+    free_NW_tp: int = 0
+    free_NW_fp: int = 0
+    free_NW_fn: int = 0
+    free_NW_tn: int = 0
+    free_SW_tp: int = 0
+    free_SW_fp: int = 0
+    free_SW_fn: int = 0
+    free_SW_tn: int = 0
+    free_W_tp: int = 0
+    free_W_fp: int = 0
+    free_W_fn: int = 0
+    free_W_tn: int = 0
+    disagreements_N: int = 0
+    disagreements_NW: int = 0
+    disagreements_SW: int = 0
+    disagreements_W: int = 0
     occupancy_accuracy: float | None = None
     occupancy_accuracy_N: float | None = None
     occupancy_accuracy_NW: float | None = None
