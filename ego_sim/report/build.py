@@ -14,6 +14,7 @@ from typing import Any
 
 from ego_sim.errors import UserError
 from ego_sim.report.html import render
+from ego_sim.report.safety import safety_summary_text, write_safety_tables
 from ego_sim.report.tables import (
     density_summary_text,
     paper_summary_text,
@@ -60,6 +61,8 @@ def build_report(out_dir: Path) -> BuiltReport:
     if any(r.get("kind") == "density" for r in rows):
         tables.append(write_density_table(out_dir, rows))
         texts.append(density_summary_text(rows))
+    tables += write_safety_tables(out_dir, rows)
+    texts.append(safety_summary_text(rows))
     failed = [r for r in rows if r.get("status") != "ok"]
     if failed:
         lines = [f"{len(failed)} episodes failed:"]

@@ -16,7 +16,7 @@ from typing import Any
 from urllib.parse import quote
 
 from ego_sim.provenance import KEYS as PROVENANCE_KEYS
-from ego_sim.report import svg
+from ego_sim.report import safety, svg
 from ego_sim.report.stats import Share
 from ego_sim.report.tables import (
     ACTIONS,
@@ -65,6 +65,7 @@ dl.prov dt{color:var(--muted)}dl.prov dd{margin:0;overflow-wrap:anywhere}
 code{font:12px/1.4 ui-monospace,SFMono-Regular,Menlo,monospace;background:#f0f2f5;padding:0 3px}
 .grid{display:flex;flex-wrap:wrap;gap:14px 22px;align-items:flex-start}.grid>figure{min-width:0;max-width:100%}
 figure{margin:0}figcaption{font-size:12px;color:var(--muted);text-align:center}
+.stack>figure{margin:0 0 14px}tr.total td{font-weight:600;background:#f7f8fa}
 table{border-collapse:collapse;font-size:13px}th,td{padding:3px 8px;border-bottom:1px solid var(--line);
 text-align:right;white-space:nowrap}th{background:#f0f2f5;font-weight:600;position:sticky;top:0;
 white-space:normal;vertical-align:bottom;min-width:3em}
@@ -152,6 +153,8 @@ def render(
         body.append(_paper(rows))
     if any(r.get("kind") == "density" for r in rows):
         body.append(_density(rows))
+    body.append(_fidelity(rows))
+    body.append(_safety(rows))
     body.append(_perception(rows))
     body.append(_policy(policy))
     body.append(_speed(rows))
@@ -368,6 +371,105 @@ def _scenarios(rows: Sequence[Row]) -> str:
         "the redder a cell, the more episodes went wrong; hover for the rate and its 95% interval. "
         "Also in scenarios.csv.</p>"
         f'<figure id="scenarios">{grid}</figure>'
+    )
+
+
+# ----------------------------------------------------------------------------- fidelity and safety
+
+
+def _fig(x: float | None, fmt: str = ".2f") -> str:
+    return "–" if x is None else format(x, fmt)
+
+
+def _fidelity(rows: Sequence[Row]) -> str:
+    """Does the car execute its policy: first decision and every decision against the true state's action."""
+    table = safety.agreement_table(rows)
+    if not any(a.agreement.n for a in table):
+        return ""
+    head = (
+        f"<tr><th class=l>band</th><th class=l>scenario</th><th>episodes</th><th>first decision {_CI}</th>"
+        f"<th>decisions</th><th>agreeing {_CI}</th></tr>"
+    )
+    body = [
+        f'<tr class="{"total" if a.scenario == safety.ALL else ""}"><td class=l>{_e(a.band)}</td>'
+        f"<td class=l>{_e(a.scenario)}</td><td>{a.episodes}</td><td>{_share(a.first_correct)}</td>"
+        f"<td>{a.agreement.n}</td><td><b>{_share(a.agreement)}</b></td></tr>"
+        for a in table
+    ]
+    causes = safety.disagreement_causes(rows)
+    cause_rows = [
+        f"<tr><td class=l>{_e(c['band'])}</td><td class=l>{_e(c['region'])}</td><td>{c['with_region_wrong']} of "
+        f"{c['disagreements']}</td><td>{_pct(c['share'])}</td><td>{c['false_free']}</td>"  # type: ignore[arg-type]
+        f"<td>{c['false_occupied']}</td></tr>"
+        for c in causes
+    ]
+    return (
+        "<h2>Executes its policy: decision agreement</h2>"
+        '<p class="muted">Fidelity, not quality: at every decision, the action the policy gave on the '
+        "perceived state against the action it gives on the true state (ground truth). First decision: "
+        "the paper's correct. Disagreements are traced to the regions perceived wrong at them (one "
+        "decision can have several); false free = a car there perceived as none. Also in agreement.csv "
+        "and disagreement_causes.csv.</p>"
+        f'<div class="scroll"><table id="agreement"><thead>{head}</thead><tbody>{"".join(body)}</tbody></table></div>'
+        "<h3>Which regions' perception errors caused the disagreements</h3>"
+        '<div class="wide"><table id="causes"><thead><tr><th class=l>band</th><th class=l>region</th>'
+        "<th>disagreements with it wrong</th><th>share</th><th>false free (all decisions)</th>"
+        f"<th>false occupied</th></tr></thead><tbody>{''.join(cause_rows)}</tbody></table></div>"
+    )
+
+
+def _safety(rows: Sequence[Row]) -> str:
+    """Outcome figures per band and scenario, their distributions, and the worst episodes."""
+    table = safety.safety_table(rows)
+    if not table:
+        return ""
+    head = (
+        "<tr><th class=l>band</th><th class=l>scenario</th><th>episodes</th>"
+        f"<th>crashed {_CI}</th><th>with an SSM conflict {_CI}</th><th>conflicts</th>"
+        "<th>min TTC SSM [s]</th><th>min TTC footprint [s]</th><th>median</th><th>max DRAC [m/s²]</th>"
+        f"<th>hard braking {_CI}</th><th>max decel [m/s²] median / max</th><th>jerk [m/s³] median</th></tr>"
+    )
+    body = [
+        f'<tr class="{"total" if r.scenario == safety.ALL else ""}"><td class=l>{_e(r.band)}</td>'
+        f"<td class=l>{_e(r.scenario)}</td><td>{r.episodes}</td><td>{_share(r.crashed)}</td>"
+        f"<td>{_share(r.with_conflict)}</td><td>{r.conflicts}</td><td>{_fig(r.min_ttc_s)}</td>"
+        f"<td>{_fig(r.min_ttc_footprint_s)}</td><td>{_fig(r.median_min_ttc_footprint_s)}</td>"
+        f"<td>{_fig(r.max_drac_mps2)}</td><td>{_share(r.hard_braking)}</td>"
+        f"<td>{_fig(r.median_max_decel_mps2)} / {_fig(r.max_decel_mps2)}</td>"
+        f"<td>{_fig(r.median_max_jerk_mps3, '.0f')}</td></tr>"
+        for r in table
+    ]
+    figures = []
+    for key, title, unit, threshold in safety.SPREAD_FIGURES:
+        scenarios, bands, values = safety.spread(rows, key)
+        figures.append(
+            f"<figure>{svg.spread_plot(scenarios, values, bands, title, unit, threshold=threshold)}</figure>"
+        )
+    worst = safety.worst_episodes(rows, 10)
+    cols = safety.WORST_COLUMNS
+    worst_rows = [
+        "<tr>"
+        + "".join(
+            f"<td class=l>{_e(safety.scenario_of(r) if c == 'scenario' else r.get(c, ''))}</td>"
+            if c in ("episode_id", "scenario")
+            else f"<td>{_e(_short(r.get(c, '')))}</td>"
+            for c in cols
+        )
+        + "</tr>"
+        for r in worst
+    ]
+    return (
+        "<h2>Safety: crashes and surrogate safety measures</h2>"
+        "<p class=\"muted\">Quality, not fidelity. SSM: SUMO's safety device on the ego's twin (one lane at a "
+        "time); an encounter is a conflict below TTC 3 s, above DRAC 3 m/s² or below PET 2 s (SUMO's defaults). "
+        "Footprint TTC: ours, every step, against every car whose path overlaps the ego's, both lanes during "
+        "a lane change. Hard braking: decelerating beyond 4 m/s². Also in safety.csv.</p>"
+        f'<div class="scroll"><table id="safety"><thead>{head}</thead><tbody>{"".join(body)}</tbody></table></div>'
+        f'<h3>Distributions per scenario and band</h3><div class="stack">{"".join(figures)}</div>'
+        '<h3>Worst episodes first</h3><p class="muted">Crashed first, then by the smallest time to collision, '
+        "the largest DRAC, the hardest braking. Also in worst_episodes.csv.</p>"
+        f'<div class="scroll"><table id="worst"><thead><tr>{"".join(f"<th>{_e(c)}</th>" for c in cols)}</tr>'
+        f"</thead><tbody>{''.join(worst_rows)}</tbody></table></div>"
     )
 
 

@@ -393,3 +393,78 @@ def episode_times(
         )
     parts.append("</svg>")
     return "".join(parts)
+
+
+def spread_plot(
+    groups: Sequence[str],
+    values: Mapping[tuple[str, str], Sequence[float]],
+    series: Sequence[str],
+    title: str,
+    unit: str,
+    *,
+    threshold: float | None = None,
+    threshold_label: str = "",
+) -> str:
+    """The distribution of one figure per group (a row each) and series (a colour each, a band):
+    a dot per episode, a bar at the median, ``values[(group, series)]``. Episodes without the
+    figure are left out (the row says how many had it). ``threshold`` draws a dashed line."""
+    row_h = 16 * max(1, len(series)) + 8
+    left = max(90, 7 * max((len(g) for g in groups), default=0) + 20)
+    width, right, top, bottom = MAX_WIDTH, 70, 30 + (16 if len(series) > 1 else 0), 34
+    height = top + row_h * max(1, len(groups)) + bottom
+    pw = width - left - right
+    parts = [*_open("spread", width, height, title), _t(8, 16, title, size=13, weight="bold", anchor="start")]
+    known = [v for vs in values.values() for v in vs if math.isfinite(v)]
+    if not known:
+        parts.append(_t(width / 2, height / 2, "no data", size=12, fill="#888"))
+        parts.append("</svg>")
+        return "".join(parts)
+    ticks = value_ticks([*known, *([threshold] if threshold is not None else [])], 5)
+    lo, hi = ticks[0], ticks[-1]
+
+    def px(v: float) -> float:
+        return left + (min(max(v, lo), hi) - lo) / (hi - lo) * pw
+
+    bottom_y = top + row_h * len(groups)
+    for tick in ticks:
+        parts.append(f'<line x1="{px(tick):.1f}" x2="{px(tick):.1f}" y1="{top}" y2="{bottom_y}" stroke="#eee"/>')
+        parts.append(_t(px(tick), bottom_y + 14, _fmt(tick), size=10))
+    parts.append(_t(left + pw / 2, height - 6, unit, size=10, fill="#555"))
+    if threshold is not None:
+        x = px(threshold)
+        parts.append(
+            f'<line x1="{x:.1f}" x2="{x:.1f}" y1="{top}" y2="{bottom_y}" stroke="#b2182b" stroke-dasharray="4 3"/>'
+        )
+        parts.append(_t(x, top - 4, threshold_label or _fmt(threshold), size=10, fill="#b2182b"))
+    if len(series) > 1:
+        for s, name in enumerate(series):
+            lx = left + s * 80
+            parts.append(f'<rect x="{lx}" y="22" width="10" height="10" fill="{PALETTE[s % len(PALETTE)]}"/>')
+            parts.append(_t(lx + 14, 31, name, size=10, anchor="start"))
+    for i, group in enumerate(groups):
+        y0 = top + row_h * i
+        if i:
+            parts.append(f'<line x1="{left}" x2="{left + pw}" y1="{y0}" y2="{y0}" stroke="#f3f3f3"/>')
+        parts.append(_t(left - 6, y0 + row_h / 2 + 4, group, size=11, anchor="end"))
+        counts = []
+        for s, name in enumerate(series):
+            vs = sorted(v for v in values.get((group, name), ()) if math.isfinite(v))
+            counts.append(str(len(vs)))
+            y = y0 + 12 + 16 * s
+            colour = PALETTE[s % len(PALETTE)]
+            for v in vs:
+                parts.append(
+                    f'<circle cx="{px(v):.1f}" cy="{y:.1f}" r="2.5" fill="{colour}" fill-opacity="0.55">'
+                    f"<title>{escape(group)}, {escape(name)}: {v:.4g} {escape(unit)}</title></circle>"
+                )
+            if vs:
+                median = vs[len(vs) // 2] if len(vs) % 2 else (vs[len(vs) // 2 - 1] + vs[len(vs) // 2]) / 2
+                parts.append(
+                    f'<line x1="{px(median):.1f}" x2="{px(median):.1f}" y1="{y - 6:.1f}" y2="{y + 6:.1f}" '
+                    f'stroke="#000" stroke-width="2"><title>median {median:.4g} {escape(unit)}</title></line>'
+                )
+        parts.append(
+            _t(left + pw + 6, y0 + row_h / 2 + 4, "n " + "/".join(counts), size=10, anchor="start", fill="#555")
+        )
+    parts.append("</svg>")
+    return "".join(parts)
