@@ -270,8 +270,9 @@ def test_report_is_self_contained(tmp_path: Path) -> None:
     assert not re.search(r"""(src|href)\s*=\s*["']?(https?:)?//""", page)
     assert "<link" not in page
     assert "@import" not in page
-    # our slow heatmap, the paper's Table 2, correct rate, crashes, the scenario grid, time by stage and per episode
-    assert page.count('<svg class="chart') == 7
+    # our slow heatmap, the paper's Table 2, correct rate, crashes, the scenario grid, the 4 safety distributions,
+    # time by stage and per episode
+    assert page.count('<svg class="chart') == 11
     assert "No policy.json" in page
 
 
@@ -561,8 +562,9 @@ def test_paper_and_density_reports_load_cleanly_and_draw(tmp_path: Path) -> None
             for rep in (0, 1)
         ],
     )
-    # paper: 4 confusion matrices, 2 bar charts, the scenario grid, 2 timing charts; density: 11 metrics (no timings)
-    for folder, charts in ((paper, 9), (density, 11)):
+    # paper: 4 confusion matrices, 2 bar charts, the scenario grid, 2 timing charts; density: 11 metrics (no timings);
+    # both: the 4 safety distributions
+    for folder, charts in ((paper, 13), (density, 15)):
         dom, console = load_in_chromium(build_report(folder).report, tmp_path / f"profile-{folder.name}")
         assert console == []
         assert 'data-js="ready"' in dom

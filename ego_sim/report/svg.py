@@ -413,7 +413,7 @@ def spread_plot(
     width, right, top, bottom = MAX_WIDTH, 70, 30 + (16 if len(series) > 1 else 0), 34
     height = top + row_h * max(1, len(groups)) + bottom
     pw = width - left - right
-    parts = [*_open("spread", width, height, title), _t(8, 16, title, size=13, weight="bold", anchor="start")]
+    parts = [*_open("distribution", width, height, title), _t(8, 16, title, size=13, weight="bold", anchor="start")]
     known = [v for vs in values.values() for v in vs if math.isfinite(v)]
     if not known:
         parts.append(_t(width / 2, height / 2, "no data", size=12, fill="#888"))
