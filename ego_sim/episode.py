@@ -181,7 +181,12 @@ class _Episode:
         # Only cars near the ego matter to it; in dense traffic reading all ~200 costs more than SUMO's step.
         view_m = VIEW_RANGE_M if spec.kind == "density" else None
         with Traffic(
-            net, seed=spec.seed, step_length_s=spec.step_length_s, output_dir=spec.sumo_output_dir, view_range_m=view_m
+            net,
+            seed=spec.seed,
+            step_length_s=spec.step_length_s,
+            output_dir=spec.sumo_output_dir,
+            view_range_m=view_m,
+            lane_change_duration_s=spec.lane_change_duration_s,
         ) as traffic:
             road = traffic.road
             start, scenario_ids = self._populate(traffic, road)
@@ -195,6 +200,7 @@ class _Episode:
             recorder = Recorder(
                 self.result, road, self.geometry, sensors=spec.perception == "sensors", trace_path=spec.trace_path,
                 start=start, first_behavior=driver.behavior, scenario_ids=scenario_ids, policy=self.policy.action,
+                until=spec.until,
             )  # fmt: skip
             keeper = LaneKeeper(
                 self.camera_spec, road.lane_width_m, world.car.wheelbase_m, n_lanes=road.n_lanes,

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import csv
 import math
+from collections import deque
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 
@@ -40,6 +41,12 @@ SETTLE_S = 5.0
 
 END_OF_ROAD_MARGIN_M = 40.0
 """The episode ends when the ego's centre is this close to the road's end [m]."""
+
+STEADY_END_S = 3.0
+"""``until = "manoeuvre_done"``: the episode ends once the ego has followed its lane (no lane change, no
+overtake waiting to start) this long after its first decision, its speed within :data:`STEADY_BAND_MPS` [s]."""
+STEADY_BAND_MPS = 0.3
+"""Largest minus smallest speed over the last :data:`STEADY_END_S` that still counts as steady [m/s]."""
 
 TRACE_HEADER = [
     "time_s", "x_m", "y_m", "heading_rad", "speed_mps", "lane", "behavior", "phase",
@@ -118,10 +125,14 @@ class Recorder:
         first_behavior: str,
         scenario_ids: Iterable[str] = (),
         policy: Callable[[Mapping[str, bool]], str] | None = None,
+        until: str = "duration",
     ) -> None:
         self.result = result
         self.scenario_ids = frozenset(scenario_ids)
         self.policy = policy
+        self.until = until
+        self._following_since = math.inf  # since when the ego follows its lane, after the first decision [s]
+        self._speeds: deque[tuple[float, float]] = deque()  # (t [s], speed [m/s]) over the last STEADY_END_S
         self.road = road
         self.geometry = geometry
         self.sensors = sensors
@@ -168,6 +179,7 @@ class Recorder:
         if not r.chosen_action:  # the first decision is the episode's chosen action
             r.chosen_action = action
             r.correct = action == r.ideal_action
+            self._following_since = t
         true_occupancy = true_surroundings(pose, vehicles, self.road, self.geometry).occupancy
         truth = true_occupancy.config()
         true_action = self.policy(true_occupancy.fluents()) if self.policy is not None else ""
@@ -217,6 +229,12 @@ class Recorder:
         gap = gap_ahead(pose, vehicles, road)
         self._min_ttc = min(self._min_ttc, footprint_ttc(pose, vehicles))
         self._motion.step(t, pose.speed_mps)
+        if self.until == "manoeuvre_done":
+            if command.phase != "lane_follow":
+                self._following_since = t  # only after the first decision does the ego leave lane_follow
+            self._speeds.append((t, pose.speed_mps))
+            while self._speeds[0][0] < t - STEADY_END_S - 1e-9:
+                self._speeds.popleft()
         lane = road.lane_of(pose.y_m)
         if command.phase not in behavior.LANE_FOLLOWING:
             self._last_manoeuvre_s = t
@@ -253,7 +271,17 @@ class Recorder:
             return "off_road"
         if pose.x_m >= road.x_end_m - END_OF_ROAD_MARGIN_M:
             return "end_of_road"
+        if self.until == "manoeuvre_done" and self._manoeuvre_done(t):
+            return "manoeuvre_done"
         return None
+
+    def _manoeuvre_done(self, t: float) -> bool:
+        """The committed manoeuvre is over: lane-following for STEADY_END_S since the first decision or the
+        last lane change or wait, at a steady speed."""
+        if t - self._following_since < STEADY_END_S - 1e-9:
+            return False
+        speeds = [v for _, v in self._speeds]
+        return max(speeds) - min(speeds) <= STEADY_BAND_MPS
 
     def ssm(self, summary: SsmSummary) -> None:
         """SUMO's surrogate safety measures of the run (read once SUMO has closed)."""

@@ -30,6 +30,7 @@ from ego_sim.types import CONFIG_REGIONS, Band, CameraSpec, CrashKind, LidarSpec
 from ego_sim.vtypes import VTYPE_FILE
 
 PerceptionMode = Literal["sensors", "ground_truth"]
+EpisodeEnd = Literal["duration", "manoeuvre_done"]
 ScenarioKind = Literal["paper", "density"]
 
 BANDS: dict[str, Band] = {
@@ -128,6 +129,23 @@ class EpisodeSpec:
         default=None, metadata=_p("traffic density of a density episode [veh/km/lane]", above=0)
     )
     duration_s: float = field(default=20.0, metadata=_p("simulated time limit [s]", flag="--duration", above=0))
+    until: EpisodeEnd = field(
+        default="duration",
+        metadata=_p(
+            "duration: run duration_s; manoeuvre_done: end once the committed manoeuvre is done and the ego has "
+            "driven steadily in its lane for a few seconds (duration_s the cap)",
+            flag="--until",
+        ),
+    )
+    lane_change_duration_s: float = field(
+        default=0.0,
+        metadata=_p(
+            "how long a SUMO car's lane change takes [s]; 0: within one step (SUMO's default), > 0: it moves "
+            "across (SUMO's --lanechange.duration), for scenarios whose cars cut in",
+            flag="--lane-change-duration",
+            at_least=0,
+        ),
+    )
     rules: Path = field(
         default_factory=lambda: paths.DEFAULT_RULES,
         metadata=_p("MDP-ProbLog program the policy is solved from", flag="--rules", file="rules file"),
@@ -428,7 +446,8 @@ class EpisodeResult:
         disagreements_N (and NW, SW, W): the disagreeing decisions at which that region was
             perceived wrong (its share of the causes; one decision can have several).
         crash: None, or how the ego's first crash happened (:data:`~ego_sim.types.CrashKind`).
-        end_reason: "duration", "crash", "off_road", "end_of_road", "sumo: ...", or "error: ...".
+        end_reason: "duration", "manoeuvre_done" (``until``), "crash", "off_road", "end_of_road",
+            "sumo: ...", or "error: ...".
         occupancy_accuracy: sensors only: the share of the four regions perception got
             right at the policy's decisions, against ground truth; ``occupancy_accuracy_N``
             and its siblings: the same per region.

@@ -135,3 +135,20 @@ def test_a_policy_that_never_brakes_rear_ends_the_car_ahead_and_it_is_called_rea
     assert r.chosen_action == "steady_motion"
     assert r.end_reason == "crash"
     assert r.crash == "rear", (r.crash, r.crash_other, r.crash_time_s)
+
+
+@pytest.mark.parametrize(("config", "band"), [("FTTT", "fast"), ("FFFF", "slow"), ("TTTT", "slow")])
+def test_until_manoeuvre_done_ends_once_the_manoeuvre_is_over_and_the_ego_steady(config: str, band: str) -> None:
+    r = run_episode(_spec(config, band, seed=7, until="manoeuvre_done", duration_s=60.0))
+    assert r.end_reason == "manoeuvre_done"
+    assert r.sim_time_s < 60.0
+    if r.chosen_action == "overtaking":
+        assert r.overtakes_completed == 1  # back in the right lane before it ended
+        assert r.end_lane == 0
+    # It ended 3 s (record.STEADY_END_S) after the last behavior change at the earliest (to a step).
+    assert r.sim_time_s >= r.timeline[-1][0] + 3.0 - 0.05 - 1e-6
+
+
+def test_until_manoeuvre_done_is_capped_by_the_duration() -> None:
+    r = run_episode(_spec("FTTT", "fast", seed=7, until="manoeuvre_done", duration_s=8.0))
+    assert (r.end_reason, r.sim_time_s) == ("duration", pytest.approx(8.0))

@@ -7,6 +7,7 @@ libsumo runs one simulation per process; each test opens and closes its own
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Iterator
 
@@ -379,3 +380,25 @@ def test_twin_off_the_road_is_still_where_it_was_moved(traffic: Traffic) -> None
         assert (twin.x_m, twin.y_m) == (pytest.approx(x, abs=0.01), pytest.approx(y, abs=0.01))
         assert twin.lane == -1  # on no lane of the road
         assert traffic.lost_vehicles() == []
+
+
+@pytest.mark.parametrize("duration_s", [0.0, 3.0])
+def test_a_commanded_lane_change_takes_the_runs_lane_change_duration(duration_s: float) -> None:
+    with Traffic(ensure_net(), seed=11, step_length_s=DT_S, lane_change_duration_s=duration_s) as t:
+        x0 = t.road.x_start_m + 50.0
+        y0, y1 = t.road.lane_center_y_m
+        t.add_car("c", lane=0, x_m=x0, speed_mps=10.0)
+        t.step()
+        t.change_lane("c", 1)
+        ys = [by_id(t.step())["c"].y_m for _ in range(80)]
+    if duration_s == 0.0:
+        assert ys[0] == pytest.approx(y1)  # it jumps within one step
+    else:
+        # It crosses: half-way about half the duration in, within 0.3 m of the target lane's centre after the
+        # duration (the last part, as SUMO reports the centre of a car turning back straight, slower).
+        half = next(k for k, y in enumerate(ys) if y > (y0 + y1) / 2) * DT_S
+        assert half == pytest.approx(duration_s / 2, abs=0.3)
+        assert ys[round(duration_s / DT_S)] == pytest.approx(y1, abs=0.3)
+        assert ys[round(duration_s / 2 / DT_S)] < y1 - 1.0
+        assert all(b >= a - 1e-9 for a, b in itertools.pairwise(ys))
+    assert ys[-1] == pytest.approx(y1, abs=0.05)

@@ -139,3 +139,17 @@ class Cars:
                 libsumo.vehicle.setSpeed(vid, max(float(speed_mps), 0.0))
         except libsumo.TraCIException as exc:
             raise UserError(f"cannot command vehicle {vid!r}: {exc}", where="command_speed") from exc
+
+    @staticmethod
+    def change_lane(vid: str, lane: int, *, hold_s: float) -> None:
+        """Make a car change to ``lane`` now and keep it there for ``hold_s`` [s] (TraCI changeLane; it is
+        carried out also for a car whose own lane changing is off). How long the move across takes is
+        the run's ``--lanechange.duration``.
+
+        Raises:
+            UserError: SUMO refuses (an unknown id or lane).
+        """
+        try:
+            libsumo.vehicle.changeLane(vid, int(lane), float(hold_s))
+        except libsumo.TraCIException as exc:
+            raise UserError(f"cannot make vehicle {vid!r} change lanes: {exc}", where="change_lane") from exc

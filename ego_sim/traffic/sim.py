@@ -229,6 +229,19 @@ class Traffic:
         self._check_open()
         self._cars.command_speed(vid, speed_mps, checked=checked)
 
+    def change_lane(self, vid: str, lane: int, *, hold_s: float = 1e6) -> None:
+        """Make a SUMO car change to ``lane`` from the next step on and stay there ``hold_s`` [s] (by default
+        for good). It moves across in ``lane_change_duration_s`` (within one step when that is 0), so a
+        scenario's cut-in is seen crossing, not jumping.
+
+        Raises:
+            UserError: no such lane, or SUMO refuses (an unknown id).
+        """
+        self._check_open()
+        if not 0 <= lane < self._road.n_lanes:
+            raise UserError(f"lane {lane} does not exist (the road has {self._road.n_lanes})", where="change_lane")
+        self._cars.change_lane(vid, lane, hold_s=hold_s)
+
     def add_flows(
         self,
         density_veh_per_km_per_lane: float,
