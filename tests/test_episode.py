@@ -152,3 +152,27 @@ def test_until_manoeuvre_done_ends_once_the_manoeuvre_is_over_and_the_ego_steady
 def test_until_manoeuvre_done_is_capped_by_the_duration() -> None:
     r = run_episode(_spec("FTTT", "fast", seed=7, until="manoeuvre_done", duration_s=8.0))
     assert (r.end_reason, r.sim_time_s) == ("duration", pytest.approx(8.0))
+
+
+def test_no_lane_change_starts_beside_a_car_on_the_w_sw_border(tmp_path: Path) -> None:
+    # A paper seed (FTTF slow, repetition 1 of campaigns/paper.toml) whose W car, slower than the ego, has
+    # dropped back to the W/SW border, 6.0 m behind centre to centre (1.5 m bumper to bumper), when the policy
+    # first says overtake at 4.15 s: the ego used to start the lane change right there. Now it waits (prepare) until the car is
+    # 8 m behind, then changes lanes once, without aborting.
+    import xml.etree.ElementTree as ET
+
+    trace = tmp_path / "t.csv"
+    r = run_episode(_spec("FTTF", "slow", seed=921911449, trace_path=trace, sumo_output_dir=tmp_path / "sumo"))
+    rows = trace.read_text().splitlines()
+    header = rows[0].split(",")
+    phases = [dict(zip(header, row.split(","), strict=True)) for row in rows[1:]]
+    start = next(p for p in phases if p["phase"] == "change_left")
+    assert next(p for p in phases if p["phase"] != "lane_follow")["phase"] == "prepare"
+    assert float(start["time_s"]) > 4.5
+    assert (r.overtakes_started, r.overtakes_aborted) == (1, 0)
+    # Where the left-lane car was, in SUMO's own output, at the step the change started (front bumpers; both
+    # cars are 4.5 m long).
+    t_fcd = f"{float(start['time_s']) - 0.05:.2f}"
+    step = next(s for s in ET.parse(tmp_path / "sumo" / "fcd.xml").getroot() if f"{float(s.get('time')):.2f}" == t_fcd)
+    x = {v.get("id"): float(v.get("x")) for v in step}  # type: ignore[arg-type]
+    assert x["ego"] - x["car_W"] > 8.0
