@@ -73,12 +73,18 @@ def test_policy_calls_a_waiting_overtake_off(policy: Policy) -> None:
     assert d.counters.overtakes_started == 0
 
 
-def test_abort_when_the_left_lane_fills_while_crossing(policy: Policy) -> None:
+def _crossing(policy: Policy) -> Driver:
+    """A driver that has just started to change to the left lane behind LEADER (FTTT)."""
     d = Driver(policy.action, DriverConfig(cruise_mps=EGO_MPS))
     s = _around([LEADER], free_N=False)
     d.decide(s)
     d.step(s, 0.05)
     assert d.phase == "change_left"
+    return d
+
+
+def test_abort_when_the_left_lane_fills_while_crossing(policy: Policy) -> None:
+    d = _crossing(policy)
     # Half-way across, still believed in lane 0, a car appears beside in the left lane.
     beside = Track(id=3, x_m=0.5, y_m=LANE_M - 1.0, vx_mps=0.0, vy_mps=0.0, age_s=0.5)
     command = d.step(_around([LEADER, beside], offset_m=1.0, free_N=False, free_W=False), 0.05)
@@ -133,11 +139,7 @@ def test_a_same_speed_car_on_the_w_sw_border_does_not_make_the_ego_start_and_abo
 
 
 def test_the_crossing_watches_the_left_lane_ahead_and_aborts_for_a_short_gap(policy: Policy) -> None:
-    d = Driver(policy.action, DriverConfig(cruise_mps=EGO_MPS))
-    s = _around([LEADER], free_N=False)
-    d.decide(s)
-    d.step(s, 0.05)
-    assert d.phase == "change_left"
+    d = _crossing(policy)
     # Half-way across, a slower car ahead-left 10 m bumper to bumper (keep-distance gap: 4 + 1 s * 13 m/s).
     slow_left = Track(id=5, x_m=14.5, y_m=LANE_M - 1.0, vx_mps=-3.0, vy_mps=0.0, age_s=0.5)
     command = d.step(_around([LEADER, slow_left], offset_m=1.0, free_N=False, free_NW=False), 0.05)

@@ -157,8 +157,8 @@ def test_until_manoeuvre_done_is_capped_by_the_duration() -> None:
 def test_no_lane_change_starts_beside_a_car_on_the_w_sw_border(tmp_path: Path) -> None:
     # A paper seed (FTTF slow, repetition 1 of campaigns/paper.toml) whose W car, slower than the ego, has
     # dropped back to the W/SW border, 6.0 m behind centre to centre (1.5 m bumper to bumper), when the policy
-    # first says overtake at 4.15 s: the ego used to start the lane change right there. Now it waits (prepare) until the car is
-    # 8 m behind, then changes lanes once, without aborting.
+    # first says overtake at 4.15 s: the ego used to start the lane change right there. Now it waits (prepare)
+    # until the car is 8 m behind, then changes lanes once, without aborting.
     import xml.etree.ElementTree as ET
 
     trace = tmp_path / "t.csv"
