@@ -26,22 +26,24 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol
 
 from ego_sim import seeding, vtypes
 from ego_sim.clock import Rate
 from ego_sim.control import behavior
 from ego_sim.control.behavior import Command
 from ego_sim.control.lateral import LaneKeeper
+from ego_sim.control.sumo_driver import SumoDriver
 from ego_sim.errors import EpisodeError, UserError
 from ego_sim.observe import GroundTruthObserver, Observation, Observer, surroundings
 from ego_sim.record import Recorder
 from ego_sim.regions import RegionGeometry
 from ego_sim.scenario import paper_scenario
+from ego_sim.scenarios import Director
 from ego_sim.spec import EpisodeResult, EpisodeSpec, check_spec, default_net
 from ego_sim.types import CameraSpec, Controls, EgoPose, LidarSpec, Occupancy, RoadGeometry, Surroundings
 
@@ -58,6 +60,12 @@ FIRST_DECISION_S = 1.0
 
 VIEW_RANGE_M = 120.0
 """Density episodes read and mirror only the SUMO cars within this range of the ego [m] (lidar: 60 m)."""
+
+EGO_START_M = 80.0
+"""Where the ego starts in a paper or library scene, from the road's start [m]."""
+
+SCENARIO_LANE_CHANGE_S = 3.0
+"""How long a lane change of a library scenario's car takes (SUMO's ``--lanechange.duration``) [s]."""
 
 DENSITY_EGO_START_M = 150.0
 """Where the ego starts in a density episode, from the road's start [m]."""
@@ -91,6 +99,24 @@ def _policy(rules: Path, gamma: float, limits: Limits | None = None) -> Policy:
         check_policy(policy, path)
         _POLICIES[key] = policy
     return _POLICIES[key]
+
+
+def episode_policy(spec: EpisodeSpec, limits: Limits | None = None) -> PolicyLookup:
+    """The policy an episode drives with: a built-in (``spec.policy``), or solved from ``spec.policy`` when
+    that is a rules file, else from ``spec.rules``. The ``sumo`` built-in has none (SUMO drives)."""
+    from ego_sim.policy import builtin
+
+    if spec.policy in builtin.CONSTANT:
+        return builtin.constant(spec.policy)
+    if spec.policy == "sumo":
+        return builtin.ConstantPolicy("sumo", "")
+    return _policy(Path(spec.policy or spec.rules), spec.gamma, limits)
+
+
+class PolicyLookup(Protocol):
+    """What an episode asks of a policy: its action in a state (a solved :class:`Policy` or a built-in)."""
+
+    def action(self, fluents: Mapping[str, bool]) -> str: ...
 
 
 def check_policy(policy: Policy, rules: Path) -> None:
@@ -133,7 +159,7 @@ def run_episode(
     spec = check_spec(spec)
     wall0 = time.perf_counter()
     result = EpisodeResult.of(spec)
-    policy = _policy(spec.rules, spec.gamma, limits)
+    policy = episode_policy(spec, limits)
     try:
         _Episode(spec, policy, result).run(progress)
     except UserError:
@@ -154,13 +180,14 @@ class _Parts:
     world: World
     observer: Observer
     keeper: LaneKeeper
-    driver: behavior.Driver
+    driver: behavior.Driver | SumoDriver
     recorder: Recorder
     video: VideoRecorder | None = None
+    director: Director | None = None
 
 
 class _Episode:
-    def __init__(self, spec: EpisodeSpec, policy: Policy, result: EpisodeResult) -> None:
+    def __init__(self, spec: EpisodeSpec, policy: PolicyLookup, result: EpisodeResult) -> None:
         self.spec = spec
         self.policy = policy
         self.result = result
@@ -171,6 +198,7 @@ class _Episode:
         self.car, self.ego = vtypes.car(net_dir), vtypes.ego(net_dir)
         self.timer = _Timer()
         self.video_camera: Camera | None = None
+        self.director: Director | None = None
 
     def run(self, progress: Callable[[float], None] | None) -> None:
         from ego_sim.traffic import Traffic, ensure_net
@@ -180,14 +208,13 @@ class _Episode:
         net = ensure_net() if Path(spec.net).resolve() == default_net().resolve() else Path(spec.net)
         # Only cars near the ego matter to it; in dense traffic reading all ~200 costs more than SUMO's step.
         view_m = VIEW_RANGE_M if spec.kind == "density" else None
+        # Library scenarios' cars change lanes over SCENARIO_LANE_CHANGE_S unless the spec says how long,
+        # so the tracker sees them move across.
+        lc_s = spec.lane_change_duration_s or (SCENARIO_LANE_CHANGE_S if spec.kind == "scenarios" else 0.0)
         with Traffic(
-            net,
-            seed=spec.seed,
-            step_length_s=spec.step_length_s,
-            output_dir=spec.sumo_output_dir,
-            view_range_m=view_m,
-            lane_change_duration_s=spec.lane_change_duration_s,
-        ) as traffic:
+            net, seed=spec.seed, step_length_s=spec.step_length_s, output_dir=spec.sumo_output_dir, view_range_m=view_m,
+            lane_change_duration_s=lc_s,
+        ) as traffic:  # fmt: skip
             road = traffic.road
             start, scenario_ids = self._populate(traffic, road)
             car = CarParams(length_m=self.ego.length_m, width_m=self.ego.width_m)
@@ -196,17 +223,26 @@ class _Episode:
             config = behavior.DriverConfig(
                 cruise_mps=spec.band.ego_cruise_mps, other_length_m=self.car.length_m, ego_length_m=self.ego.length_m
             )
-            driver = behavior.Driver(self.policy.action, config, n_lanes=road.n_lanes)
+            driver: behavior.Driver | SumoDriver
+            if spec.policy == "sumo":
+                traffic.release_ego(spec.band.ego_cruise_mps)
+                driver = SumoDriver(
+                    traffic.ego_twin_state, lambda: world.ego_pose().x_m, road.lane_center_y_m,
+                    ego_length_m=self.ego.length_m, other_length_m=self.car.length_m,
+                )  # fmt: skip
+            else:
+                driver = behavior.Driver(self.policy.action, config, n_lanes=road.n_lanes, guards=spec.guards == "on")
+            reference = None if spec.reference is None else _policy(spec.reference, spec.gamma).action
             recorder = Recorder(
                 self.result, road, self.geometry, sensors=spec.perception == "sensors", trace_path=spec.trace_path,
                 start=start, first_behavior=driver.behavior, scenario_ids=scenario_ids, policy=self.policy.action,
-                until=spec.until,
+                until=spec.until, reference=reference, ideal_from_truth=spec.kind == "scenarios",
             )  # fmt: skip
             keeper = LaneKeeper(
                 self.camera_spec, road.lane_width_m, world.car.wheelbase_m, n_lanes=road.n_lanes,
                 lane=road.lane_of(start.y_m),
             )  # fmt: skip
-            parts = _Parts(traffic, world, observer, keeper, driver, recorder)
+            parts = _Parts(traffic, world, observer, keeper, driver, recorder, director=self.director)
             try:
                 parts.video = self._video(world, observer, road)
                 t, pose = self._loop(parts, progress)
@@ -217,6 +253,8 @@ class _Episode:
                     self.video_camera.close()
                 observer.close()
             recorder.finish(t, pose, driver.counters, observer.velocity_rmse_mps())
+            if self.director is not None:
+                self.result.event_time_s = self.director.event_s
         recorder.ssm(traffic.ssm())  # SUMO writes its SSM output when it closes
         timings = {k: round(v, 6) for k, v in self.timer.seconds.items()}
         timings.update({f"perception.{k}": round(v, 6) for k, v in observer.timings_s.items()})
@@ -233,6 +271,8 @@ class _Episode:
                 vehicles = p.traffic.step()  # SUMO moves the other cars
                 if p.recorder.sumo(len(p.traffic.collisions()), p.traffic.lost_vehicles()):
                     break  # it lost a scenario car
+                if p.director is not None:  # the scenario's cars brake, cut in, ... at its moments
+                    p.director.update(p.traffic.time_s, pose, {v.id: v for v in vehicles}, p.traffic)
             with timer(Stage.SYNC):
                 p.world.mirror(vehicles)  # ... and they appear in MuJoCo
             with timer(Stage.PERCEPTION):
@@ -283,11 +323,13 @@ class _Episode:
     def _populate(self, traffic: Traffic, road: RoadGeometry) -> tuple[EgoPose, set[str]]:
         """Put the ego's twin and the other cars into SUMO: (ego start, scenario car ids)."""
         spec = self.spec
+        if spec.kind == "scenarios":
+            return self._populate_library(traffic, road)
         if spec.kind == "paper":
             config = spec.config or ""
             scenario = paper_scenario(
                 config, spec.band, road, seeding.stream(spec.seed, "scenario"), geometry=self.geometry,
-                first_decision_s=FIRST_DECISION_S, ego_type=self.ego,
+                first_decision_s=FIRST_DECISION_S, ego_type=self.ego, placement=spec.placement,
             )  # fmt: skip
             self.result.ideal_action = self.policy.action(Occupancy.from_config(config).fluents())
             traffic.add_ego(scenario.ego_start)
@@ -301,6 +343,22 @@ class _Episode:
         density = float(spec.density_veh_per_km_per_lane or 0.0)
         traffic.add_flows(density, spec.band.speed_mps, seeding.stream(spec.seed, "flows"))
         return start, set()
+
+    def _populate_library(self, traffic: Traffic, road: RoadGeometry) -> tuple[EgoPose, set[str]]:
+        """A library scenario (:mod:`ego_sim.scenarios`): the ego as in the paper's scenes, the scenario's cars."""
+        from ego_sim import scenarios
+
+        spec = self.spec
+        kind = scenarios.get(spec.scenario or "")
+        x_m, cruise = road.x_start_m + EGO_START_M, spec.band.ego_cruise_mps
+        start = EgoPose(x_m, road.lane_center_y_m[0], 0.0, cruise, 0.0, self.ego.length_m, self.ego.width_m)
+        rng = seeding.stream(spec.seed, "scenario")
+        plan = kind.build(scenarios.ranges_for(kind.name, spec.params), spec.band, road, start, rng)
+        traffic.add_ego(start)
+        for car in plan.cars:
+            traffic.add_car(car.id, lane=car.lane, x_m=car.x_m, speed_mps=car.speed_mps, keep_lane=True)
+        self.director = plan.director
+        return start, {car.id for car in plan.cars}
 
     def _video(self, world: World, observer: Observer, road: RoadGeometry) -> VideoRecorder | None:
         if self.spec.video_path is None:

@@ -126,7 +126,14 @@ class Recorder:
         scenario_ids: Iterable[str] = (),
         policy: Callable[[Mapping[str, bool]], str] | None = None,
         until: str = "duration",
+        reference: Callable[[Mapping[str, bool]], str] | None = None,
+        ideal_from_truth: bool = False,
     ) -> None:
+        """``policy``: the episode's policy, every decision is scored against its action on the true state;
+        ``reference``: another policy every decision is scored against, on the true state; ``ideal_from_truth``:
+        the ideal action is the policy's action on the true state at the first decision (library scenarios,
+        whose scene is not built to match a configuration)."""
+        self.reference, self.ideal_from_truth = reference, ideal_from_truth
         self.result = result
         self.scenario_ids = frozenset(scenario_ids)
         self.policy = policy
@@ -176,13 +183,20 @@ class Recorder:
             return
         r = self.result
         self._policy_state = s.occupancy.config()
-        if not r.chosen_action:  # the first decision is the episode's chosen action
-            r.chosen_action = action
-            r.correct = action == r.ideal_action
-            self._following_since = t
         true_occupancy = true_surroundings(pose, vehicles, self.road, self.geometry).occupancy
         truth = true_occupancy.config()
         true_action = self.policy(true_occupancy.fluents()) if self.policy is not None else ""
+        if not r.chosen_action:  # the first decision is the episode's chosen action
+            if self.ideal_from_truth:
+                r.ideal_action = true_action
+            r.chosen_action = action
+            r.correct = action == r.ideal_action
+            self._following_since = t
+        if self.reference is not None:
+            wanted = self.reference(true_occupancy.fluents())
+            r.reference_action = r.reference_action or wanted
+            r.reference_decisions += 1
+            r.reference_agreeing += action == wanted
         agree = action == true_action
         r.decisions_agreeing += int(agree)
         wrong = []

@@ -7,8 +7,9 @@ import json
 import math
 from typing import Any
 
+from ego_sim.errors import UserError
 from ego_sim.policy import sandbox
-from ego_sim.spec import EpisodeResult, EpisodeSpec, check_spec, choices, input_type, param, spec_fields
+from ego_sim.spec import EpisodeResult, EpisodeSpec, ScenarioKind, check_spec, choices, input_type, param, spec_fields
 from ego_sim.types import CONFIG_REGIONS
 
 
@@ -24,7 +25,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         if choices(name):  # shown, and checked by check_spec like every other value
             options["metavar"] = "{" + ",".join(choices(name) or ()) + "}"
         if name == "config":
-            options["required"] = True  # the scenario is what a run is about
+            options.update(default=None, help=f"{p.help}; a paper scene unless --scenario is given")
+        elif name == "params":
+            options.update(action="append", default=[], metavar="K=V")
         elif default is not None:
             shown = default.name if name == "band" else default
             options.update(default=shown, help=f"{p.help} (default {shown})")
@@ -37,8 +40,11 @@ def main(args: argparse.Namespace) -> int:
     from ego_sim.episode import run_episode
 
     values = {name: getattr(args, name) for name, f in spec_fields().items() if param(f).flag is not None}
+    kind: ScenarioKind = "scenarios" if values.get("scenario") else "paper"
+    if kind == "paper" and values.get("config") is None:
+        raise UserError("give a paper scene (--config FTFT) or a library scenario (--scenario NAME)", where="run")
     # The one validator of every episode, naming the flags: the same checks as a campaign spec's.
-    spec = check_spec(EpisodeSpec(kind="paper", **values))
+    spec = check_spec(EpisodeSpec(kind=kind, **values))
     result = run_episode(spec, limits=sandbox.from_args(args))
     print(json.dumps(summary_json(result)) if args.json else summary_text(result))
     return 0 if not result.end_reason.startswith("error") else 1
@@ -48,6 +54,9 @@ def summary_json(r: EpisodeResult) -> dict[str, object]:
     """The documented JSON shape of ``ego-sim run --json``."""
     return {
         "config": r.config,
+        "scenario": r.parameters.get("scenario"),
+        "policy": r.parameters.get("policy"),
+        "event_time_s": r.event_time_s,
         "band": r.band,
         "seed": r.seed,
         "perception": r.perception,
@@ -95,9 +104,10 @@ def summary_text(r: EpisodeResult) -> str:
     crash = "none" if r.crash is None else f"{r.crash} at {r.crash_time_s:.2f} s with {r.crash_other}"
     rtf = r.sim_time_s / r.wall_time_s if r.wall_time_s > 0 else math.inf
     lines = [
-        f"scenario       {r.config} ({r.band} band, seed {r.seed}, {r.perception})",
+        f"scenario       {r.config or r.parameters.get('scenario')} ({r.band} band, seed {r.seed}, {r.perception})",
         f"ideal action   {r.ideal_action}",
-        f"chosen action  {r.chosen_action or '(no decision)'}  [{'correct' if r.correct else 'WRONG'}]",
+        f"chosen action  {r.chosen_action or '(no decision)'}  "
+        f"[{'executes its policy' if r.correct else 'does NOT execute its policy'}]",
         f"crash          {crash}",
         f"ended by       {r.end_reason}",
         f"distance       {r.distance_m:.1f} m",

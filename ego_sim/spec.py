@@ -31,7 +31,16 @@ from ego_sim.vtypes import VTYPE_FILE
 
 PerceptionMode = Literal["sensors", "ground_truth"]
 EpisodeEnd = Literal["duration", "manoeuvre_done"]
-ScenarioKind = Literal["paper", "density"]
+ScenarioKind = Literal["paper", "density", "scenarios"]
+Placement = Literal["centre", "uniform"]
+Guards = Literal["on", "off"]
+
+BUILTIN_POLICIES: dict[str, str] = {
+    "always_keep_distance": "keep distance in every state",
+    "always_steady": "steady motion in every state",
+    "sumo": "SUMO's own car-following (Krauss) and lane-change (LC2013) models drive; the MuJoCo car follows",
+}
+"""Comparison policies selectable wherever a rules file is (``--policy NAME``)."""
 
 BANDS: dict[str, Band] = {
     # The paper's speed bands for the other cars (Sect. 5). The ego's cruise speed is faster than
@@ -107,7 +116,11 @@ class EpisodeSpec:
     """
 
     kind: ScenarioKind = field(
-        default="paper", metadata=_p("paper: one of the 16 scenarios; density: SUMO flows on both lanes", sweep=False)
+        default="paper",
+        metadata=_p(
+            "paper: one of the 16 scenarios; density: SUMO flows on both lanes; scenarios: the scenario library",
+            sweep=False,
+        ),
     )
     seed: int = field(
         default=0,
@@ -117,6 +130,28 @@ class EpisodeSpec:
     )
     config: str | None = field(
         default="FTTT", metadata=_p("scenario: four letters T/F for N, NW, SW, W (e.g. FTFT)", flag="--config")
+    )
+    scenario: str | None = field(
+        default=None,
+        metadata=_p(
+            "a scenario of the library (ego_sim.scenarios): cut_in, cut_out, braking_leader, ...", flag="--scenario"
+        ),
+    )
+    params: tuple[tuple[str, float, float], ...] = field(
+        default=(),
+        metadata=_p(
+            "scenario parameters: k=v or k=low:high (drawn uniformly per seed); scenario.k for one scenario only",
+            flag="--param",
+            sweep=False,
+        ),
+    )
+    placement: Placement = field(
+        default="centre",
+        metadata=_p(
+            "paper scenes: cars at their regions' centres at the first decision (+-2 m), or uniform over the "
+            "whole region and the band's speeds",
+            flag="--placement",
+        ),
     )
     band: Band = field(
         default=BANDS["slow"],
@@ -149,6 +184,30 @@ class EpisodeSpec:
     rules: Path = field(
         default_factory=lambda: paths.DEFAULT_RULES,
         metadata=_p("MDP-ProbLog program the policy is solved from", flag="--rules", file="rules file"),
+    )
+    policy: str | None = field(
+        default=None,
+        metadata=_p(
+            "a built-in comparison policy (" + ", ".join(BUILTIN_POLICIES) + ") or a rules file, instead of --rules",
+            flag="--policy",
+            file="rules file",
+        ),
+    )
+    reference: Path | None = field(
+        default=None,
+        metadata=_p(
+            "score every decision against this rules file's action on the true state",
+            flag="--reference",
+            file="rules file",
+        ),
+    )
+    guards: Guards = field(
+        default="on",
+        metadata=_p(
+            "off: the behavior FSM carries out the policy's action without its own safety checks (no waiting for "
+            "a free beside region, no closing-car check, no abort)",
+            flag="--guards",
+        ),
     )
     gamma: float = field(
         default=DEFAULT_GAMMA, metadata=_p("discount factor of value iteration", flag="--gamma", at_least=0, below=1)
@@ -362,6 +421,19 @@ def check_field(
         return None if value is None else check_config(value, where)
     if name == "band":
         return check_band(value, where, bands)
+    if name == "params":
+        return check_params(value, where)
+    if name == "policy" and (value is None or value in BUILTIN_POLICIES):
+        return value
+    if name == "policy":
+        path = _check_path(name, value, where, search)
+        return None if path is None else str(path)
+    if name == "scenario" and value is not None:
+        from ego_sim import scenarios
+
+        if not isinstance(value, str):
+            raise UserError(f"must be a scenario name, got {show(value)}", where=where)
+        return scenarios.get(value, where).name
     if value is None and _optional(name):
         return None
     allowed = choices(name)
@@ -375,12 +447,69 @@ def check_field(
     return check_number(value, where, integer=input_type(name) is int, **bounds)
 
 
+def check_params(value: Any, where: str) -> tuple[tuple[str, float, float], ...]:
+    """Scenario parameters as (key, low, high): from ``k=v`` / ``k=low:high`` strings (``--param``), a TOML
+    table ``{k = v, k = [low, high], scenario = {k = ...}}``, or that tuple already."""
+    out: list[tuple[str, float, float]] = []
+
+    def one(key: str, raw: Any, at: str) -> None:
+        if isinstance(raw, dict):
+            for k, v in raw.items():
+                one(f"{key}.{k}", v, f"{at}.{k}")
+            return
+        if isinstance(raw, str):
+            try:
+                parts = [float(x) for x in raw.split(":")]
+            except ValueError:
+                raise UserError(f"{key}={raw!r} is not a number or low:high", where=where) from None
+        else:
+            parts = list(raw) if isinstance(raw, list | tuple) else [raw]
+        if len(parts) == 1:
+            parts = parts * 2
+        if len(parts) != 2:
+            raise UserError(f"{key} must be a number or [low, high], got {show(raw)}", where=at)
+        low = check_number(parts[0], at)
+        high = check_number(parts[1], at, at_least=low)
+        out.append((key, float(low), float(high)))
+
+    if isinstance(value, dict):
+        for k, v in value.items():
+            one(k, v, f"{where}.{k}")
+    elif isinstance(value, list | tuple):
+        for item in value:
+            if isinstance(item, str):
+                key, eq, raw = item.partition("=")
+                if not eq or not key:
+                    raise UserError(f"{item!r} is not k=v or k=low:high", where=where)
+                one(key.strip(), raw.strip(), where)
+            elif isinstance(item, tuple | list) and len(item) == 3 and isinstance(item[0], str):
+                one(item[0], list(item[1:]), where)
+            else:
+                raise UserError(f"must be k=v entries, got {show(item)}", where=where)
+    else:
+        raise UserError(f"must be a table of scenario parameters, got {show(value)}", where=where)
+    return tuple(out)
+
+
+def policy_name(spec: EpisodeSpec) -> str:
+    """The policy an episode drives with, as tables name it: a built-in's name or the rules file's stem."""
+    if spec.policy in BUILTIN_POLICIES:
+        return str(spec.policy)
+    return Path(spec.policy or spec.rules).stem
+
+
 def check_relations(spec: EpisodeSpec, where: Callable[[str], str] = flag_or_name) -> None:
     """The checks between fields: what the kind needs, the step against the duration and the rates."""
     if spec.kind == "paper" and spec.config is None:
         raise UserError("a paper episode needs a scenario code", where=where("config"))
     if spec.kind == "density" and spec.density_veh_per_km_per_lane is None:
         raise UserError("a density episode needs a density", where=where("density_veh_per_km_per_lane"))
+    if spec.kind == "scenarios" and spec.scenario is None:
+        raise UserError("a scenarios episode needs a scenario", where=where("scenario"))
+    if spec.params:
+        from ego_sim import scenarios
+
+        scenarios.check_params(spec.params, spec.scenario, where("params"))
     step = spec.step_length_s
     if step > spec.duration_s:
         raise UserError(f"{step:g} s is longer than duration_s {spec.duration_s:g} s", where=where("step_length_s"))
@@ -421,6 +550,8 @@ def parameter_columns(spec: EpisodeSpec) -> dict[str, object]:
         if name not in IDENTITY and param(f).output is None:
             value = getattr(spec, name)
             out[name] = str(value) if isinstance(value, Path) else value
+    out["policy"] = policy_name(spec)
+    out["params"] = ";".join(f"{k}={lo:g}" if lo == hi else f"{k}={lo:g}:{hi:g}" for k, lo, hi in spec.params)
     return out
 
 
@@ -436,7 +567,8 @@ class EpisodeResult:
             ("" for density episodes).
         chosen_action: the behavior the decision module committed to (see
             ``ego_sim.episode`` for the definition).
-        correct: chosen_action == ideal_action (the first decision executes the policy).
+        correct: chosen_action == ideal_action: the car *executes its policy* (fidelity, not quality).
+            For a library scenario the ideal action is the policy's action on the true state at the first decision.
         decisions: how often the policy was consulted; decisions_agreeing: at how many of them
             its action on the perceived state was its action on the true state (the ego
             executes its policy).
@@ -445,6 +577,9 @@ class EpisodeResult:
             while occupied (the dangerous error), fn = perceived occupied while free.
         disagreements_N (and NW, SW, W): the disagreeing decisions at which that region was
             perceived wrong (its share of the causes; one decision can have several).
+        event_time_s: a library scenario's event (cut-in, braking, ...): when it began [s], None if never.
+        reference_action, reference_decisions, reference_agreeing: with ``reference``: its action on the
+            true state at the first decision, and at how many decisions the action taken was the reference's.
         crash: None, or how the ego's first crash happened (:data:`~ego_sim.types.CrashKind`).
         end_reason: "duration", "manoeuvre_done" (``until``), "crash", "off_road", "end_of_road",
             "sumo: ...", or "error: ...".
@@ -499,6 +634,10 @@ class EpisodeResult:
     max_decel_mps2: float = 0.0
     hard_brakes: int = 0
     max_jerk_mps3: float = 0.0
+    event_time_s: float | None = None
+    reference_action: str = ""
+    reference_decisions: int = 0
+    reference_agreeing: int = 0
     sumo_collisions: int = 0
     decisions: int = 0
     decisions_agreeing: int = 0

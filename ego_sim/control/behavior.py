@@ -119,11 +119,15 @@ class Driver:
         policy: maps the four fluents to an action name (``Policy.action``).
         config: behavior parameters.
         n_lanes: lanes on the road.
+        guards: False: carry out the policy's action without the FSM's own safety checks (an overtake
+            changes lanes at once, whatever is beside or closing from behind, and never aborts), so a
+            campaign tests the policy itself. The return to the right lane still waits until it is clear.
     """
 
     policy: PolicyLookup
     config: DriverConfig
     n_lanes: int = 2
+    guards: bool = True
     behavior: str = STEADY
     phase: str = "lane_follow"
     target_lane: int = 0
@@ -143,7 +147,9 @@ class Driver:
             raise ValueError(f"the policy answered {action!r}, which no behavior carries out")
         if action == OVERTAKE and self.n_lanes > 1:
             self.behavior = OVERTAKE
-            if s.occupancy.free_W and self._closing_ok(s) and self._left_lane_open(s, starting=True):
+            if not self.guards or (
+                s.occupancy.free_W and self._closing_ok(s) and self._left_lane_open(s, starting=True)
+            ):
                 self.phase, self.target_lane = "change_left", s.lane + 1
                 self.counters.overtakes_started += 1
             else:
@@ -163,7 +169,9 @@ class Driver:
             if s.lane == self.target_lane:
                 if settled:
                     self.phase = "pass"
-            elif not s.occupancy.free_W or not self._closing_ok(s) or not self._left_lane_open(s, starting=False):
+            elif self.guards and (
+                not s.occupancy.free_W or not self._closing_ok(s) or not self._left_lane_open(s, starting=False)
+            ):
                 # The target lane filled up beside, just behind or just ahead of us before we crossed: go back.
                 self.phase, self.target_lane = "change_right", s.lane
                 self.counters.overtakes_aborted += 1

@@ -141,15 +141,17 @@ class Cars:
             raise UserError(f"cannot command vehicle {vid!r}: {exc}", where="command_speed") from exc
 
     @staticmethod
-    def change_lane(vid: str, lane: int, *, hold_s: float) -> None:
+    def change_lane(vid: str, lane: int, *, hold_s: float, mode: int | None = None) -> None:
         """Make a car change to ``lane`` now and keep it there for ``hold_s`` [s] (TraCI changeLane; it is
         carried out also for a car whose own lane changing is off). How long the move across takes is
-        the run's ``--lanechange.duration``.
+        the run's ``--lanechange.duration``. ``mode``: the car's lane-change mode from now on.
 
         Raises:
             UserError: SUMO refuses (an unknown id or lane).
         """
         try:
+            if mode is not None:
+                libsumo.vehicle.setLaneChangeMode(vid, mode)
             libsumo.vehicle.changeLane(vid, int(lane), float(hold_s))
         except libsumo.TraCIException as exc:
             raise UserError(f"cannot make vehicle {vid!r} change lanes: {exc}", where="change_lane") from exc

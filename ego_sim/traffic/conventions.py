@@ -37,6 +37,9 @@ ROUTE_ID = "road"  # defined in vtypes.add.xml: the one edge of the road
 # (strategic, cooperative, speed gain, keep-right all off); 1621 is SUMO's default.
 LC_MODE_KEEP_LANE = 0
 LC_MODE_DEFAULT = 1621
+# Bits 8-9 = 1: a lane change asked through TraCI avoids immediate collisions but ignores other drivers'
+# safe gaps; no lane change of the car's own.
+LC_MODE_TRACI_NO_COLLISION = 256
 # SUMO speed mode bits: 0 = the commanded speed is taken as is, no safe-speed, acceleration or
 # deceleration limit; 31 is SUMO's default (all checks on).
 SPEED_MODE_UNCHECKED = 0

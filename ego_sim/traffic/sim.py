@@ -38,6 +38,7 @@ from ego_sim.traffic.conventions import (
     CAR_TYPE,
     EGO_ID,
     HIDDEN_IDS,
+    LC_MODE_TRACI_NO_COLLISION,
     SHADOW_ID,
     centre_from_front,
     heading_from_sumo_angle,
@@ -229,10 +230,11 @@ class Traffic:
         self._check_open()
         self._cars.command_speed(vid, speed_mps, checked=checked)
 
-    def change_lane(self, vid: str, lane: int, *, hold_s: float = 1e6) -> None:
+    def change_lane(self, vid: str, lane: int, *, hold_s: float = 1e6, avoid_collision: bool = False) -> None:
         """Make a SUMO car change to ``lane`` from the next step on and stay there ``hold_s`` [s] (by default
         for good). It moves across in ``lane_change_duration_s`` (within one step when that is 0), so a
-        scenario's cut-in is seen crossing, not jumping.
+        scenario's cut-in is seen crossing, not jumping. ``avoid_collision``: it waits rather than change
+        into a car beside it (SUMO's lane-change mode 256), though not for others' safe gaps.
 
         Raises:
             UserError: no such lane, or SUMO refuses (an unknown id).
@@ -240,7 +242,7 @@ class Traffic:
         self._check_open()
         if not 0 <= lane < self._road.n_lanes:
             raise UserError(f"lane {lane} does not exist (the road has {self._road.n_lanes})", where="change_lane")
-        self._cars.change_lane(vid, lane, hold_s=hold_s)
+        self._cars.change_lane(vid, lane, hold_s=hold_s, mode=LC_MODE_TRACI_NO_COLLISION if avoid_collision else None)
 
     def add_flows(
         self,
@@ -316,6 +318,11 @@ class Traffic:
         """
         self._check_open()
         self._twin.move(pose)
+
+    def release_ego(self, cruise_mps: float) -> None:
+        """SUMO's own car-following and lane-change models drive the twin from now on (:meth:`EgoTwin.release`)."""
+        self._check_open()
+        self._twin.release(cruise_mps)
 
     def ego_twin_state(self) -> VehicleState | None:
         """The ego twin as SUMO has it after the last step (None before it is inserted or after it left)."""

@@ -39,10 +39,12 @@ from ego_sim.errors import EpisodeError, UserError
 from ego_sim.traffic.conventions import (
     EGO_ID,
     EGO_TYPE,
+    LC_MODE_DEFAULT,
     LC_MODE_KEEP_LANE,
     ROUTE_ID,
     SHADOW_ID,
     SHADOW_TYPE,
+    SPEED_MODE_DEFAULT,
     SPEED_MODE_UNCHECKED,
     front_from_centre,
     sumo_angle_from_heading,
@@ -86,6 +88,22 @@ class EgoTwin:
         self._width_m = 0.0
         self._size_custom = False  # the pose's footprint differs from the type's: SUMO made "ego@ego"
         self._shadow_lane: int | None = None  # lane of the shadow, None when there is none
+        self.released = False  # SUMO's own models drive the twin (release); move does nothing then
+
+    def release(self, cruise_mps: float) -> None:
+        """Hand the twin to SUMO's own models (Krauss, LC2013) with desired speed ``cruise_mps`` [m/s]; from
+        now on :meth:`move` leaves it alone and the MuJoCo car follows it (the ``sumo`` policy)."""
+        if not self.added:
+            raise UserError("the ego twin is not in SUMO yet", where="release_ego", hint="call add_ego first")
+        vehicle = libsumo.vehicle
+        try:
+            vehicle.setSpeedMode(EGO_ID, SPEED_MODE_DEFAULT)
+            vehicle.setLaneChangeMode(EGO_ID, LC_MODE_DEFAULT)
+            vehicle.setMaxSpeed(EGO_ID, float(cruise_mps))
+            vehicle.setSpeed(EGO_ID, -1.0)  # negative: SUMO's driver decides the speed
+        except libsumo.TraCIException as exc:
+            raise UserError(f"SUMO refused to drive the ego twin: {exc}", where="release_ego") from exc
+        self.released = True
 
     def add(self, pose: EgoPose) -> None:
         """Insert the twin at ``pose`` with the pose's footprint (it is placed exactly by the first :meth:`move`).
@@ -142,6 +160,8 @@ class EgoTwin:
         """
         if not self.added:
             raise UserError("the ego twin is not in SUMO yet", where="move_ego", hint="call add_ego first")
+        if self.released:
+            return
         h = pose.heading_rad
         fx, fy = front_from_centre(pose.x_m, pose.y_m, h, self._length_m)
         speed = max(float(pose.speed_mps), 0.0)
