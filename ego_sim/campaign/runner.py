@@ -28,7 +28,7 @@ from ego_sim.campaign.spec import CELL, CampaignSpec, expand, label
 from ego_sim.campaign.worker import columns
 from ego_sim.errors import UserError
 from ego_sim.policy import DEFAULT_GAMMA, Limits, Policy
-from ego_sim.spec import EpisodeSpec, campaign_fields
+from ego_sim.spec import BUILTIN_POLICIES, EpisodeSpec, campaign_fields
 from ego_sim.types import Band
 
 
@@ -274,7 +274,9 @@ def run_campaign(
     # the solver rejects, one that outgrows the limits or one the simulator cannot drive stops the campaign
     # before any episode runs; the workers then solve in-process. The report shows the first one's policy.
     limits = limits if limits is not None else Limits()
-    policies = [solve_policy(r, limits, g) for r in spec.values("rules") for g in spec.values("gamma")]
+    files = [*spec.values("rules"), *(Path(f) for f in (*spec.values("policy"), *spec.values("reference")) if f)]
+    files = [f for f in files if str(f) not in BUILTIN_POLICIES]
+    policies = [solve_policy(r, limits, g) for r in dict.fromkeys(files) for g in spec.values("gamma")]
     if not (resume and (out_dir / "policy.json").exists()):
         write_policy(spec.values("rules")[0], out_dir, policies[0])
     try:

@@ -69,10 +69,16 @@ from ego_sim.types import Band
 CAMPAIGN_KEYS = ("name", "description", "seed", "repetitions", "seeds", "episode_timeout_s", "bands")
 """The campaign's own keys; every other key is an :class:`EpisodeSpec` field (``bands`` may be either)."""
 
-ALIASES = {"configs": "config", "bands": "band", "densities_veh_per_km_per_lane": "density_veh_per_km_per_lane"}
-"""Older plural spellings of three fields (``bands`` only as a list: as tables it defines bands)."""
+ALIASES = {
+    "configs": "config",
+    "bands": "band",
+    "densities_veh_per_km_per_lane": "density_veh_per_km_per_lane",
+    "scenarios": "scenario",
+    "policies": "policy",
+}
+"""Plural spellings of fields (``bands`` only as a list: as tables it defines bands)."""
 
-CELL = {"paper": "config", "density": "density_veh_per_km_per_lane"}
+CELL = {"paper": "config", "density": "density_veh_per_km_per_lane", "scenarios": "scenario"}
 """The field whose values are a campaign kind's cells; the cell and the band always name an episode."""
 
 MAX_EPISODES = 10_000_000
@@ -224,6 +230,12 @@ def parse_spec(data: dict[str, Any], *, path: Path, text: str = "") -> CampaignS
         raw = data[key]
         if field == "config" and raw == "all":
             return ALL_CONFIGS
+        if field == "scenario" and raw == "all":
+            from ego_sim import scenarios
+
+            return scenarios.names()
+        if field == "params" and isinstance(raw, dict):
+            return check_field(field, raw, where=r.where(key), bands=bands, search=search)
         if not isinstance(raw, list):
             return check_field(field, raw, where=r.where(key), bands=bands, search=search)
         if not param(spec_fields()[field]).sweep:
@@ -240,16 +252,18 @@ def parse_spec(data: dict[str, Any], *, path: Path, text: str = "") -> CampaignS
 
     given = {field: values(field) for field in keys}
     kind = given.pop("kind", EpisodeSpec().kind)
-    cell, other_cell = CELL[kind], CELL["density" if kind == "paper" else "paper"]
-    if other_cell in keys:
-        problem = (
-            "only a density campaign has densities" if kind == "paper" else "a density campaign has no paper scenarios"
-        )
-        raise r.fail(
-            keys[other_cell], problem, hint="kind = 'density'" if kind == "paper" else f"remove {keys[other_cell]!r}"
-        )
+    cell = CELL[kind]
+    for other_kind, other_cell in CELL.items():
+        if other_kind != kind and other_cell in keys:
+            raise r.fail(
+                keys[other_cell], f"a {kind} campaign has no {other_cell}", hint=f"kind = {other_kind!r}, or remove it"
+            )
     if kind == "density" and cell not in given:
         raise UserError("missing required key 'density_veh_per_km_per_lane'", where=str(path))
+    if kind == "scenarios" and cell not in given:
+        from ego_sim import scenarios
+
+        given[cell] = scenarios.names()
     axes = {
         "band": _as_tuple(given.pop("band", tuple(bands.values()))),
         cell: _as_tuple(given.pop(cell, ALL_CONFIGS)),
@@ -375,6 +389,8 @@ def id_text(value: Any) -> str:
         return value.name
     if isinstance(value, float):
         return f"{value:g}"
+    if isinstance(value, str) and value.endswith(".pl"):  # a policy's rules file
+        return Path(value).stem
     return str(value)
 
 

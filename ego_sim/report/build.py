@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from ego_sim.errors import UserError
+from ego_sim.report import compare
 from ego_sim.report.html import render
 from ego_sim.report.safety import safety_summary_text, write_safety_tables
 from ego_sim.report.tables import (
@@ -63,6 +64,9 @@ def build_report(out_dir: Path) -> BuiltReport:
         texts.append(density_summary_text(rows))
     tables += write_safety_tables(out_dir, rows)
     texts.append(safety_summary_text(rows))
+    if compare.has_policies(rows):
+        tables += compare.write_comparison_tables(out_dir, rows)
+        texts.append(compare.comparison_text(rows))
     failed = [r for r in rows if r.get("status") != "ok"]
     if failed:
         lines = [f"{len(failed)} episodes failed:"]

@@ -1,0 +1,120 @@
+"""Policies side by side: every policy of a campaign on the same scenarios and seeds, best first.
+
+Quality, not fidelity (the docs' two kinds of figure): per policy, and per policy and scenario,
+
+* ``crashes``: episodes that ended in a crash, a share with its Wilson 95 % interval;
+* ``conflicts``: episodes with a conflict: SUMO's SSM conflict count when episodes.csv has it
+  (column ``conflicts``), else a time to collision below :data:`CONFLICT_TTC_S` (``min_ttc_s``);
+* ``executes_policy``: the first decision was the policy's action on the true state (fidelity; the
+  ``sumo`` policy has no decision);
+* ``mean_distance_m`` and ``overtakes_completed``: progress.
+
+Best first: fewer crashes, then fewer conflicts, then more distance (a policy that never crashes
+because it never moves is still ranked by its conflicts first).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import pandas as pd
+
+from ego_sim.report.stats import Share
+
+Row = dict[str, str]
+
+CONFLICT_TTC_S = 1.5
+"""An episode whose time to collision fell below this has a conflict (the common TTC threshold of SUMO's SSM
+device and of the surrogate-safety literature) [s]."""
+
+RATES = ("crashes", "conflicts", "executes_policy")
+
+
+def _conflict(row: Row) -> bool:
+    if row.get("conflicts", "") != "":
+        return float(row["conflicts"]) > 0
+    ttc = row.get("min_ttc_s", "")
+    return ttc != "" and float(ttc) < CONFLICT_TTC_S
+
+
+def has_policies(rows: Sequence[Row]) -> bool:
+    """Whether the campaign compares policies (more than one) or plays library scenarios."""
+    mine = policy_rows(rows)
+    return len({r["policy"] for r in mine}) > 1 or any(r.get("kind") == "scenarios" for r in mine)
+
+
+def policy_rows(rows: Sequence[Row]) -> list[Row]:
+    """The finished episodes that name a policy."""
+    return [r for r in rows if r.get("status", "ok") == "ok" and r.get("policy")]
+
+
+def comparison(rows: Sequence[Row], by: Sequence[str] = ()) -> pd.DataFrame:
+    """One row per policy (and per value of the ``by`` columns), with each rate's share and interval, best first
+    within each group."""
+    mine = policy_rows(rows)
+    groups: dict[tuple[str, ...], list[Row]] = {}
+    for r in mine:
+        groups.setdefault((*(r.get(c, "") for c in by), r["policy"]), []).append(r)
+    out = []
+    for key, rs in groups.items():
+        n = len(rs)
+        decided = [r for r in rs if r.get("chosen_action")]
+        shares = {
+            "crashes": Share(sum(r.get("crash", "") not in ("", "None") for r in rs), n),
+            "conflicts": Share(sum(_conflict(r) for r in rs), n),
+            "executes_policy": Share(sum(r.get("correct") == "True" for r in decided), len(decided)),
+        }
+        record: dict[str, object] = dict(zip((*by, "policy"), key, strict=True))
+        record["episodes"] = n
+        for name, share in shares.items():
+            record[name] = share.k
+            record[f"{name}_n"] = share.n
+            record[f"{name}_rate"] = share.rate
+            low, high = share.interval or (None, None)
+            record[f"{name}_low"], record[f"{name}_high"] = low, high
+        record["mean_distance_m"] = sum(float(r.get("distance_m") or 0.0) for r in rs) / n
+        record["overtakes_completed"] = sum(int(float(r.get("overtakes_completed") or 0)) for r in rs)
+        out.append(record)
+    df = pd.DataFrame(out)
+    if df.empty:
+        return df
+    df["_dist"] = -df["mean_distance_m"]
+    df = df.sort_values([*by, "crashes_rate", "conflicts_rate", "_dist"], kind="stable").drop(columns="_dist")
+    return df.reset_index(drop=True)
+
+
+def ranking(rows: Sequence[Row]) -> list[str]:
+    """The policies, best first (:func:`comparison` over every episode)."""
+    return [str(p) for p in comparison(rows)["policy"]]
+
+
+def write_comparison_tables(out_dir: Path, rows: Sequence[Row]) -> list[Path]:
+    """``policies.csv`` (per policy) and ``policies_by_scenario.csv`` (per scenario, band and policy)."""
+    paths = []
+    by_scenario = [c for c in ("scenario", "config", "band") if any(r.get(c) for r in rows)]
+    for name, by in (("policies.csv", ()), ("policies_by_scenario.csv", by_scenario)):
+        path = out_dir / name
+        comparison(rows, by).to_csv(path, index=False)
+        paths.append(path)
+    return paths
+
+
+def comparison_text(rows: Sequence[Row]) -> str:
+    """The per-policy comparison for the CLI summary, best first."""
+    df = comparison(rows)
+    lines = ["Policies, best first (quality: crashes, conflicts; fidelity: executes its policy):"]
+    for r in df.itertuples(index=False):
+        parts = []
+        for name in RATES:
+            share = Share(int(getattr(r, name)), int(getattr(r, f"{name}_n")))
+            parts.append(f"{name.replace('_', ' ')} {share.k}/{share.n} {share.percent()}")
+        lines.append(f"  {r.policy:<22} " + "; ".join(parts) + f"; {r.mean_distance_m:.0f} m mean distance")
+    return "\n".join(lines)
+
+
+RATE_TITLES = {
+    "crashes": "crashed episodes",
+    "conflicts": f"episodes with a conflict (TTC < {CONFLICT_TTC_S:g} s)",
+    "executes_policy": "first decision executes its policy",
+}
