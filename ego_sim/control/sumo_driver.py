@@ -67,8 +67,11 @@ class SumoDriver:
         """The lane the twin is in or moving into."""
         if twin.lane < 0:
             return self._lane
-        offset = twin.y_m - self.lane_center_y_m[twin.lane]
-        if abs(offset) > LEAVING_OFFSET_M:
+        # SUMO's lane is the one under the front bumper; the twin leaves it when its front is off the
+        # lane's centre and heading further away (arriving from the side, it heads back to the centre).
+        front_y_m = twin.y_m + twin.length_m / 2 * math.sin(twin.heading_rad)
+        offset = front_y_m - self.lane_center_y_m[twin.lane]
+        if abs(offset) > LEAVING_OFFSET_M and offset * math.sin(twin.heading_rad) > 0:
             return min(max(twin.lane + (1 if offset > 0 else -1), 0), len(self.lane_center_y_m) - 1)
         return twin.lane
 
