@@ -36,6 +36,8 @@ class Commands(Protocol):
 
     def change_lane(self, vid: str, lane: int, *, hold_s: float = 1e6, avoid_collision: bool = False) -> None: ...
 
+    def set_desired_speed(self, vid: str, speed_mps: float) -> None: ...
+
 
 @dataclass(frozen=True, slots=True)
 class ScenarioParam:

@@ -215,9 +215,9 @@ class _MergeBehind(Director):
         return lead is not None and "fast" in cars and lead.x_m - ego.x_m <= PREPARE_AHEAD_M
 
     def act(self, t_s: float, ego: EgoPose, cars: Mapping[str, VehicleState], traffic: Commands) -> None:
-        # Checked: SUMO's car-following keeps it from driving into the ego (at its decel, 4.5 m/s^2) and
-        # its acceleration (2.6 m/s^2) limits how fast it gets there.
-        traffic.command_speed("fast", ego.speed_mps + self.closing_mps, checked=True)
+        # Its own driver gets there at its acceleration (2.6 m/s^2) and keeps from driving into the ego
+        # (braking at up to its decel, 4.5 m/s^2).
+        traffic.set_desired_speed("fast", ego.speed_mps + self.closing_mps)
 
 
 PREPARE_AHEAD_M = 40.0

@@ -120,6 +120,10 @@ class Cars:
         forced, self._forced = self._forced, []
         return forced
 
+    def set_desired_speed(self, vid: str, speed_mps: float) -> None:
+        """A car's new desired speed [m/s] (its speed factor on the lanes' limit)."""
+        self._set_desired_speed(vid, speed_mps)
+
     def _set_desired_speed(self, vid: str, speed_mps: float) -> None:
         libsumo.vehicle.setSpeedFactor(vid, max(float(speed_mps), 1e-3) / self._lane_speed_mps)
 

@@ -230,6 +230,15 @@ class Traffic:
         self._check_open()
         self._cars.command_speed(vid, speed_mps, checked=checked)
 
+    def set_desired_speed(self, vid: str, speed_mps: float) -> None:
+        """Give a SUMO car a new desired speed [m/s]; its own driver (Krauss) gets there at its acceleration and
+        keeps its safe gap meanwhile (a commanded speed would be capped at the old desired speed)."""
+        self._check_open()
+        try:
+            self._cars.set_desired_speed(vid, speed_mps)
+        except libsumo.TraCIException as exc:
+            raise UserError(f"cannot set the speed of vehicle {vid!r}: {exc}", where="set_desired_speed") from exc
+
     def change_lane(self, vid: str, lane: int, *, hold_s: float = 1e6, avoid_collision: bool = False) -> None:
         """Make a SUMO car change to ``lane`` from the next step on and stay there ``hold_s`` [s] (by default
         for good). It moves across in ``lane_change_duration_s`` (within one step when that is 0), so a
