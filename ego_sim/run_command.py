@@ -13,6 +13,15 @@ from ego_sim.spec import EpisodeResult, EpisodeSpec, ScenarioKind, check_spec, c
 from ego_sim.types import CONFIG_REGIONS
 
 
+class _Append(argparse.Action):
+    """Collect a repeated flag's values in a tuple (the field's type)."""
+
+    def __call__(
+        self, parser: argparse.ArgumentParser, ns: argparse.Namespace, values: Any, option: Any = None
+    ) -> None:
+        setattr(ns, self.dest, (*getattr(ns, self.dest, ()), values))
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """One flag per :class:`EpisodeSpec` field that has one, with the field's help, default and choices."""
     defaults = EpisodeSpec()
@@ -27,7 +36,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         if name == "config":
             options.update(default=None, help=f"{p.help}; a paper scene unless --scenario is given")
         elif name == "params":
-            options.update(action="append", default=[], metavar="K=V")
+            options.update(action=_Append, default=(), metavar="K=V")
         elif default is not None:
             shown = default.name if name == "band" else default
             options.update(default=shown, help=f"{p.help} (default {shown})")

@@ -255,9 +255,13 @@ def parse_spec(data: dict[str, Any], *, path: Path, text: str = "") -> CampaignS
     cell = CELL[kind]
     for other_kind, other_cell in CELL.items():
         if other_kind != kind and other_cell in keys:
-            raise r.fail(
-                keys[other_cell], f"a {kind} campaign has no {other_cell}", hint=f"kind = {other_kind!r}, or remove it"
-            )
+            problem = {
+                "density": "only a density campaign has densities",
+                "scenarios": "only a scenarios campaign has library scenarios",
+                "paper": f"a {kind} campaign has no paper scenarios",
+            }[other_kind]
+            hint = f"remove {keys[other_cell]!r}" if other_kind == "paper" else f"kind = {other_kind!r}"
+            raise r.fail(keys[other_cell], problem, hint=hint)
     if kind == "density" and cell not in given:
         raise UserError("missing required key 'density_veh_per_km_per_lane'", where=str(path))
     if kind == "scenarios" and cell not in given:
@@ -394,6 +398,10 @@ def id_text(value: Any) -> str:
     return str(value)
 
 
+SAME_SEEDS = ("policy",)
+"""Swept fields that name an episode but leave its seed alone: every policy drives the same scenarios."""
+
+
 def episode_id(cell: str, band: str, repetition: int, swept: tuple[str, ...] = ()) -> str:
     """The identity of one episode within a campaign, e.g. ``FTFT-slow-r03``, ``d20-fast-r01``, or with
     swept fields ``FTFT-slow-gamma=0.5-lidar_noise_std_m=0.3-r03``."""
@@ -409,18 +417,19 @@ def expand(spec: CampaignSpec) -> list[EpisodeSpec]:
 
     Each episode's seed is ``derive_seed(campaign seed, kind, cell, band, *swept, repetition)`` where
     the cell is the scenario code or ``d<density>`` and ``swept`` the ``field=value`` texts of the
-    other swept fields (none in the paper's and the density campaigns); with ``seeds = [...]`` the
-    listed seed is used as is.
+    other swept fields (none in the paper's and the density campaigns) but the policy (:data:`SAME_SEEDS`: every
+    policy meets the same scenarios); with ``seeds = [...]`` the listed seed is used as is.
     """
     (_, bands), (cell_field, cells), *others = spec.sweep
     out: list[EpisodeSpec] = []
     for band, cell, *combination in itertools.product(bands, cells, *(values for _, values in others)):
         swept = tuple(f"{f}={id_text(v)}" for (f, _), v in zip(others, combination, strict=True))
+        seeded = tuple(t for (f, _), t in zip(others, swept, strict=True) if f not in SAME_SEEDS)
         changes = {"band": band, cell_field: cell, **{f: v for (f, _), v in zip(others, combination, strict=True)}}
         cell_text = _cell_text(spec.kind, cell)
         for rep in range(spec.repetitions):
             seed = (
-                spec.seeds[rep] if spec.seeds else derive_seed(spec.seed, spec.kind, cell_text, band.name, *swept, rep)
+                spec.seeds[rep] if spec.seeds else derive_seed(spec.seed, spec.kind, cell_text, band.name, *seeded, rep)
             )
             labels = (
                 ("campaign", spec.name),
