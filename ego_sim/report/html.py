@@ -285,7 +285,9 @@ def _paper(rows: Sequence[Row]) -> str:
         )
     out = [
         "<h2>Behavior selection against the paper</h2>",
-        '<p class="muted">Correct = the behavior the car committed to equals Table 1\'s ideal action. '
+        '<p class="muted">Correct = the car <em>executes its policy</em>: the behavior it committed to at the '
+        "first decision equals the policy's action for the scene (Table 1's ideal action). That is fidelity, "
+        "not a judgement of the policy: crashes and conflicts judge the policy. "
         "The paper ran 160 episodes per band (Sect. 5: 92.5% slow, 88.1% fast; 4 and 7 crashes). "
         "Brackets: 95% intervals (Wilson's for shares of episodes, the score interval for crashes per "
         "distance); with 0 failures in n episodes the upper bound is about 3/n.</p>",
@@ -323,7 +325,7 @@ def _paper(rows: Sequence[Row]) -> str:
     series = ["ours", "paper"] if any(s.paper_correct_rate for s in summaries) else ["ours"]
     crashes = {(s.band, t): (float(s.crashes[t]) if s.ok else None) for s in summaries for t in types}
     reference = {s.band: float(s.paper_crashes) for s in summaries if s.paper_crashes is not None}
-    out.append('<h3>Correct rate and crashes by band</h3><div class="grid">')
+    out.append('<h3>Executes its policy (correct rate) and crashes by band</h3><div class="grid">')
     out.append(f"<figure>{svg.grouped_bars(bands, series, rates, 'correct [%]', intervals=intervals)}</figure>")
     out.append(f"<figure>{svg.grouped_bars(bands, types, crashes, 'ego crashes', reference=reference)}</figure>")
     out.append("</div>")

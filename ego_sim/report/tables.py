@@ -364,7 +364,8 @@ def paper_summary_text(rows: Sequence[Row]) -> str:
     if not summaries:
         return ""
     lines = [
-        "Correct behavior and crashes per band (ours vs. the paper's 160 runs per band; [95% Wilson interval]):",
+        "Executes its policy (correct: the first decision is the policy's action for the scene) and crashes per "
+        "band (ours vs. the paper's 160 runs per band; [95% Wilson interval]):",
         f"  {'band':<6}{'episodes':>9}{'failed':>8}  {'correct':<26}{'paper rate':>10}   {'crashes':<22}"
         f"{'crashed episodes':<19}{'paper crashes':>13}",
     ]
