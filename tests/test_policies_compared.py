@@ -19,7 +19,6 @@ from ego_sim.report import compare
 from ego_sim.spec import EpisodeSpec, check_spec
 from ego_sim.types import Occupancy, Surroundings, Track
 
-WORSE_RULES = Path(__file__).parent / "data" / "driving_crash_utility_1.pl"
 CAMPAIGNS = Path(__file__).parents[1] / "campaigns"
 LANE_M, EGO_MPS = 3.2, 13.0
 LEADER = Track(id=1, x_m=20.0, y_m=0.0, vx_mps=-6.0, vy_mps=0.0, age_s=2.0)
@@ -29,6 +28,18 @@ CLOSING = Track(id=2, x_m=-15.0, y_m=LANE_M, vx_mps=7.0, vy_mps=0.0, age_s=2.0)
 @pytest.fixture(scope="module")
 def policy() -> Policy:
     return solve(DEFAULT_RULES)
+
+
+@pytest.fixture(scope="module")
+def worse_rules(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The paper's model with a rear-end crash worth -1 instead of -30: it keeps steady motion behind a car
+    whenever the left lane is taken."""
+    text = DEFAULT_RULES.read_text(encoding="utf-8")
+    worse = text.replace("utility(rear_crash(1), -30).", "utility(rear_crash(1), -1).")
+    assert worse != text
+    path = tmp_path_factory.mktemp("rules") / "driving_crash_utility_1.pl"
+    path.write_text(worse, encoding="utf-8")
+    return path
 
 
 def _around(tracks: list[Track], *, offset_m: float = 0.0, **free: bool) -> Surroundings:
@@ -62,10 +73,10 @@ def test_the_constant_policies_answer_one_action_and_are_named_in_the_row() -> N
 
 
 @pytest.mark.slow
-def test_the_reference_scores_every_decision_on_the_true_state() -> None:
+def test_the_reference_scores_every_decision_on_the_true_state(worse_rules: Path) -> None:
     spec = EpisodeSpec(
         kind="scenarios", scenario="braking_leader", band="slow", seed=4, perception="ground_truth", duration_s=12,
-        reference=WORSE_RULES,
+        reference=worse_rules,
     )  # fmt: skip
     r = run_episode(spec)
     # N and NW taken: the paper keeps distance, the worse model keeps steady motion.
@@ -87,9 +98,9 @@ def test_the_sumo_policy_drives_the_ego_with_sumo_models() -> None:
 
 
 @pytest.mark.slow
-def test_the_comparison_ranks_a_worse_rules_file_and_always_steady_below_the_paper() -> None:
+def test_the_comparison_ranks_a_worse_rules_file_and_always_steady_below_the_paper(worse_rules: Path) -> None:
     rows = []
-    for policy in (None, str(WORSE_RULES), "always_steady"):
+    for policy in (None, str(worse_rules), "always_steady"):
         for scenario in ("braking_leader", "cut_in", "cut_out"):
             for seed in range(2):
                 spec = EpisodeSpec(
@@ -99,10 +110,10 @@ def test_the_comparison_ranks_a_worse_rules_file_and_always_steady_below_the_pap
                 row = {k: "" if v is None else str(v) for k, v in run_episode(spec).as_row().items()}
                 rows.append({**row, "status": "ok"})
     order = compare.ranking(rows)
-    assert order.index("driving") < order.index(WORSE_RULES.stem)
+    assert order.index("driving") < order.index(worse_rules.stem)
     assert order.index("driving") < order.index("always_steady")
     table = compare.comparison(rows).set_index("policy")
-    assert table.loc["driving", "crashes"] < table.loc[WORSE_RULES.stem, "crashes"]
+    assert table.loc["driving", "crashes"] < table.loc[worse_rules.stem, "crashes"]
     assert table.loc["driving", "crashes_high"] <= 1.0
 
 
