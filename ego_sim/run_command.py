@@ -22,6 +22,16 @@ class _Append(argparse.Action):
         setattr(ns, self.dest, (*getattr(ns, self.dest, ()), values))
 
 
+def _scenario_params() -> str:
+    """Every library scenario's parameters and default ranges, for ``--help``."""
+    from ego_sim import scenarios
+
+    return "; ".join(
+        f"{name}: " + ", ".join(f"{q.name} [{q.low:g}, {q.high:g}] {q.unit}" for q in scenarios.get(name).params)
+        for name in scenarios.names()
+    )
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """One flag per :class:`EpisodeSpec` field that has one, with the field's help, default and choices."""
     defaults = EpisodeSpec()
@@ -36,7 +46,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         if name == "config":
             options.update(default=None, help=f"{p.help}; a paper scene unless --scenario is given")
         elif name == "params":
-            options.update(action=_Append, default=(), metavar="K=V")
+            options.update(action=_Append, default=(), metavar="K=V", help=f"{p.help}. {_scenario_params()}")
         elif default is not None:
             shown = default.name if name == "band" else default
             options.update(default=shown, help=f"{p.help} (default {shown})")
