@@ -5,8 +5,11 @@ Quality, not fidelity (the docs' two kinds of figure): per policy, and per polic
 * ``crashes``: episodes that ended in a crash, a share with its Wilson 95 % interval;
 * ``conflicts``: episodes with a conflict: SUMO's SSM conflict count when episodes.csv has it
   (column ``conflicts``), else a time to collision below :data:`CONFLICT_TTC_S` (``min_ttc_s``);
-* ``executes_policy``: the first decision was the policy's action on the true state (fidelity; the
+* ``executes_policy``: the first decision was the policy's action on the true state, and
+  ``agreement``: every decision's (``decisions_agreeing`` of ``decisions``, pooled) (fidelity; the
   ``sumo`` policy has no decision);
+* ``min_ttc_s``: the smallest time to collision over the group's episodes (our footprint TTC,
+  ``min_ttc_footprint_s``, where episodes.csv has it, else ``min_ttc_s``) [s];
 * ``mean_distance_m`` and ``overtakes_completed``: progress.
 
 Best first: fewer crashes, then fewer conflicts, then more distance (a policy that never crashes
@@ -28,7 +31,7 @@ CONFLICT_TTC_S = 1.5
 """An episode whose time to collision fell below this has a conflict (the common TTC threshold of SUMO's SSM
 device and of the surrogate-safety literature) [s]."""
 
-RATES = ("crashes", "conflicts", "executes_policy")
+RATES = ("crashes", "conflicts", "executes_policy", "agreement")
 
 
 def _conflict(row: Row) -> bool:
@@ -36,6 +39,19 @@ def _conflict(row: Row) -> bool:
         return float(row["conflicts"]) > 0
     ttc = row.get("min_ttc_s", "")
     return ttc != "" and float(ttc) < CONFLICT_TTC_S
+
+
+def _sum(rows: Sequence[Row], column: str) -> int:
+    return sum(int(float(r.get(column) or 0)) for r in rows)
+
+
+def _has(rows: Sequence[Row], column: str) -> bool:
+    return any(r.get(column, "") != "" for r in rows)
+
+
+def _ttc(row: Row) -> float | None:
+    value = row.get("min_ttc_footprint_s", "") if "min_ttc_footprint_s" in row else row.get("min_ttc_s", "")
+    return float(value) if value not in ("", None) else None
 
 
 def has_policies(rows: Sequence[Row]) -> bool:
@@ -64,6 +80,9 @@ def comparison(rows: Sequence[Row], by: Sequence[str] = ()) -> pd.DataFrame:
             "crashes": Share(sum(r.get("crash", "") not in ("", "None") for r in rs), n),
             "conflicts": Share(sum(_conflict(r) for r in rs), n),
             "executes_policy": Share(sum(r.get("correct") == "True" for r in decided), len(decided)),
+            "agreement": Share(
+                _sum(rs, "decisions_agreeing"), _sum(rs, "decisions") if _has(rs, "decisions_agreeing") else 0
+            ),
         }
         record: dict[str, object] = dict(zip((*by, "policy"), key, strict=True))
         record["episodes"] = n
@@ -73,6 +92,9 @@ def comparison(rows: Sequence[Row], by: Sequence[str] = ()) -> pd.DataFrame:
             record[f"{name}_rate"] = share.rate
             low, high = share.interval or (None, None)
             record[f"{name}_low"], record[f"{name}_high"] = low, high
+        ttcs = [_ttc(r) for r in rs]
+        known = [t for t in ttcs if t is not None]
+        record["min_ttc_s"] = min(known) if known else None
         record["mean_distance_m"] = sum(float(r.get("distance_m") or 0.0) for r in rs) / n
         record["overtakes_completed"] = sum(int(float(r.get("overtakes_completed") or 0)) for r in rs)
         out.append(record)
@@ -109,7 +131,10 @@ def comparison_text(rows: Sequence[Row]) -> str:
         for name in RATES:
             share = Share(int(getattr(r, name)), int(getattr(r, f"{name}_n")))
             parts.append(f"{name.replace('_', ' ')} {share.k}/{share.n} {share.percent()}")
-        lines.append(f"  {r.policy:<22} " + "; ".join(parts) + f"; {r.mean_distance_m:.0f} m mean distance")
+        ttc = "–" if r.min_ttc_s is None or r.min_ttc_s != r.min_ttc_s else f"{r.min_ttc_s:.2f} s"
+        lines.append(
+            f"  {r.policy:<22} " + "; ".join(parts) + f"; min TTC {ttc}; {r.mean_distance_m:.0f} m mean distance"
+        )
     return "\n".join(lines)
 
 
@@ -117,4 +142,5 @@ RATE_TITLES = {
     "crashes": "crashed episodes",
     "conflicts": f"episodes with a conflict (TTC < {CONFLICT_TTC_S:g} s)",
     "executes_policy": "first decision executes its policy",
+    "agreement": "decisions agreeing with the policy on the true state",
 }
