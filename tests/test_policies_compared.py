@@ -11,6 +11,7 @@ import pytest
 from ego_sim import cli
 from ego_sim.campaign.spec import expand, load_spec
 from ego_sim.control import behavior
+from ego_sim.errors import UserError
 from ego_sim.control.behavior import Driver, DriverConfig
 from ego_sim.episode import run_episode
 from ego_sim.paths import DEFAULT_RULES
@@ -148,3 +149,18 @@ def test_run_takes_a_scenario_with_params_and_refuses_unknown_ones(capsys: pytes
     assert cli.main(["run", "--scenario", "cut_in", "--param", "time_gap_s=2:1"]) == 2
     assert cli.main(["run", "--config", "FTTT", "--policy", "nope.pl"]) == 2
     assert cli.main(["run"]) == 2
+
+
+def test_a_campaign_narrows_a_scenario_parameter_in_a_params_table(tmp_path: Path) -> None:
+    spec_file = tmp_path / "c.toml"
+    spec_file.write_text(
+        'name = "c"\nkind = "scenarios"\nscenarios = ["cut_in", "braking_leader"]\npolicies = ["always_steady", "sumo"]\n'
+        "[params.cut_in]\ntime_gap_s = [1.0, 1.2]\n[params.braking_leader]\ndecel_mps2 = 6.0\n",
+        encoding="utf-8",
+    )
+    episodes = expand(load_spec(spec_file))
+    assert len(episodes) == 2 * 2 * 2  # bands x scenarios x policies: the parameters are not a sweep
+    assert episodes[0].params == (("cut_in.time_gap_s", 1.0, 1.2), ("braking_leader.decel_mps2", 6.0, 6.0))
+    spec_file.write_text('name = "c"\nkind = "scenarios"\n[params.cut_in]\ngap = 1.0\n', encoding="utf-8")
+    with pytest.raises(UserError, match="scenario 'cut_in' has no parameter 'gap'"):
+        load_spec(spec_file)

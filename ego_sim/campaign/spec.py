@@ -271,13 +271,11 @@ def parse_spec(data: dict[str, Any], *, path: Path, text: str = "") -> CampaignS
     axes = {
         "band": _as_tuple(given.pop("band", tuple(bands.values()))),
         cell: _as_tuple(given.pop(cell, ALL_CONFIGS)),
-        **{f: v for f, v in given.items() if isinstance(v, tuple)},
+        **{f: v for f, v in given.items() if _swept(f, v)},
     }
     order = ["band", cell, *(f for f in spec_fields() if f in axes and f not in ("band", cell))]
     sweep = tuple((f, axes[f]) for f in order)
-    template = replace(
-        EpisodeSpec(), kind=kind, config=None, **{f: v for f, v in given.items() if not isinstance(v, tuple)}
-    )
+    template = replace(EpisodeSpec(), kind=kind, config=None, **{f: v for f, v in given.items() if not _swept(f, v)})
     _check_ids(r, keys, sweep)
     first = {"band": axes["band"][0], cell: axes[cell][0]}
     for combination in _relation_combinations(sweep):
@@ -312,6 +310,11 @@ def parse_spec(data: dict[str, Any], *, path: Path, text: str = "") -> CampaignS
             hint="sweep fewer values or run fewer repetitions",
         )
     return spec
+
+
+def _swept(field: str, value: Any) -> bool:
+    """A field given several values (the scenario parameters are one value: a tuple of ranges)."""
+    return isinstance(value, tuple) and field != "params"
 
 
 def _keys(r: _Reader, fields: set[str]) -> dict[str, str]:
