@@ -11,9 +11,9 @@ import pytest
 from ego_sim import cli
 from ego_sim.campaign.spec import expand, load_spec
 from ego_sim.control import behavior
-from ego_sim.errors import UserError
 from ego_sim.control.behavior import Driver, DriverConfig
 from ego_sim.episode import run_episode
+from ego_sim.errors import UserError
 from ego_sim.paths import DEFAULT_RULES
 from ego_sim.policy import Policy, solve
 from ego_sim.report import compare
