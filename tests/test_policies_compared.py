@@ -154,7 +154,8 @@ def test_run_takes_a_scenario_with_params_and_refuses_unknown_ones(capsys: pytes
 def test_a_campaign_narrows_a_scenario_parameter_in_a_params_table(tmp_path: Path) -> None:
     spec_file = tmp_path / "c.toml"
     spec_file.write_text(
-        'name = "c"\nkind = "scenarios"\nscenarios = ["cut_in", "braking_leader"]\npolicies = ["always_steady", "sumo"]\n'
+        'name = "c"\nkind = "scenarios"\nscenarios = ["cut_in", "braking_leader"]\n'
+        'policies = ["always_steady", "sumo"]\n'
         "[params.cut_in]\ntime_gap_s = [1.0, 1.2]\n[params.braking_leader]\ndecel_mps2 = 6.0\n",
         encoding="utf-8",
     )
