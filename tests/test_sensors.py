@@ -271,6 +271,27 @@ def test_lidar_contract_over_patterns(world: World, spec: LidarSpec) -> None:
     assert ranges.max() <= spec.max_range_m + 6 * spec.noise_std_m + 1e-9
 
 
+@pytest.mark.parametrize("heading_rad", [0.0, 0.35, -2.0])
+def test_culled_scan_equals_casting_every_ray(heading_rad: float) -> None:
+    """Only the rays that can end off the ground go to mj_multiRay; the scan is the same, bit for bit."""
+    world = World(ROAD, ego_start=EgoPose(60.0, -4.8, heading_rad, 6.0, 0.0, 4.5, 1.8))
+    around = [  # touching the ego's side, ahead, behind, across, beyond the range, a turned one
+        VehicleState("side", 60.5, -2.7, 0.0, 5.0, 4.5, 1.8, 1),
+        VehicleState("ahead", 72.0, -4.8, 0.0, 5.0, 4.5, 1.8, 0),
+        VehicleState("behind", 45.0, -1.6, 0.0, 5.0, 12.0, 2.5, 1),
+        VehicleState("far", 150.0, -4.8, 0.0, 5.0, 4.5, 1.8, 0),
+        VehicleState("turned", 66.0, 1.0, 0.9, 5.0, 4.5, 1.8, 1),
+    ]
+    culled = Lidar(world, LidarSpec(), np.random.default_rng(4))
+    full = Lidar(world, LidarSpec(), np.random.default_rng(4), cull=False)
+    for k in range(12):
+        world.mirror(around[: 1 + k % len(around)])
+        world.step(Controls(6.0, 0.3 * math.sin(k)), 0.1)  # steering rolls and pitches the chassis a little
+        a, b = culled.scan(0.1 * k).points_m, full.scan(0.1 * k).points_m
+        assert np.array_equal(a, b)
+        assert len(a) > 1000
+
+
 def test_same_seed_same_scans(world: World) -> None:
     a = Lidar(world, LidarSpec(), np.random.default_rng(9)).scan(0.0).points_m
     b = Lidar(world, LidarSpec(), np.random.default_rng(9)).scan(0.0).points_m
