@@ -74,6 +74,19 @@ def test_noise_is_zero_mean_with_five_percent_std(camera: Camera) -> None:
     assert noise.std() == pytest.approx(0.05 * 255, rel=0.02)
 
 
+def test_noise_codes_are_the_streams_16_bit_uniforms(camera: Camera) -> None:
+    """The noise is the inverse-CDF table at 16-bit codes that are exactly what the stream's
+    integers(0, 2**16, uint16) draws (the camera reads them off its raw words, at half the cost)."""
+    from ego_sim.sensors.camera import _noise_table
+
+    clean = camera.render().astype(np.int16)
+    with Camera(camera.world, CameraSpec(), np.random.default_rng(77)) as cam:
+        noisy = cam.capture(0.0).image
+    codes = np.random.default_rng(77).integers(0, 1 << 16, size=clean.shape, dtype=np.uint16)
+    expected = np.clip(clean + _noise_table(0.05 * 255)[codes], 0, 255)
+    assert np.array_equal(noisy, expected)
+
+
 OTHER_CAMERA = CameraSpec(width_px=400, height_px=200, fovy_deg=45.0, x_m=1.2, z_m=1.25, pitch_down_rad=0.12)
 
 

@@ -24,6 +24,11 @@ Because the rendered value is an integer, ``round(p + sigma z) = p + round(sigma
 the integer noise is drawn from its exact discrete distribution by inverse CDF on
 16-bit uniforms (probabilities resolved to 2^-16; tails beyond about 4.3 sigma,
 a probability of 2e-5, are cut). That is about 5x cheaper than drawing floats.
+The uniforms are the camera stream's raw 64-bit words, each read as four 16-bit
+codes (little-endian): for a PCG64 stream and a frame whose value count is a
+multiple of 4 (320x240x3 is), exactly what ``integers(0, 2**16, dtype=uint16)``
+draws, at half its cost (NumPy fills a full-range uint16 from the low then the
+high half of each 32-bit draw, and each 64-bit word gives two of those).
 
 Rendering headless needs an OpenGL context: ``MUJOCO_GL=egl`` (the default
 here when unset) uses EGL with Mesa's CPU rasteriser (llvmpipe). The scene is
@@ -206,6 +211,7 @@ class Camera:
         self._rng = rng
         self._sigma = spec.noise_std_frac * 255.0
         self._table = _noise_table(round(self._sigma, 9)) if self._sigma > 0 else None
+        self._noisy = np.empty((spec.height_px, spec.width_px, 3), dtype=np.int16)
         self._quat = _camera_quat(spec.pitch_down_rad)
         self._view: _Offscreen | None = None
         self._topdown: dict[tuple[int, int], _Offscreen] = {}
@@ -257,8 +263,10 @@ class Camera:
         clean = view.render(h.data)
         if self._table is None:
             return CameraFrame(time_s=time_s, image=clean.copy())
-        codes = self._rng.integers(0, 1 << 16, size=clean.shape, dtype=np.uint16)
-        noisy = np.take(self._table, codes)
+        n = clean.size
+        codes = self._rng.bit_generator.random_raw(-(-n // 4)).view(np.uint16)[:n]
+        noisy = self._noisy
+        np.take(self._table, codes, out=noisy.reshape(-1))
         noisy += clean
         np.clip(noisy, 0, 255, out=noisy)
         return CameraFrame(time_s=time_s, image=noisy.astype(np.uint8))
