@@ -6,7 +6,7 @@ The paper's three steps, each a small function over arrays:
    (a bounding box); also points beyond a range.
 2. :func:`cluster`: group the remaining points into cars with K-means
    (scikit-learn) and turn each cluster into an estimate of the car's *centre*.
-3. :class:`Tracker`: one constant-velocity Kalman filter (filterpy) per car,
+3. :class:`Tracker`: one constant-velocity Kalman filter (:class:`KalmanFilter`) per car,
    associated frame to frame.
 
 All coordinates are the ego frame of ``ego_sim.types``: x forward, y left, z up,
@@ -83,10 +83,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 import sklearn
-from filterpy.kalman import KalmanFilter
 from scipy.optimize import linear_sum_assignment
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 from sklearn.cluster import KMeans
 from threadpoolctl import ThreadpoolController
@@ -225,12 +222,7 @@ def cluster_labels(
     if len(pairs):
         d = np.hypot(*(cells[pairs[:, 0]] - cells[pairs[:, 1]]).T)
         pairs = pairs[d <= np.maximum(radius[pairs[:, 0]], radius[pairs[:, 1]])]
-    if len(pairs):
-        graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(m, m))
-        _, cell_comp = connected_components(graph, directed=False)
-    else:
-        cell_comp = np.arange(m)
-    comp = np.asarray(cell_comp, dtype=np.int64)[inverse]
+    comp = _components(m, pairs)[inverse]
     order = np.argsort(comp, kind="stable")
     bounds = np.flatnonzero(np.diff(comp[order])) + 1
     groups = [np.sort(g) for g in np.split(order, bounds)]
@@ -261,6 +253,34 @@ def cluster_labels(
     if all(len(m) and _fits(xy[m], car_length_m, car_width_m, slack_m) for m in members):
         return km_labels
     return labels
+
+
+def _components(n: int, pairs: npt.NDArray[np.integer]) -> IntArray:
+    """Connected-component label of each of ``n`` nodes linked by ``pairs`` (k, 2), numbered in the
+    order of each component's lowest node (as SciPy's ``connected_components`` numbers them).
+
+    Every node takes the lowest node index it is linked to, then follows those pointers to their
+    end (pointer jumping), until nothing changes: each node then holds its component's lowest node.
+    """
+    root = np.arange(n)
+    if len(pairs) == 0:
+        return root
+    i, j = pairs[:, 0], pairs[:, 1]
+    while True:
+        low = np.minimum(root[i], root[j])
+        new = root.copy()
+        np.minimum.at(new, i, low)
+        np.minimum.at(new, j, low)
+        while True:  # a pointer always goes to a lower node, so this ends
+            jumped = new[new]
+            if np.array_equal(jumped, new):
+                break
+            new = jumped
+        if np.array_equal(new, root):
+            break
+        root = new
+    _, labels = np.unique(root, return_inverse=True)
+    return np.asarray(labels, dtype=np.int64).reshape(-1)
 
 
 @functools.cache
@@ -394,6 +414,38 @@ def cluster(
 # --------------------------------------------------------------------------- Kalman tracking
 
 
+class KalmanFilter:
+    """A linear Kalman filter: filterpy's ``KalmanFilter.predict`` / ``update`` (no control input,
+    no fading memory, the Joseph-form covariance update), the same NumPy calls in the same order,
+    so the same numbers bit for bit; without filterpy's bookkeeping and its import of SciPy's
+    statistics (about 0.4 s of a worker's start-up).
+
+    Attributes:
+        x: the state (n,); P: its covariance (n, n).
+    """
+
+    __slots__ = ("P", "x")
+
+    def __init__(self, x: FloatArray, P: FloatArray) -> None:
+        self.x = x
+        self.P = P
+
+    def predict(self, F: FloatArray, Q: FloatArray) -> None:
+        """Propagate through ``x' = F x`` with process noise covariance ``Q``."""
+        self.x = np.dot(F, self.x)
+        self.P = np.dot(np.dot(F, self.P), F.T) + Q
+
+    def update(self, z: FloatArray, H: FloatArray, R: FloatArray) -> None:
+        """Correct with the measurement ``z = H x + v``, ``v ~ N(0, R)``."""
+        y = z - np.dot(H, self.x)
+        PHT = np.dot(self.P, H.T)
+        S = np.dot(H, PHT) + R
+        K = np.dot(PHT, np.linalg.inv(S))
+        self.x = self.x + np.dot(K, y)
+        I_KH = np.eye(len(self.x)) - np.dot(K, H)
+        self.P = np.dot(np.dot(I_KH, self.P), I_KH.T) + np.dot(np.dot(K, R), K.T)
+
+
 @dataclass(slots=True)
 class _TrackState:
     id: int
@@ -442,14 +494,14 @@ class Tracker:
         self._next_id = 0
         self._last_time_s: float | None = None
         self._last_ego_speed_mps = 0.0
+        self._h = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]])
+        self._r = np.eye(2) * self.meas_std_m**2
 
     def _new_filter(self, xy: FloatArray, ego_speed_mps: float) -> KalmanFilter:
-        kf = KalmanFilter(dim_x=4, dim_z=2)
-        kf.x = np.array([xy[0], xy[1], ego_speed_mps, 0.0])
-        kf.P = np.diag([self.meas_std_m**2, self.meas_std_m**2, self.init_vel_std_mps**2, self.init_vel_std_mps**2])
-        kf.H = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]])
-        kf.R = np.eye(2) * self.meas_std_m**2
-        return kf
+        return KalmanFilter(
+            np.array([xy[0], xy[1], ego_speed_mps, 0.0]),
+            np.diag([self.meas_std_m**2, self.meas_std_m**2, self.init_vel_std_mps**2, self.init_vel_std_mps**2]),
+        )
 
     def _predict(self, dt: float, ego_speed_mps: float, ego_yaw_rate_radps: float) -> None:
         c, s = math.cos(-ego_yaw_rate_radps * dt), math.sin(-ego_yaw_rate_radps * dt)
@@ -467,9 +519,7 @@ class Tracker:
             q[i, i + 2] = q[i + 2, i] = dt**3 / 2 * q1
             q[i + 2, i + 2] = dt**2 * q1
         for t in self._tracks:
-            t.kf.F = f
-            t.kf.Q = q
-            t.kf.predict()
+            t.kf.predict(f, q)
             t.kf.x[:2] += u
 
     def update(
@@ -512,7 +562,7 @@ class Tracker:
             rows, cols = linear_sum_assignment(cost)
             for r, c in zip(rows, cols, strict=True):
                 if cost[r, c] <= self.gate_m:
-                    self._tracks[r].kf.update(z[c])
+                    self._tracks[r].kf.update(z[c], self._h, self._r)
                     self._tracks[r].hits += 1
                     self._tracks[r].misses = 0
                     matched_t.add(int(r))
