@@ -79,14 +79,12 @@ import contextlib
 import functools
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-import sklearn
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
-from sklearn.cluster import KMeans
-from threadpoolctl import ThreadpoolController
 
 from ego_sim import vtypes
 from ego_sim.errors import UserError
@@ -154,17 +152,11 @@ def filter_points(
     pts = _as_points(points_m, "filter_points", (3,))
     box = ego_box or EgoBox()
     z = pts[:, 2]
-    keep = (z > ground_z_m) & (z <= max_z_m)
-    inside = (
-        (pts[:, 0] >= box.x_min_m)
-        & (pts[:, 0] <= box.x_max_m)
-        & (pts[:, 1] >= box.y_min_m)
-        & (pts[:, 1] <= box.y_max_m)
-        & (z <= box.z_max_m)
-    )
-    keep &= ~inside
-    keep &= np.hypot(pts[:, 0], pts[:, 1]) <= max_range_m
-    return pts[keep]
+    # Most of a scan is road: test the rest only on what is above it.
+    pts = pts[(z > ground_z_m) & (z <= max_z_m)]
+    x, y, z = pts[:, 0], pts[:, 1], pts[:, 2]
+    inside = (x >= box.x_min_m) & (x <= box.x_max_m) & (y >= box.y_min_m) & (y <= box.y_max_m) & (z <= box.z_max_m)
+    return pts[~inside & (np.hypot(x, y) <= max_range_m)]
 
 
 def _seed_of(rng_or_seed: int | np.random.Generator) -> int:
@@ -246,9 +238,7 @@ def cluster_labels(
     d2 = ((xy[:, None, :] - init[None, :, :]) ** 2).sum(axis=2)
     if np.array_equal(np.argmin(d2, axis=1), labels):
         return labels
-    with _single_thread(), sklearn.config_context(assume_finite=True, skip_parameter_validation=True):
-        km = KMeans(n_clusters=k, init=init, n_init=1, max_iter=20, random_state=seed).fit(xy)
-    km_labels = np.asarray(km.labels_, dtype=np.int64)
+    km_labels = _kmeans_labels(xy, init, seed)
     members = [np.flatnonzero(km_labels == c) for c in range(k)]
     if all(len(m) and _fits(xy[m], car_length_m, car_width_m, slack_m) for m in members):
         return km_labels
@@ -283,8 +273,25 @@ def _components(n: int, pairs: npt.NDArray[np.integer]) -> IntArray:
     return np.asarray(labels, dtype=np.int64).reshape(-1)
 
 
+def _kmeans_labels(xy: FloatArray, init: FloatArray, seed: int) -> IntArray:
+    """scikit-learn's K-means labels of ``xy`` started from the means ``init`` (Lloyd, 20 iterations).
+
+    scikit-learn is imported here, the first time a scan needs it (about one scan in thirty
+    in the paper's scenes): importing it costs a worker about 1 s (it pulls in SciPy's
+    statistics and pandas), more than the rest of the perception's imports together.
+    """
+    import sklearn
+    from sklearn.cluster import KMeans
+
+    with _single_thread(), sklearn.config_context(assume_finite=True, skip_parameter_validation=True):
+        km = KMeans(n_clusters=len(init), init=init, n_init=1, max_iter=20, random_state=seed).fit(xy)
+    return np.asarray(km.labels_, dtype=np.int64)
+
+
 @functools.cache
-def _thread_controller() -> ThreadpoolController:
+def _thread_controller() -> Any:
+    from threadpoolctl import ThreadpoolController
+
     return ThreadpoolController()
 
 
@@ -297,27 +304,34 @@ def _single_thread() -> contextlib.AbstractContextManager[object]:
 def _merge_fitting(
     groups: list[IntArray], xy: FloatArray, length_m: float, width_m: float, slack_m: float
 ) -> list[IntArray]:
-    """Merge, nearest pairs first, groups whose union fits one car's footprint."""
+    """Merge, nearest pairs first, groups whose union fits one car's footprint.
+
+    The nearest pair is the one whose union's extents (x plus y) are smallest; of equal ones,
+    the first in the order of the groups. A scan has a handful of groups: plain floats.
+    """
     groups = list(groups)
     if len(groups) < 2:
         return groups
-    lo = np.array([xy[g].min(axis=0) for g in groups])
-    hi = np.array([xy[g].max(axis=0) for g in groups])
+    max_x, max_y = length_m + slack_m, width_m + slack_m
+    lo = [xy[g].min(axis=0).tolist() for g in groups]
+    hi = [xy[g].max(axis=0).tolist() for g in groups]
     while len(groups) > 1:
-        ext = np.maximum(hi[:, None, :], hi[None, :, :]) - np.minimum(lo[:, None, :], lo[None, :, :])
-        fit = (ext[:, :, 0] <= length_m + slack_m) & (ext[:, :, 1] <= width_m + slack_m)
-        np.fill_diagonal(fit, False)
-        if not fit.any():
+        best, pick = math.inf, None
+        n = len(groups)
+        for i in range(n - 1):
+            (lx, ly), (hx, hy) = lo[i], hi[i]
+            for j in range(i + 1, n):
+                ex = max(hx, hi[j][0]) - min(lx, lo[j][0])
+                ey = max(hy, hi[j][1]) - min(ly, lo[j][1])
+                if ex <= max_x and ey <= max_y and ex + ey < best:
+                    best, pick = ex + ey, (i, j)
+        if pick is None:
             break
-        size = np.where(fit, ext[:, :, 0] + ext[:, :, 1], np.inf)
-        a, b = np.unravel_index(int(np.argmin(size)), size.shape)
-        i, j = int(min(a, b)), int(max(a, b))
+        i, j = pick
         groups[i] = np.concatenate([groups[i], groups[j]])
-        lo[i] = np.minimum(lo[i], lo[j])
-        hi[i] = np.maximum(hi[i], hi[j])
-        del groups[j]
-        lo = np.delete(lo, j, axis=0)
-        hi = np.delete(hi, j, axis=0)
+        lo[i] = [min(lo[i][0], lo[j][0]), min(lo[i][1], lo[j][1])]
+        hi[i] = [max(hi[i][0], hi[j][0]), max(hi[i][1], hi[j][1])]
+        del groups[j], lo[j], hi[j]
     return groups
 
 
@@ -348,9 +362,17 @@ def _face(vs: FloatArray, low: bool) -> float:
     n = len(vs)
     if low:
         q = vs[int(0.05 * (n - 1))]
-        return float(np.median(vs[: int(np.searchsorted(vs, q + 0.25, side="right"))]))
+        return _sorted_median(vs[: int(np.searchsorted(vs, q + 0.25, side="right"))])
     q = vs[math.ceil(0.95 * (n - 1))]
-    return float(np.median(vs[int(np.searchsorted(vs, q - 0.25, side="left")) :]))
+    return _sorted_median(vs[int(np.searchsorted(vs, q - 0.25, side="left")) :])
+
+
+def _sorted_median(vs: FloatArray) -> float:
+    """``np.median`` of a sorted array, read off its middle (the mean of the middle two, as NumPy's)."""
+    n = len(vs)
+    if n % 2:
+        return float(vs[n // 2])
+    return (float(vs[n // 2 - 1]) + float(vs[n // 2])) / 2
 
 
 def car_centre(
