@@ -259,3 +259,44 @@ def test_tracker_rejects_bad_input() -> None:
     tr.update(np.zeros((0, 2)), 1.0)
     with pytest.raises(UserError, match="backwards"):
         tr.update(np.zeros((0, 2)), 0.5)
+
+
+# --------------------------------------------------------------------------- building blocks
+
+
+@pytest.mark.parametrize("shape", [(1, 1), (3, 3), (2, 5), (5, 2), (6, 6)])
+def test_min_cost_matching_is_the_cheapest_matching(shape: tuple[int, int]) -> None:
+    import itertools
+
+    rng = np.random.default_rng(sum(shape))
+    for _ in range(50):
+        cost = rng.random(shape) * 20.0
+        got = tracking.min_cost_matching(cost)
+        n, m = shape
+        assert len(got) == min(n, m)
+        assert [r for r, _ in got] == sorted({r for r, _ in got})
+        assert len({c for _, c in got}) == len(got)
+        if n <= m:
+            best = min(sum(cost[r, c] for r, c in enumerate(cols)) for cols in itertools.permutations(range(m), n))
+        else:
+            best = min(sum(cost[r, c] for c, r in enumerate(rows)) for rows in itertools.permutations(range(n), m))
+        assert sum(cost[r, c] for r, c in got) == pytest.approx(best, rel=1e-12)
+
+
+def test_min_cost_matching_prefers_the_cheap_pairs_not_the_first() -> None:
+    # Greedy by row would give row 0 column 0 (cost 1) and row 1 column 1 (cost 10): total 11.
+    cost = np.array([[1.0, 2.0], [2.0, 10.0]])
+    assert tracking.min_cost_matching(cost) == [(0, 1), (1, 0)]
+
+
+def test_near_pairs_holds_every_pair_within_reach() -> None:
+    rng = np.random.default_rng(3)
+    xy = rng.normal(0.0, 8.0, size=(150, 2))
+    pairs = tracking._near_pairs(xy, 1.5)
+    found = {tuple(sorted(p)) for p in pairs.tolist()}
+    assert len(found) == len(pairs)  # each pair once
+    d = np.hypot(xy[:, None, 0] - xy[None, :, 0], xy[:, None, 1] - xy[None, :, 1])
+    close = {(i, j) for i, j in zip(*np.nonzero(d <= 1.5), strict=True) if i < j}
+    assert close
+    assert close <= found
+    assert all(abs(xy[i, 0] - xy[j, 0]) <= 1.5 + 1e-9 for i, j in found)

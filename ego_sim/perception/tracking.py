@@ -63,7 +63,7 @@ Cars are assumed parallel to the ego for the centre rule; while the ego is
 yawed by psi (a lane change) a centre can be off by up to ``length/2 * sin(psi)``
 laterally (0.2 m at 0.1 rad).
 
-Association: the Hungarian algorithm (``scipy.optimize.linear_sum_assignment``)
+Association: the Hungarian algorithm (:func:`min_cost_matching`)
 on the Euclidean distance between predicted track positions and the new
 centres, pairs farther than the gate (default 3.0 m) refused. Birth: every
 unmatched centre starts a tentative track, its velocity initialised to the
@@ -83,8 +83,6 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from scipy.optimize import linear_sum_assignment
-from scipy.spatial import cKDTree
 
 from ego_sim import vtypes
 from ego_sim.errors import UserError
@@ -210,7 +208,7 @@ def cluster_labels(
     counts = np.bincount(inverse, minlength=m).astype(np.float64)
     cells = np.column_stack([np.bincount(inverse, weights=xy[:, i], minlength=m) / counts for i in (0, 1)])
     radius = np.maximum(link_m, 1.5 * np.hypot(cells[:, 0], cells[:, 1]) * math.radians(azimuth_step_deg))
-    pairs = cKDTree(cells).query_pairs(float(radius.max()), output_type="ndarray")
+    pairs = _near_pairs(cells, float(radius.max()))
     if len(pairs):
         d = np.hypot(*(cells[pairs[:, 0]] - cells[pairs[:, 1]]).T)
         pairs = pairs[d <= np.maximum(radius[pairs[:, 0]], radius[pairs[:, 1]])]
@@ -243,6 +241,25 @@ def cluster_labels(
     if all(len(m) and _fits(xy[m], car_length_m, car_width_m, slack_m) for m in members):
         return km_labels
     return labels
+
+
+def _near_pairs(xy: FloatArray, reach_m: float) -> IntArray:
+    """Index pairs (k, 2) of the points of ``xy`` whose x differ by at most ``reach_m`` [m] (a
+    superset of the pairs within ``reach_m`` of each other; the caller measures them).
+
+    A sweep along x: a scan's few hundred cells spread along the road, so this is far
+    fewer pairs than all of them (and needs no spatial index, nor SciPy's import).
+    """
+    n = len(xy)
+    order = np.argsort(xy[:, 0], kind="stable")
+    xs = xy[order, 0]
+    # The margin keeps a pair exactly reach_m apart in x however the sum rounds.
+    end = np.searchsorted(xs, xs + (reach_m + 1e-9), side="right")
+    count = end - np.arange(n) - 1
+    total = int(count.sum())
+    first = np.repeat(np.arange(n), count)
+    second = first + 1 + (np.arange(total) - np.repeat(np.cumsum(count) - count, count))
+    return np.column_stack([order[first], order[second]])
 
 
 def _components(n: int, pairs: npt.NDArray[np.integer]) -> IntArray:
@@ -433,6 +450,57 @@ def cluster(
     return arr[np.lexsort((arr[:, 1], arr[:, 0]))]
 
 
+def min_cost_matching(cost: FloatArray) -> list[tuple[int, int]]:
+    """The (row, column) pairs, sorted by row, that match min(n, m) rows of the (n, m) ``cost``
+    to distinct columns at the least total cost (the linear assignment problem; what SciPy's
+    ``linear_sum_assignment`` solves).
+
+    The Hungarian algorithm with potentials (Kuhn and Munkres; one shortest augmenting path
+    per row, O(n^2 m)) on plain floats: a tracker matches a handful of tracks to a handful of
+    centres, where this costs tens of microseconds and needs no SciPy import. Where two
+    matchings tie exactly, which one is returned may differ from SciPy's.
+    """
+    transposed = cost.shape[0] > cost.shape[1]
+    a = (cost.T if transposed else cost).tolist()
+    n, m = len(a), len(a[0]) if len(a) else 0
+    u = [0.0] * (n + 1)  # row potentials (1-based; index 0 is the virtual start)
+    v = [0.0] * (m + 1)  # column potentials
+    row_of = [0] * (m + 1)  # 1-based row matched to each column, 0 = free
+    way = [0] * (m + 1)
+    for i in range(1, n + 1):
+        row_of[0] = i
+        j0 = 0
+        slack = [math.inf] * (m + 1)
+        used = [False] * (m + 1)
+        while True:  # grow the tree of tight edges from row i until it reaches a free column
+            used[j0] = True
+            i0 = row_of[j0]
+            costs, ui0 = a[i0 - 1], u[i0]
+            delta, j1 = math.inf, 0
+            for j in range(1, m + 1):
+                if not used[j]:
+                    reduced = costs[j - 1] - ui0 - v[j]
+                    if reduced < slack[j]:
+                        slack[j], way[j] = reduced, j0
+                    if slack[j] < delta:
+                        delta, j1 = slack[j], j
+            for j in range(m + 1):
+                if used[j]:
+                    u[row_of[j]] += delta
+                    v[j] -= delta
+                else:
+                    slack[j] -= delta
+            j0 = j1
+            if row_of[j0] == 0:
+                break
+        while j0:  # flip the augmenting path
+            j1 = way[j0]
+            row_of[j0] = row_of[j1]
+            j0 = j1
+    pairs = [(row_of[j] - 1, j - 1) for j in range(1, m + 1) if row_of[j]]
+    return sorted((c, r) for r, c in pairs) if transposed else sorted(pairs)
+
+
 # --------------------------------------------------------------------------- Kalman tracking
 
 
@@ -581,8 +649,7 @@ class Tracker:
         if self._tracks and len(z):
             pred = np.array([t.kf.x[:2] for t in self._tracks])
             cost = np.hypot(pred[:, None, 0] - z[None, :, 0], pred[:, None, 1] - z[None, :, 1])
-            rows, cols = linear_sum_assignment(cost)
-            for r, c in zip(rows, cols, strict=True):
+            for r, c in min_cost_matching(cost):
                 if cost[r, c] <= self.gate_m:
                     self._tracks[r].kf.update(z[c], self._h, self._r)
                     self._tracks[r].hits += 1
