@@ -13,8 +13,10 @@ from ego_sim.world import CarParams, World
 from ego_sim.world.scene import (
     DASH_AHEAD_M,
     DASH_BEHIND_M,
+    DASH_DRAWN_BEHIND_M,
     DASH_LENGTH_M,
     DASH_PERIOD_M,
+    GROUP_MARKING,
     GROUP_PARKED,
     PARK_Z_M,
     TRAFFIC_HEIGHT_M,
@@ -228,6 +230,20 @@ def test_dashes_between_the_lanes_follow_the_ego_along_the_road() -> None:
         wanted = wanted[(wanted > x_ego - DASH_BEHIND_M) & (wanted < x_ego + DASH_AHEAD_M - DASH_PERIOD_M)]
         assert set(np.round(wanted, 6)) <= set(np.round(starts, 6))
         drive(world, Controls(10.0, 0.0), 3.0)  # 30 m on: the window moves
+
+
+def test_only_dashes_someone_can_see_are_drawn() -> None:
+    world = World(ROAD, ego_start=start(x_m=480.0, speed_mps=10.0))
+    for _ in range(3):
+        h = world._mj()
+        x_ego = world.ego_pose().x_m
+        ids = world._dash_geom.reshape(-1)
+        end = h.data.geom_xpos[ids, 0] + h.model.geom_size[ids, 0]
+        group = h.model.geom_group[ids]
+        assert set(group.tolist()) == {GROUP_MARKING, GROUP_PARKED}
+        assert (end[group == GROUP_PARKED] < x_ego - DASH_DRAWN_BEHIND_M).all()
+        assert (end[group == GROUP_MARKING] > x_ego - DASH_DRAWN_BEHIND_M - DASH_PERIOD_M).all()
+        drive(world, Controls(10.0, 0.0), 1.3)
 
 
 def test_no_dashes_past_the_end_of_the_road() -> None:

@@ -11,8 +11,9 @@ Geom groups (MuJoCo's ``geom_group``) say who sees what:
   them and the top-down view shows them, the ego camera does not (it would
   see the inside of the roof: the camera sits in the roof line);
 * 4: the ego's collision spheres for the tyres: nobody sees them;
-* 5: traffic pool bodies while parked (unused): nobody sees them, and the
-  lidar's ray cast skips them (``World`` switches a body between 2 and 5).
+* 5: traffic pool bodies while parked (unused), and dash slots far behind
+  the ego or past the road's end: nobody sees them, and the lidar's ray cast
+  skips them (``World`` switches a body between 2 and 5, a dash between 1 and 5).
 
 Collision bits (``contype`` / ``conaffinity``): bit 1 = ground, bit 2 =
 traffic. The road plane (type 1) touches only the tyre spheres (affinity 1);
@@ -56,6 +57,10 @@ DASH_AHEAD_M = 240.0
 MuJoCo's renderer costs about 5 us per drawn geom on Mesa, and beyond 240 m a dash is a fraction
 of a pixel tall in the camera. Dashes start at the edge's start, one every ``DASH_PERIOD_M``."""
 DASH_SLOTS = math.ceil((DASH_BEHIND_M + DASH_AHEAD_M) / DASH_PERIOD_M) + 1
+DASH_DRAWN_BEHIND_M = 20.0
+"""Of those, only the dashes that end less than this far behind the ego's centre are drawn [m]:
+the ego camera looks ahead and the top-down video's view begins 15 m behind the ego; the others
+(about 9 us of Mesa's time each) wait in the parked group, like the slots past the road's end."""
 SHOULDER_M = 0.5
 """Asphalt beyond each solid edge line, before the grass begins [m]."""
 GRASS_M = 40.0

@@ -191,8 +191,10 @@ class World:
         xe = np.minimum(xs + scene.DASH_LENGTH_M, road.x_end_m)
         shown = xe > xs  # past the edge's end there is no paint: those slots wait under the road
         hx = np.where(shown, (xe - xs) / 2, scene.DASH_LENGTH_M / 2)
+        drawn = shown & (xe >= ego_x_m - scene.DASH_DRAWN_BEHIND_M)  # the ego only moves on: they stay behind
         m = self._model
         for row in self._dash_geom:
+            m.geom_group[row] = np.where(drawn, scene.GROUP_MARKING, scene.GROUP_PARKED)
             m.geom_pos[row, 0] = np.where(shown, (xs + xe) / 2, xs)
             m.geom_pos[row, 2] = np.where(shown, scene.MARKING_HEIGHT_M / 2, scene.PARK_Z_M)
             m.geom_size[row, 0] = hx
