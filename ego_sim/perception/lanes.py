@@ -164,12 +164,13 @@ def _rough_lines(
     # (its other edge, a neighbouring bin, or a chord across the stripe's wide near end).
     frac = (rows[1:] - vh) / (v_bot - vh)
     tol_px = np.maximum(3.0, params.nms_half_width_m * px_per_m * frac)
-    lower = cols[:, 1:]
-    suppressed = ~ok
+    candidates = np.flatnonzero(ok)  # the others can neither stand nor suppress
+    lower = cols[candidates, 1:]
+    suppressed = np.zeros(len(candidates), dtype=bool)
     accepted: list[int] = []
     while not np.all(suppressed):
         i = int(np.argmin(suppressed))  # the strongest line still standing
-        accepted.append(i)
+        accepted.append(int(candidates[i]))
         suppressed |= _crosses(lower, lower[i], tol_px)
     rough = [(float(rho[i]), float(theta[i])) for i in accepted]
     return blur, rough, px_per_m
@@ -213,26 +214,36 @@ def _band_pixels(
     empty = np.zeros(0)
     if not (math.isfinite(u_h) and math.isfinite(u_b)):
         return empty, empty, empty
-    v_first = max(0, math.ceil(vh + _MIN_FRAC * (v_bot - vh)))
-    rows = np.arange(v_first, h, dtype=np.float64)
-    if len(rows) == 0:
-        return empty, empty, empty
-    frac = (rows - vh) / (v_bot - vh)
+    rows, frac, half = _band_rows(h, vh, half_band_m, px_per_m)
     u_c = u_h + frac * (u_b - u_h)
-    half = np.maximum(2.0, half_band_m * px_per_m * frac)
     ok = (u_c - half >= 0.0) & (u_c + half <= w - 1.0)
     rows, u_c, half = rows[ok], u_c[ok], half[ok]
     if len(rows) == 0:
         return empty, empty, empty
-    k = np.arange(-math.ceil(half.max()), math.ceil(half.max()) + 1)
+    reach = math.ceil(half.max())
+    k = np.arange(-reach, reach + 1)
     uu = np.rint(u_c)[:, None] + k[None, :]
     inside = (np.abs(uu - u_c[:, None]) <= half[:, None]) & (uu >= 0) & (uu <= w - 1)
-    vals = blur[rows.astype(np.int64)[:, None], np.clip(uu, 0, w - 1).astype(np.int64)].astype(np.float64)
+    flat = rows.astype(np.int64)[:, None] * w + np.clip(uu, 0, w - 1).astype(np.int64)
+    vals = blur.reshape(-1).take(flat).astype(np.float64)
     bg = np.where(inside, vals, np.inf).min(axis=1)
-    weight = np.where(inside, vals - bg[:, None] - 30.0, 0.0).clip(min=0.0)
+    weight = np.where(inside, vals - bg[:, None] - 30.0, 0.0)
     keep = weight > 0
-    vv = np.broadcast_to(rows[:, None], uu.shape)
-    return uu[keep], vv[keep], weight[keep]
+    return uu[keep], np.repeat(rows, np.count_nonzero(keep, axis=1)), weight[keep]
+
+
+@functools.lru_cache(maxsize=64)
+def _band_rows(h: int, vh: float, half_band_m: float, px_per_m: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The rows a band spans (from ``_MIN_FRAC`` below the horizon down), their fraction of the way
+    from the horizon to the bottom row, and the band's half-width on each [px] (read-only)."""
+    v_bot = float(h - 1)
+    v_first = max(0, math.ceil(vh + _MIN_FRAC * (v_bot - vh)))
+    rows = np.arange(v_first, h, dtype=np.float64)
+    frac = (rows - vh) / (v_bot - vh)
+    half = np.maximum(2.0, half_band_m * px_per_m * frac)
+    for a in (rows, frac, half):
+        a.flags.writeable = False
+    return rows, frac, half
 
 
 def _is_paint(weight: FloatArray) -> bool:
