@@ -1,8 +1,8 @@
 """Campaign throughput: episodes per minute on 1 and on 2 local workers, and the full paper campaign.
 
-    python bench/campaign_scaling.py                  # 32 paper episodes on 1 then 2 workers, and the ratio
+    python bench/campaign_scaling.py                  # 32 paper episodes on 1 then 2 workers, sensors and ground truth
     python bench/campaign_scaling.py --duration 8     # the same with shorter episodes
-    python bench/campaign_scaling.py --perception ground_truth
+    python bench/campaign_scaling.py --perception ground_truth   # (or sensors) only one of them
     python bench/campaign_scaling.py --paper          # campaigns/paper.toml on 2 workers (320 episodes)
     python bench/campaign_scaling.py --paper --sample 16   # 16 of its episodes (every 20th), extrapolated
 
@@ -15,7 +15,9 @@ is a visible part of the 2-worker run. Each run goes into a fresh temporary fold
 Besides the wall time it prints where the time went: the episodes' own per-stage timings
 (``timings_s`` in episodes.csv, summed over episodes) and the rest (worker start-up, imports,
 the policy solve, SUMO start, the runner).
-Target: >= 1.8x from 1 to 2 workers on 2 cores; the paper campaign under 5 minutes.
+Targets: >= 1.8x from 1 to 2 workers on 2 cores; on 2 workers, per worker, start-up and
+report included, >= 20x real time with sensors and >= 200x with ground truth (issue 12);
+the paper campaign under 3 minutes.
 """
 
 from __future__ import annotations
@@ -48,6 +50,13 @@ bands = ["slow", "fast"]
 """
 
 
+TARGET_PER_WORKER = {"sensors": 20.0, "ground_truth": 200.0}
+"""Issue 12: simulated seconds per wall second per worker, on 2 workers, start-up and report included."""
+
+
+_last_cpu_s = [0.0]  # the workers' CPU seconds of the last timed_run
+
+
 def _children_cpu_s() -> float:
     usage = resource.getrusage(resource.RUSAGE_CHILDREN)
     return usage.ru_utime + usage.ru_stime
@@ -67,6 +76,7 @@ def timed_run(spec_path: Path, workers: int, sample: int = 0) -> tuple[float, li
             failed = run_campaign(spec, Path(tmp), LocalExecutor(workers=workers), progress=sys.stderr).stats.failed
         wall_s = time.perf_counter() - start
         cpu_s = _children_cpu_s() - cpu0  # the worker processes, reaped when the pool closed
+        _last_cpu_s[0] = cpu_s
         rows = read_rows(Path(tmp) / "episodes.csv")
     print(
         f"  workers used {cpu_s:.1f} CPU-s in {wall_s:.1f} s on {workers} worker(s): "
@@ -113,7 +123,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--paper", action="store_true", help="time campaigns/paper.toml on 2 workers")
     parser.add_argument("--sample", type=int, default=0, help="with --paper: run only this many of its episodes")
-    parser.add_argument("--perception", choices=("sensors", "ground_truth"), default="sensors")
+    parser.add_argument("--perception", choices=("sensors", "ground_truth", "both"), default="both")
     parser.add_argument("--duration", type=float, default=None, help="episode duration of the small spec [s]")
     args = parser.parse_args()
     if args.duration is None:
@@ -128,23 +138,49 @@ def main() -> int:
             f"paper campaign, 2 workers: {what} in {wall_s:.1f} s = {wall_s / 60:.2f} min "
             f"({len(rows) / wall_s * 60:.1f} episodes/min)"
         )
+        full_s = wall_s / len(rows) * total
         if args.sample:
-            print(f"  extrapolated to all {total}: {wall_s / len(rows) * total / 60:.1f} min at this rate")
+            print(f"  extrapolated to all {total}: {full_s / 60:.1f} min at this rate")
+        sim_s = sum(float(r["sim_time_s"] or 0) for r in rows)
+        print(f"  {sim_s / (wall_s * 2):.1f}x real time per worker, start-up included")
+        verdict = "met" if full_s < 180 else "NOT met"
+        print(f"  target (issue 12): the paper campaign under 3 min on 2 workers: {full_s / 60:.2f} min, {verdict}")
         print(breakdown(wall_s, 2, rows))
         return 0
+    verdicts = []
+    for perception in ("sensors", "ground_truth") if args.perception == "both" else (args.perception,):
+        verdicts.append(small_spec(perception, args.duration))
+    print("issue 12's targets, per worker on 2 workers, start-up and report included:")
+    for line in verdicts:
+        print(f"  {line}")
+    return 0
+
+
+def small_spec(perception: str, duration_s: float) -> str:
+    """Run the small spec on 1 then 2 workers; return the verdict line of the 2-worker throughput."""
     with tempfile.TemporaryDirectory(prefix="ego-bench-spec-") as tmp:
         spec = Path(tmp) / "scaling.toml"
-        spec.write_text(SMALL.format(rules=DEFAULT_RULES, perception=args.perception, duration=args.duration))
+        spec.write_text(SMALL.format(rules=DEFAULT_RULES, perception=perception, duration=duration_s))
         n = load_spec(spec).n_episodes
-        print(f"small spec: {n} episodes of {args.duration:g} s, perception {args.perception}")
+        print(f"small spec: {n} episodes of {duration_s:g} s, perception {perception}")
         rates = {}
+        per_worker = 0.0
         for workers in (1, 2):
             wall_s, rows = timed_run(spec, workers)
             rates[workers] = len(rows) / wall_s * 60
-            print(f"{workers} worker(s): {len(rows)} episodes in {wall_s:.2f} s = {rates[workers]:.1f} episodes/min")
+            sim_s = sum(float(r["sim_time_s"] or 0) for r in rows)
+            per_worker = sim_s / (wall_s * workers)
+            print(
+                f"{workers} worker(s): {len(rows)} episodes in {wall_s:.2f} s = {rates[workers]:.1f} episodes/min; "
+                f"{per_worker:.1f}x real time per worker (simulated s per wall s per worker, start-up included); "
+                f"{sim_s / max(_last_cpu_s[0], 1e-9):.1f}x per CPU-second of the workers (what a quiet machine gives)"
+            )
             print(breakdown(wall_s, workers, rows))
     print(f"speed-up 1 -> 2 workers: {rates[2] / rates[1]:.2f}x (target >= 1.8x)")
-    return 0
+    target = TARGET_PER_WORKER[perception]
+    return f"{perception}: {per_worker:.1f}x real time per worker (target >= {target:g}x): " + (
+        "met" if per_worker >= target else "NOT met"
+    )
 
 
 if __name__ == "__main__":

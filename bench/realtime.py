@@ -6,7 +6,9 @@ Runs the episode ``--repeats`` times in this process and reports the best
 run's loop (start-up excluded: SUMO start, MuJoCo compile, policy solve are
 printed apart). For the floor it then runs, in the same process, SUMO alone
 (step + moving the twin, same cars) and MuJoCo alone (the ego integrating the
-same duration), and prints how the whole loop compares with their sum.
+same duration), and prints how the whole loop compares with their sum. With sensors it
+prints issue 12's targets: the loop's real-time factor, and perception's cost against the
+sensing it consumes.
 """
 
 from __future__ import annotations
@@ -48,6 +50,16 @@ def floor(config: str, band: str, duration_s: float, dt_s: float) -> tuple[float
     return sumo_s, mujoco_s
 
 
+TARGET_SENSORS_RT = 25.0
+"""Issue 12: the full-sensor step loop (FTFT fast, one core) at least this many times real time."""
+TARGET_PERCEPTION_RATIO = 0.5
+"""Issue 12: lane detection plus tracking at most this fraction of render plus ray cast, same run."""
+
+
+def _verdict(ok: bool) -> str:
+    return "met" if ok else "NOT met"
+
+
 def _loop_s(timings_s: dict[str, float]) -> float:
     """The step loop's wall time: the top-level stages (``perception.*`` are parts of ``perception``)."""
     return sum(v for k, v in timings_s.items() if "." not in k)
@@ -79,6 +91,18 @@ def main() -> None:
     for stage, sec in sorted(best.timings_s.items(), key=lambda kv: -kv[1]):
         name = f"  {stage.split('.')[1]} (in perception)" if "." in stage else stage
         print(f"    {name:28} {1e6 * sec / steps:8.1f} us  {100 * sec / loop_s:5.1f} %")
+    if args.perception == "sensors":
+        rt = best.sim_time_s / loop_s
+        verdict = _verdict(rt >= TARGET_SENSORS_RT)
+        print(f"  target (issue 12): step loop >= {TARGET_SENSORS_RT:g}x real time: {rt:.1f}x, {verdict}")
+        t = best.timings_s
+        sensing = t.get("perception.render", 0.0) + t.get("perception.raycast", 0.0)
+        perceiving = t.get("perception.lanes", 0.0) + t.get("perception.tracking", 0.0)
+        ratio = perceiving / sensing if sensing > 0 else float("nan")
+        print(
+            f"  target: (lanes + tracking) / (render + raycast) <= {TARGET_PERCEPTION_RATIO:g}: "
+            f"{ratio:.2f}, {_verdict(ratio <= TARGET_PERCEPTION_RATIO)}"
+        )
     sumo_s, mujoco_s = floor(args.config, args.band, best.sim_time_s, spec.step_length_s)
     total_s = sumo_s + mujoco_s
     print(f"  floor: SUMO alone {sumo_s:.3f} s + MuJoCo alone {mujoco_s:.3f} s = {total_s:.3f} s", end=" ")
