@@ -54,15 +54,13 @@ TARGET_PER_WORKER = {"sensors": 20.0, "ground_truth": 200.0}
 """Issue 12: simulated seconds per wall second per worker, on 2 workers, start-up and report included."""
 
 
-_last_cpu_s = [0.0]  # the workers' CPU seconds of the last timed_run
-
-
 def _children_cpu_s() -> float:
     usage = resource.getrusage(resource.RUSAGE_CHILDREN)
     return usage.ru_utime + usage.ru_stime
 
 
-def timed_run(spec_path: Path, workers: int, sample: int = 0) -> tuple[float, list[dict[str, str]]]:
+def timed_run(spec_path: Path, workers: int, sample: int = 0) -> tuple[float, float, list[dict[str, str]]]:
+    """Run the spec; return its wall time [s], its workers' CPU time [s] and its episode rows."""
     spec = load_spec(spec_path)
     with tempfile.TemporaryDirectory(prefix="ego-bench-") as tmp:
         cpu0 = _children_cpu_s()
@@ -76,7 +74,6 @@ def timed_run(spec_path: Path, workers: int, sample: int = 0) -> tuple[float, li
             failed = run_campaign(spec, Path(tmp), LocalExecutor(workers=workers), progress=sys.stderr).stats.failed
         wall_s = time.perf_counter() - start
         cpu_s = _children_cpu_s() - cpu0  # the worker processes, reaped when the pool closed
-        _last_cpu_s[0] = cpu_s
         rows = read_rows(Path(tmp) / "episodes.csv")
     print(
         f"  workers used {cpu_s:.1f} CPU-s in {wall_s:.1f} s on {workers} worker(s): "
@@ -86,7 +83,7 @@ def timed_run(spec_path: Path, workers: int, sample: int = 0) -> tuple[float, li
     if failed:
         bad = [r for r in rows if r["status"] != "ok"]
         print(f"  warning: {len(bad)} episodes failed, e.g. {bad[0]['error']}")
-    return wall_s, rows
+    return wall_s, cpu_s, rows
 
 
 def breakdown(wall_s: float, workers: int, rows: list[dict[str, str]]) -> str:
@@ -132,7 +129,7 @@ def main() -> int:
     if args.paper:
         spec = CAMPAIGNS_DIR / "paper.toml"
         total = load_spec(spec).n_episodes
-        wall_s, rows = timed_run(spec, 2, args.sample)
+        wall_s, _, rows = timed_run(spec, 2, args.sample)
         what = f"{len(rows)} of its {total} episodes" if args.sample else f"{len(rows)} episodes"
         print(
             f"paper campaign, 2 workers: {what} in {wall_s:.1f} s = {wall_s / 60:.2f} min "
@@ -166,14 +163,14 @@ def small_spec(perception: str, duration_s: float) -> str:
         rates = {}
         per_worker = 0.0
         for workers in (1, 2):
-            wall_s, rows = timed_run(spec, workers)
+            wall_s, cpu_s, rows = timed_run(spec, workers)
             rates[workers] = len(rows) / wall_s * 60
             sim_s = sum(float(r["sim_time_s"] or 0) for r in rows)
             per_worker = sim_s / (wall_s * workers)
             print(
                 f"{workers} worker(s): {len(rows)} episodes in {wall_s:.2f} s = {rates[workers]:.1f} episodes/min; "
                 f"{per_worker:.1f}x real time per worker (simulated s per wall s per worker, start-up included); "
-                f"{sim_s / max(_last_cpu_s[0], 1e-9):.1f}x per CPU-second of the workers (what a quiet machine gives)"
+                f"{sim_s / max(cpu_s, 1e-9):.1f}x per CPU-second of the workers (what a quiet machine gives)"
             )
             print(breakdown(wall_s, workers, rows))
     print(f"speed-up 1 -> 2 workers: {rates[2] / rates[1]:.2f}x (target >= 1.8x)")
