@@ -109,18 +109,8 @@ class LaneDetectorParams:
     lane_width_m: float = 3.2
 
 
-def _rough_lines(
-    image: npt.NDArray[np.uint8], spec: CameraSpec, params: LaneDetectorParams
-) -> tuple[npt.NDArray[np.uint8], list[Line], float]:
-    """The blurred gray image, the distinct Hough lines (strongest first, unrefined), the bottom row's scale [px/m].
-
-    Steps: grayscale; Gaussian blur; Canny; the triangular ROI; ``cv2.HoughLines``
-    (1 px, 1 deg bins); keep lines steeper than 10 deg from horizontal that
-    vanish near the horizon's centre; in vote order, suppress every line that
-    comes within ``nms_half_width_m`` of road of a stronger one or crosses it in
-    the lower image (the other edge of the same stripe, neighbouring bins, chords
-    across a stripe's wide near end).
-    """
+def _blurred(image: npt.NDArray[np.uint8], spec: CameraSpec, params: LaneDetectorParams) -> npt.NDArray[np.uint8]:
+    """The frame in gray, blurred (every later step reads this), after checking it is the camera's."""
     if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
         raise UserError(
             f"expected a (H, W, 3) uint8 RGB image, got shape {image.shape} dtype {image.dtype}", where="detect_lanes"
@@ -131,14 +121,27 @@ def _rough_lines(
             f"image is {w}x{h} px but the camera spec says {spec.width_px}x{spec.height_px}", where="detect_lanes"
         )
     gray = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
-    blur = np.asarray(cv2.GaussianBlur(gray, (0, 0), params.blur_sigma_px), dtype=np.uint8)
+    return np.asarray(cv2.GaussianBlur(gray, (0, 0), params.blur_sigma_px), dtype=np.uint8)
+
+
+def _rough_lines(blur: npt.NDArray[np.uint8], spec: CameraSpec, params: LaneDetectorParams) -> list[Line]:
+    """The distinct Hough lines of the blurred frame (strongest first, unrefined).
+
+    Steps: Canny; the triangular ROI; ``cv2.HoughLines``
+    (1 px, 1 deg bins); keep lines steeper than 10 deg from horizontal that
+    vanish near the horizon's centre; in vote order, suppress every line that
+    comes within ``nms_half_width_m`` of road of a stronger one or crosses it in
+    the lower image (the other edge of the same stripe, neighbouring bins, chords
+    across a stripe's wide near end).
+    """
+    h = blur.shape[0]
     edges = np.asarray(cv2.Canny(blur, params.canny_low, params.canny_high), dtype=np.uint8)
     edges &= _roi_mask(spec, params.roi_half_width_m, apex_margin_px=4.0)
     votes = params.hough_votes if params.hough_votes is not None else max(10, int(0.08 * h))
     raw = cv2.HoughLines(edges, 1.0, math.pi / 180.0, votes)
     px_per_m = _px_per_m_at_bottom(spec)
     if raw is None:
-        return blur, [], px_per_m
+        return []
     f_px, cu, _ = intrinsics(spec)
     vh = horizon_row(spec)
     v_bot = float(h - 1)
@@ -172,8 +175,7 @@ def _rough_lines(
         i = int(np.argmin(suppressed))  # the strongest line still standing
         accepted.append(int(candidates[i]))
         suppressed |= _crosses(lower, lower[i], tol_px)
-    rough = [(float(rho[i]), float(theta[i])) for i in accepted]
-    return blur, rough, px_per_m
+    return [(float(rho[i]), float(theta[i])) for i in accepted]
 
 
 def _crosses(cols: FloatArray, ref: FloatArray, tol_px: FloatArray) -> npt.NDArray[np.bool_]:
@@ -388,9 +390,14 @@ def detect_lanes(
         horizon row (their common vanishing point on a flat straight road).
     """
     p = params or LaneDetectorParams()
-    blur, rough, px_per_m = _rough_lines(image, spec, p)
+    return _detect(_blurred(image, spec, p), spec, time_s, p)
+
+
+def _detect(blur: npt.NDArray[np.uint8], spec: CameraSpec, time_s: float, p: LaneDetectorParams) -> LaneEstimate:
+    """:func:`detect_lanes` on the blurred gray frame."""
+    rough = _rough_lines(blur, spec, p)
     vh = horizon_row(spec)
-    kw = {"half_band_m": p.refine_half_band_m, "px_per_m": px_per_m}
+    kw = {"half_band_m": p.refine_half_band_m, "px_per_m": _px_per_m_at_bottom(spec)}
 
     seen: dict[Line, tuple[FloatArray, FloatArray, FloatArray]] = {}
 
@@ -407,12 +414,25 @@ def detect_lanes(
     fit_r = None if right is None else _refine(right, blur, spec, vh, first=seen.get(right), **kw)
     lines: list[Line | None] = [None if fit_l is None else fit_l[0], None if fit_r is None else fit_r[0]]
     if fit_l is not None and fit_r is not None:
-        # Both borders vanish at one point of the horizon row. The better supported
-        # border fixes it; the other, often a dashed line with one dash in view, is
-        # refitted through it (one parameter instead of two).
-        strong, weak = (fit_l[0], 1) if fit_l[1] >= fit_r[1] else (fit_r[0], 0)
-        u_vp = u_at_row(strong, vh, spec)
-        weak_line = lines[weak]
-        if math.isfinite(u_vp) and weak_line is not None:
-            lines[weak] = _refit_through(weak_line, (u_vp, vh), blur, spec, vh, **kw)
+        lines = _through_one_vanishing_point(fit_l, fit_r, blur, spec, vh, kw)
     return LaneEstimate(time_s=float(time_s), left=lines[0], right=lines[1])
+
+
+def _through_one_vanishing_point(
+    fit_l: tuple[Line, int],
+    fit_r: tuple[Line, int],
+    blur: npt.NDArray[np.uint8],
+    spec: CameraSpec,
+    vh: float,
+    kw: dict[str, float],
+) -> list[Line | None]:
+    """Both borders vanish at one point of the horizon row. The better supported border
+    fixes it; the other, often a dashed line with one dash in view, is refitted through it
+    (one parameter instead of two)."""
+    lines: list[Line | None] = [fit_l[0], fit_r[0]]
+    strong, weak = (fit_l[0], 1) if fit_l[1] >= fit_r[1] else (fit_r[0], 0)
+    u_vp = u_at_row(strong, vh, spec)
+    weak_line = lines[weak]
+    if math.isfinite(u_vp) and weak_line is not None:
+        lines[weak] = _refit_through(weak_line, (u_vp, vh), blur, spec, vh, **kw)
+    return lines
