@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import time
 
 from ego_sim import seeding
@@ -76,14 +77,19 @@ def main() -> None:
     spec = EpisodeSpec(config=args.config, band=args.band, seed=1, perception=args.perception,
                        duration_s=args.duration, rules=DEFAULT_RULES)  # fmt: skip
     best = None
+    least_cpu_s = math.inf
     for _ in range(args.repeats):
+        cpu0 = time.process_time()
         r = run_episode(spec)
+        least_cpu_s = min(least_cpu_s, time.process_time() - cpu0)
         if best is None or _loop_s(r.timings_s) < _loop_s(best.timings_s):
             best = r
     assert best is not None
     loop_s = _loop_s(best.timings_s)
     print(f"episode {args.config} {args.band} {args.perception}: {best.sim_time_s:.1f} s simulated")
     print(f"  whole episode wall {best.wall_time_s:.3f} s  -> {best.sim_time_s / best.wall_time_s:6.1f}x real time")
+    # The process's CPU time (Mesa's rasteriser threads included): what a quiet machine's wall time would be.
+    print(f"  whole episode CPU  {least_cpu_s:.3f} s  -> {best.sim_time_s / least_cpu_s:6.1f}x real time per CPU-s")
     print(f"  step loop wall     {loop_s:.3f} s  -> {best.sim_time_s / loop_s:6.1f}x real time")
     print(f"  start-up (SUMO start, MuJoCo compile, policy) {best.wall_time_s - loop_s:.3f} s")
     steps = best.sim_time_s / spec.step_length_s
