@@ -124,7 +124,7 @@ def main() -> int:
     parser.add_argument("--duration", type=float, default=None, help="episode duration of the small spec [s]")
     args = parser.parse_args()
     if args.duration is None:
-        args.duration = load_spec(CAMPAIGNS_DIR / "paper.toml").duration_s
+        args.duration = load_spec(CAMPAIGNS_DIR / "paper.toml").template.duration_s
     print(f"cores: {os.cpu_count()}")
     if args.paper:
         spec = CAMPAIGNS_DIR / "paper.toml"
