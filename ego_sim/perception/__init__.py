@@ -1,6 +1,6 @@
 """Perception: camera lane borders, lidar vehicle tracks, region occupancy.
 
-Pure functions over arrays (numpy, OpenCV, scikit-learn, filterpy); nothing
+Pure functions over arrays (numpy, OpenCV, scikit-learn for K-means); nothing
 here imports a simulator, so every step is testable on synthetic data.
 
 * :mod:`ego_sim.perception.lanes`: Canny + triangular ROI + Hough -> lane borders
