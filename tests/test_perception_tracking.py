@@ -300,3 +300,29 @@ def test_near_pairs_holds_every_pair_within_reach() -> None:
     assert close
     assert close <= found
     assert all(abs(xy[i, 0] - xy[j, 0]) <= 1.5 + 1e-9 for i, j in found)
+
+
+def test_kalman_filter_matches_filterpy_bit_for_bit() -> None:
+    """filterpy (the field's Kalman library) is the reference: the same constant-velocity
+    filter driven through 50 noisy predict/update cycles gives the same state and covariance."""
+    from filterpy.kalman import KalmanFilter as Reference
+
+    rng = np.random.default_rng(3)
+    dt = 0.1
+    f = np.eye(4)
+    f[0, 2] = f[1, 3] = dt
+    q = np.diag([0.01, 0.01, 0.1, 0.1])
+    h = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]])
+    r = np.eye(2) * 0.15**2
+    x0, p0 = np.array([10.0, 1.5, 2.0, 0.0]), np.diag([0.0225, 0.0225, 16.0, 16.0])
+    ours = tracking.KalmanFilter(x0.copy(), p0.copy())
+    ref = Reference(dim_x=4, dim_z=2)
+    ref.x, ref.P, ref.F, ref.Q, ref.H, ref.R = x0.copy(), p0.copy(), f, q, h, r
+    for _ in range(50):
+        z = ref.x[:2] + rng.normal(0.0, 0.15, 2)
+        ours.predict(f, q)
+        ref.predict()
+        ours.update(z, h, r)
+        ref.update(z)
+        np.testing.assert_array_equal(ours.x, ref.x)
+        np.testing.assert_array_equal(ours.P, ref.P)
