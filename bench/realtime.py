@@ -6,13 +6,16 @@ Runs the episode ``--repeats`` times in this process and reports the best
 run's loop (start-up excluded: SUMO start, MuJoCo compile, policy solve are
 printed apart). For the floor it then runs, in the same process, SUMO alone
 (step + moving the twin, same cars) and MuJoCo alone (the ego integrating the
-same duration), and prints how the whole loop compares with their sum.
+same duration), and prints how the whole loop compares with their sum. With sensors it
+prints issue 12's targets: the loop's real-time factor, and perception's cost against the
+sensing it consumes.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import time
 
 from ego_sim import seeding
@@ -48,6 +51,16 @@ def floor(config: str, band: str, duration_s: float, dt_s: float) -> tuple[float
     return sumo_s, mujoco_s
 
 
+TARGET_SENSORS_RT = 25.0
+"""Issue 12: the full-sensor step loop (FTFT fast, one core) at least this many times real time."""
+TARGET_PERCEPTION_RATIO = 0.5
+"""Issue 12: lane detection plus tracking at most this fraction of render plus ray cast, same run."""
+
+
+def _verdict(ok: bool) -> str:
+    return "met" if ok else "NOT met"
+
+
 def _loop_s(timings_s: dict[str, float]) -> float:
     """The step loop's wall time: the top-level stages (``perception.*`` are parts of ``perception``)."""
     return sum(v for k, v in timings_s.items() if "." not in k)
@@ -64,14 +77,19 @@ def main() -> None:
     spec = EpisodeSpec(config=args.config, band=args.band, seed=1, perception=args.perception,
                        duration_s=args.duration, rules=DEFAULT_RULES)  # fmt: skip
     best = None
+    least_cpu_s = math.inf
     for _ in range(args.repeats):
+        cpu0 = time.process_time()
         r = run_episode(spec)
+        least_cpu_s = min(least_cpu_s, time.process_time() - cpu0)
         if best is None or _loop_s(r.timings_s) < _loop_s(best.timings_s):
             best = r
     assert best is not None
     loop_s = _loop_s(best.timings_s)
     print(f"episode {args.config} {args.band} {args.perception}: {best.sim_time_s:.1f} s simulated")
     print(f"  whole episode wall {best.wall_time_s:.3f} s  -> {best.sim_time_s / best.wall_time_s:6.1f}x real time")
+    # The process's CPU time (Mesa's rasteriser threads included): what a quiet machine's wall time would be.
+    print(f"  whole episode CPU  {least_cpu_s:.3f} s  -> {best.sim_time_s / least_cpu_s:6.1f}x real time per CPU-s")
     print(f"  step loop wall     {loop_s:.3f} s  -> {best.sim_time_s / loop_s:6.1f}x real time")
     print(f"  start-up (SUMO start, MuJoCo compile, policy) {best.wall_time_s - loop_s:.3f} s")
     steps = best.sim_time_s / spec.step_length_s
@@ -79,6 +97,18 @@ def main() -> None:
     for stage, sec in sorted(best.timings_s.items(), key=lambda kv: -kv[1]):
         name = f"  {stage.split('.')[1]} (in perception)" if "." in stage else stage
         print(f"    {name:28} {1e6 * sec / steps:8.1f} us  {100 * sec / loop_s:5.1f} %")
+    if args.perception == "sensors":
+        rt = best.sim_time_s / loop_s
+        verdict = _verdict(rt >= TARGET_SENSORS_RT)
+        print(f"  target (issue 12): step loop >= {TARGET_SENSORS_RT:g}x real time: {rt:.1f}x, {verdict}")
+        t = best.timings_s
+        sensing = t.get("perception.render", 0.0) + t.get("perception.raycast", 0.0)
+        perceiving = t.get("perception.lanes", 0.0) + t.get("perception.tracking", 0.0)
+        ratio = perceiving / sensing if sensing > 0 else float("nan")
+        print(
+            f"  target: (lanes + tracking) / (render + raycast) <= {TARGET_PERCEPTION_RATIO:g}: "
+            f"{ratio:.2f}, {_verdict(ratio <= TARGET_PERCEPTION_RATIO)}"
+        )
     sumo_s, mujoco_s = floor(args.config, args.band, best.sim_time_s, spec.step_length_s)
     total_s = sumo_s + mujoco_s
     print(f"  floor: SUMO alone {sumo_s:.3f} s + MuJoCo alone {mujoco_s:.3f} s = {total_s:.3f} s", end=" ")

@@ -6,7 +6,7 @@ The paper's three steps, each a small function over arrays:
    (a bounding box); also points beyond a range.
 2. :func:`cluster`: group the remaining points into cars with K-means
    (scikit-learn) and turn each cluster into an estimate of the car's *centre*.
-3. :class:`Tracker`: one constant-velocity Kalman filter (filterpy) per car,
+3. :class:`Tracker`: one constant-velocity Kalman filter (:class:`KalmanFilter`) per car,
    associated frame to frame.
 
 All coordinates are the ego frame of ``ego_sim.types``: x forward, y left, z up,
@@ -63,7 +63,7 @@ Cars are assumed parallel to the ego for the centre rule; while the ego is
 yawed by psi (a lane change) a centre can be off by up to ``length/2 * sin(psi)``
 laterally (0.2 m at 0.1 rad).
 
-Association: the Hungarian algorithm (``scipy.optimize.linear_sum_assignment``)
+Association: the Hungarian algorithm (:func:`min_cost_matching`)
 on the Euclidean distance between predicted track positions and the new
 centres, pairs farther than the gate (default 3.0 m) refused. Birth: every
 unmatched centre starts a tentative track, its velocity initialised to the
@@ -79,17 +79,10 @@ import contextlib
 import functools
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-import sklearn
-from filterpy.kalman import KalmanFilter
-from scipy.optimize import linear_sum_assignment
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
-from scipy.spatial import cKDTree
-from sklearn.cluster import KMeans
-from threadpoolctl import ThreadpoolController
 
 from ego_sim import vtypes
 from ego_sim.errors import UserError
@@ -157,17 +150,11 @@ def filter_points(
     pts = _as_points(points_m, "filter_points", (3,))
     box = ego_box or EgoBox()
     z = pts[:, 2]
-    keep = (z > ground_z_m) & (z <= max_z_m)
-    inside = (
-        (pts[:, 0] >= box.x_min_m)
-        & (pts[:, 0] <= box.x_max_m)
-        & (pts[:, 1] >= box.y_min_m)
-        & (pts[:, 1] <= box.y_max_m)
-        & (z <= box.z_max_m)
-    )
-    keep &= ~inside
-    keep &= np.hypot(pts[:, 0], pts[:, 1]) <= max_range_m
-    return pts[keep]
+    # Most of a scan is road: test the rest only on what is above it.
+    pts = pts[(z > ground_z_m) & (z <= max_z_m)]
+    x, y, z = pts[:, 0], pts[:, 1], pts[:, 2]
+    inside = (x >= box.x_min_m) & (x <= box.x_max_m) & (y >= box.y_min_m) & (y <= box.y_max_m) & (z <= box.z_max_m)
+    return pts[~inside & (np.hypot(x, y) <= max_range_m)]
 
 
 def _seed_of(rng_or_seed: int | np.random.Generator) -> int:
@@ -221,16 +208,11 @@ def cluster_labels(
     counts = np.bincount(inverse, minlength=m).astype(np.float64)
     cells = np.column_stack([np.bincount(inverse, weights=xy[:, i], minlength=m) / counts for i in (0, 1)])
     radius = np.maximum(link_m, 1.5 * np.hypot(cells[:, 0], cells[:, 1]) * math.radians(azimuth_step_deg))
-    pairs = cKDTree(cells).query_pairs(float(radius.max()), output_type="ndarray")
+    pairs = _near_pairs(cells, float(radius.max()))
     if len(pairs):
         d = np.hypot(*(cells[pairs[:, 0]] - cells[pairs[:, 1]]).T)
         pairs = pairs[d <= np.maximum(radius[pairs[:, 0]], radius[pairs[:, 1]])]
-    if len(pairs):
-        graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(m, m))
-        _, cell_comp = connected_components(graph, directed=False)
-    else:
-        cell_comp = np.arange(m)
-    comp = np.asarray(cell_comp, dtype=np.int64)[inverse]
+    comp = _components(m, pairs)[inverse]
     order = np.argsort(comp, kind="stable")
     bounds = np.flatnonzero(np.diff(comp[order])) + 1
     groups = [np.sort(g) for g in np.split(order, bounds)]
@@ -254,17 +236,79 @@ def cluster_labels(
     d2 = ((xy[:, None, :] - init[None, :, :]) ** 2).sum(axis=2)
     if np.array_equal(np.argmin(d2, axis=1), labels):
         return labels
-    with _single_thread(), sklearn.config_context(assume_finite=True, skip_parameter_validation=True):
-        km = KMeans(n_clusters=k, init=init, n_init=1, max_iter=20, random_state=seed).fit(xy)
-    km_labels = np.asarray(km.labels_, dtype=np.int64)
+    km_labels = _kmeans_labels(xy, init, seed)
     members = [np.flatnonzero(km_labels == c) for c in range(k)]
     if all(len(m) and _fits(xy[m], car_length_m, car_width_m, slack_m) for m in members):
         return km_labels
     return labels
 
 
+def _near_pairs(xy: FloatArray, reach_m: float) -> IntArray:
+    """Index pairs (k, 2) of the points of ``xy`` whose x differ by at most ``reach_m`` [m] (a
+    superset of the pairs within ``reach_m`` of each other; the caller measures them).
+
+    A sweep along x: a scan's few hundred cells spread along the road, so this is far
+    fewer pairs than all of them (and needs no spatial index, nor SciPy's import).
+    """
+    n = len(xy)
+    order = np.argsort(xy[:, 0], kind="stable")
+    xs = xy[order, 0]
+    # The margin keeps a pair exactly reach_m apart in x however the sum rounds.
+    end = np.searchsorted(xs, xs + (reach_m + 1e-9), side="right")
+    count = end - np.arange(n) - 1
+    total = int(count.sum())
+    first = np.repeat(np.arange(n), count)
+    second = first + 1 + (np.arange(total) - np.repeat(np.cumsum(count) - count, count))
+    return np.column_stack([order[first], order[second]])
+
+
+def _components(n: int, pairs: npt.NDArray[np.integer]) -> IntArray:
+    """Connected-component label of each of ``n`` nodes linked by ``pairs`` (k, 2), numbered in the
+    order of each component's lowest node (as SciPy's ``connected_components`` numbers them).
+
+    Every node takes the lowest node index it is linked to, then follows those pointers to their
+    end (pointer jumping), until nothing changes: each node then holds its component's lowest node.
+    """
+    root = np.arange(n)
+    if len(pairs) == 0:
+        return root
+    i, j = pairs[:, 0], pairs[:, 1]
+    while True:
+        low = np.minimum(root[i], root[j])
+        new = root.copy()
+        np.minimum.at(new, i, low)
+        np.minimum.at(new, j, low)
+        while True:  # a pointer always goes to a lower node, so this ends
+            jumped = new[new]
+            if np.array_equal(jumped, new):
+                break
+            new = jumped
+        if np.array_equal(new, root):
+            break
+        root = new
+    _, labels = np.unique(root, return_inverse=True)
+    return np.asarray(labels, dtype=np.int64).reshape(-1)
+
+
+def _kmeans_labels(xy: FloatArray, init: FloatArray, seed: int) -> IntArray:
+    """scikit-learn's K-means labels of ``xy`` started from the means ``init`` (Lloyd, 20 iterations).
+
+    scikit-learn is imported here, the first time a scan needs it (about one scan in thirty
+    in the paper's scenes): importing it costs a worker about 1 s (it pulls in SciPy's
+    statistics and pandas), more than the rest of the perception's imports together.
+    """
+    import sklearn
+    from sklearn.cluster import KMeans
+
+    with _single_thread(), sklearn.config_context(assume_finite=True, skip_parameter_validation=True):
+        km = KMeans(n_clusters=len(init), init=init, n_init=1, max_iter=20, random_state=seed).fit(xy)
+    return np.asarray(km.labels_, dtype=np.int64)
+
+
 @functools.cache
-def _thread_controller() -> ThreadpoolController:
+def _thread_controller() -> Any:
+    from threadpoolctl import ThreadpoolController
+
     return ThreadpoolController()
 
 
@@ -277,27 +321,34 @@ def _single_thread() -> contextlib.AbstractContextManager[object]:
 def _merge_fitting(
     groups: list[IntArray], xy: FloatArray, length_m: float, width_m: float, slack_m: float
 ) -> list[IntArray]:
-    """Merge, nearest pairs first, groups whose union fits one car's footprint."""
+    """Merge, nearest pairs first, groups whose union fits one car's footprint.
+
+    The nearest pair is the one whose union's extents (x plus y) are smallest; of equal ones,
+    the first in the order of the groups. A scan has a handful of groups: plain floats.
+    """
     groups = list(groups)
     if len(groups) < 2:
         return groups
-    lo = np.array([xy[g].min(axis=0) for g in groups])
-    hi = np.array([xy[g].max(axis=0) for g in groups])
+    max_x, max_y = length_m + slack_m, width_m + slack_m
+    lo = [xy[g].min(axis=0).tolist() for g in groups]
+    hi = [xy[g].max(axis=0).tolist() for g in groups]
     while len(groups) > 1:
-        ext = np.maximum(hi[:, None, :], hi[None, :, :]) - np.minimum(lo[:, None, :], lo[None, :, :])
-        fit = (ext[:, :, 0] <= length_m + slack_m) & (ext[:, :, 1] <= width_m + slack_m)
-        np.fill_diagonal(fit, False)
-        if not fit.any():
+        best, pick = math.inf, None
+        n = len(groups)
+        for i in range(n - 1):
+            (lx, ly), (hx, hy) = lo[i], hi[i]
+            for j in range(i + 1, n):
+                ex = max(hx, hi[j][0]) - min(lx, lo[j][0])
+                ey = max(hy, hi[j][1]) - min(ly, lo[j][1])
+                if ex <= max_x and ey <= max_y and ex + ey < best:
+                    best, pick = ex + ey, (i, j)
+        if pick is None:
             break
-        size = np.where(fit, ext[:, :, 0] + ext[:, :, 1], np.inf)
-        a, b = np.unravel_index(int(np.argmin(size)), size.shape)
-        i, j = int(min(a, b)), int(max(a, b))
+        i, j = pick
         groups[i] = np.concatenate([groups[i], groups[j]])
-        lo[i] = np.minimum(lo[i], lo[j])
-        hi[i] = np.maximum(hi[i], hi[j])
-        del groups[j]
-        lo = np.delete(lo, j, axis=0)
-        hi = np.delete(hi, j, axis=0)
+        lo[i] = [min(lo[i][0], lo[j][0]), min(lo[i][1], lo[j][1])]
+        hi[i] = [max(hi[i][0], hi[j][0]), max(hi[i][1], hi[j][1])]
+        del groups[j], lo[j], hi[j]
     return groups
 
 
@@ -328,9 +379,17 @@ def _face(vs: FloatArray, low: bool) -> float:
     n = len(vs)
     if low:
         q = vs[int(0.05 * (n - 1))]
-        return float(np.median(vs[: int(np.searchsorted(vs, q + 0.25, side="right"))]))
+        return _sorted_median(vs[: int(np.searchsorted(vs, q + 0.25, side="right"))])
     q = vs[math.ceil(0.95 * (n - 1))]
-    return float(np.median(vs[int(np.searchsorted(vs, q - 0.25, side="left")) :]))
+    return _sorted_median(vs[int(np.searchsorted(vs, q - 0.25, side="left")) :])
+
+
+def _sorted_median(vs: FloatArray) -> float:
+    """``np.median`` of a sorted array, read off its middle (the mean of the middle two, as NumPy's)."""
+    n = len(vs)
+    if n % 2:
+        return float(vs[n // 2])
+    return (float(vs[n // 2 - 1]) + float(vs[n // 2])) / 2
 
 
 def car_centre(
@@ -391,7 +450,90 @@ def cluster(
     return arr[np.lexsort((arr[:, 1], arr[:, 0]))]
 
 
+def min_cost_matching(cost: FloatArray) -> list[tuple[int, int]]:
+    """The (row, column) pairs, sorted by row, that match min(n, m) rows of the (n, m) ``cost``
+    to distinct columns at the least total cost (the linear assignment problem; what SciPy's
+    ``linear_sum_assignment`` solves).
+
+    The Hungarian algorithm with potentials (Kuhn and Munkres; one shortest augmenting path
+    per row, O(n^2 m)) on plain floats: a tracker matches a handful of tracks to a handful of
+    centres, where this costs tens of microseconds and needs no SciPy import. Where two
+    matchings tie exactly, which one is returned may differ from SciPy's.
+    """
+    transposed = cost.shape[0] > cost.shape[1]
+    a = (cost.T if transposed else cost).tolist()
+    n, m = len(a), len(a[0]) if len(a) else 0
+    u = [0.0] * (n + 1)  # row potentials (1-based; index 0 is the virtual start)
+    v = [0.0] * (m + 1)  # column potentials
+    row_of = [0] * (m + 1)  # 1-based row matched to each column, 0 = free
+    way = [0] * (m + 1)
+    for i in range(1, n + 1):
+        row_of[0] = i
+        j0 = 0
+        slack = [math.inf] * (m + 1)
+        used = [False] * (m + 1)
+        while True:  # grow the tree of tight edges from row i until it reaches a free column
+            used[j0] = True
+            i0 = row_of[j0]
+            costs, ui0 = a[i0 - 1], u[i0]
+            delta, j1 = math.inf, 0
+            for j in range(1, m + 1):
+                if not used[j]:
+                    reduced = costs[j - 1] - ui0 - v[j]
+                    if reduced < slack[j]:
+                        slack[j], way[j] = reduced, j0
+                    if slack[j] < delta:
+                        delta, j1 = slack[j], j
+            for j in range(m + 1):
+                if used[j]:
+                    u[row_of[j]] += delta
+                    v[j] -= delta
+                else:
+                    slack[j] -= delta
+            j0 = j1
+            if row_of[j0] == 0:
+                break
+        while j0:  # flip the augmenting path
+            j1 = way[j0]
+            row_of[j0] = row_of[j1]
+            j0 = j1
+    pairs = [(row_of[j] - 1, j - 1) for j in range(1, m + 1) if row_of[j]]
+    return sorted((c, r) for r, c in pairs) if transposed else sorted(pairs)
+
+
 # --------------------------------------------------------------------------- Kalman tracking
+
+
+class KalmanFilter:
+    """A linear Kalman filter: filterpy's ``KalmanFilter.predict`` / ``update`` (no control input,
+    no fading memory, the Joseph-form covariance update), the same NumPy calls in the same order,
+    so the same numbers bit for bit; without filterpy's bookkeeping and its import of SciPy's
+    statistics (about 0.4 s of a worker's start-up).
+
+    Attributes:
+        x: the state (n,); P: its covariance (n, n).
+    """
+
+    __slots__ = ("P", "x")
+
+    def __init__(self, x: FloatArray, P: FloatArray) -> None:
+        self.x = x
+        self.P = P
+
+    def predict(self, F: FloatArray, Q: FloatArray) -> None:
+        """Propagate through ``x' = F x`` with process noise covariance ``Q``."""
+        self.x = np.dot(F, self.x)
+        self.P = np.dot(np.dot(F, self.P), F.T) + Q
+
+    def update(self, z: FloatArray, H: FloatArray, R: FloatArray) -> None:
+        """Correct with the measurement ``z = H x + v``, ``v ~ N(0, R)``."""
+        y = z - np.dot(H, self.x)
+        PHT = np.dot(self.P, H.T)
+        S = np.dot(H, PHT) + R
+        K = np.dot(PHT, np.linalg.inv(S))
+        self.x = self.x + np.dot(K, y)
+        I_KH = np.eye(len(self.x)) - np.dot(K, H)
+        self.P = np.dot(np.dot(I_KH, self.P), I_KH.T) + np.dot(np.dot(K, R), K.T)
 
 
 @dataclass(slots=True)
@@ -442,14 +584,14 @@ class Tracker:
         self._next_id = 0
         self._last_time_s: float | None = None
         self._last_ego_speed_mps = 0.0
+        self._h = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]])
+        self._r = np.eye(2) * self.meas_std_m**2
 
     def _new_filter(self, xy: FloatArray, ego_speed_mps: float) -> KalmanFilter:
-        kf = KalmanFilter(dim_x=4, dim_z=2)
-        kf.x = np.array([xy[0], xy[1], ego_speed_mps, 0.0])
-        kf.P = np.diag([self.meas_std_m**2, self.meas_std_m**2, self.init_vel_std_mps**2, self.init_vel_std_mps**2])
-        kf.H = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]])
-        kf.R = np.eye(2) * self.meas_std_m**2
-        return kf
+        return KalmanFilter(
+            np.array([xy[0], xy[1], ego_speed_mps, 0.0]),
+            np.diag([self.meas_std_m**2, self.meas_std_m**2, self.init_vel_std_mps**2, self.init_vel_std_mps**2]),
+        )
 
     def _predict(self, dt: float, ego_speed_mps: float, ego_yaw_rate_radps: float) -> None:
         c, s = math.cos(-ego_yaw_rate_radps * dt), math.sin(-ego_yaw_rate_radps * dt)
@@ -467,9 +609,7 @@ class Tracker:
             q[i, i + 2] = q[i + 2, i] = dt**3 / 2 * q1
             q[i + 2, i + 2] = dt**2 * q1
         for t in self._tracks:
-            t.kf.F = f
-            t.kf.Q = q
-            t.kf.predict()
+            t.kf.predict(f, q)
             t.kf.x[:2] += u
 
     def update(
@@ -509,10 +649,9 @@ class Tracker:
         if self._tracks and len(z):
             pred = np.array([t.kf.x[:2] for t in self._tracks])
             cost = np.hypot(pred[:, None, 0] - z[None, :, 0], pred[:, None, 1] - z[None, :, 1])
-            rows, cols = linear_sum_assignment(cost)
-            for r, c in zip(rows, cols, strict=True):
+            for r, c in min_cost_matching(cost):
                 if cost[r, c] <= self.gate_m:
-                    self._tracks[r].kf.update(z[c])
+                    self._tracks[r].kf.update(z[c], self._h, self._r)
                     self._tracks[r].hits += 1
                     self._tracks[r].misses = 0
                     matched_t.add(int(r))
