@@ -11,7 +11,19 @@ import sumolib
 
 from ego_sim import cli, paths
 from ego_sim.errors import UserError
-from ego_sim.traffic.net import EDGE_FILE, NET_FILE, NODE_FILE, SOURCES, VTYPE_FILE, ensure_net, is_stale, read_road
+from ego_sim.traffic.net import (
+    EDGE_FILE,
+    NET_FILE,
+    NODE_FILE,
+    SOURCES,
+    VTYPE_FILE,
+    check_lanes,
+    edge_file,
+    ensure_net,
+    is_stale,
+    net_file,
+    read_road,
+)
 
 LENGTH_M = 3000.0
 LANE_WIDTH_M = 3.2
@@ -20,21 +32,23 @@ LANE_WIDTH_M = 3.2
 @pytest.fixture
 def net_dir(tmp_path: Path) -> Path:
     """A copy of sumo_net/'s sources (no built net) in tmp_path."""
-    for name in (*SOURCES, VTYPE_FILE):
+    for name in (*SOURCES, edge_file(3), VTYPE_FILE):
         shutil.copy(paths.SUMO_NET_DIR / name, tmp_path / name)
     return tmp_path
 
 
-def test_committed_net_is_one_straight_two_lane_one_way_edge() -> None:
-    net = sumolib.net.readNet(str(paths.SUMO_NET_DIR / NET_FILE))
+@pytest.mark.parametrize("n_lanes", [2, 3])
+def test_committed_net_is_one_straight_one_way_edge(n_lanes: int) -> None:
+    net = sumolib.net.readNet(str(paths.SUMO_NET_DIR / net_file(n_lanes)))
     edges = net.getEdges(withInternal=False)
     assert len(edges) == 1
     edge = edges[0]
     # one direction only: no edge back from the end node to the start node
     assert edge.getToNode().getOutgoing() == []
     assert edge.getFromNode().getIncoming() == []
+    assert edge.getID() == "road"  # the route in vtypes.add.xml names it
     lanes = edge.getLanes()
-    assert len(lanes) == 2
+    assert len(lanes) == n_lanes
     for lane in lanes:
         (x0, y0), (x1, y1) = lane.getShape()
         assert x1 - x0 == pytest.approx(LENGTH_M)  # along +x
@@ -42,7 +56,40 @@ def test_committed_net_is_one_straight_two_lane_one_way_edge() -> None:
         assert lane.getLength() == pytest.approx(LENGTH_M)
         assert lane.getWidth() == pytest.approx(LANE_WIDTH_M)
     # lane 0 is the right lane: with travel along +x, "right" is lower y
-    assert lanes[0].getShape()[0][1] < lanes[1].getShape()[0][1]
+    ys = [lane.getShape()[0][1] for lane in lanes]
+    assert ys == sorted(ys)
+
+
+def test_the_three_lane_road_is_the_two_lane_road_with_a_lane_more() -> None:
+    two = read_road(paths.SUMO_NET_DIR / net_file(2))
+    three = read_road(paths.SUMO_NET_DIR / net_file(3))
+    assert three.n_lanes == 3
+    assert (three.edge_id, three.x_start_m, three.x_end_m, three.lane_width_m) == (
+        two.edge_id,
+        two.x_start_m,
+        two.x_end_m,
+        two.lane_width_m,
+    )
+    for lane in range(3):
+        assert three.lane_of(three.lane_center_y_m[lane]) == lane
+    assert three.lane_borders_y_m(1) == pytest.approx((three.lane_borders_y_m(0)[1], three.lane_borders_y_m(2)[0]))
+
+
+def test_the_three_lane_net_is_what_its_sources_build(net_dir: Path) -> None:
+    assert is_stale(net_dir, lanes=3)
+    built = ensure_net(net_dir=net_dir, lanes=3)
+    assert built == net_dir / net_file(3)
+    assert read_road(built) == read_road(paths.SUMO_NET_DIR / net_file(3))
+    assert not is_stale(net_dir, lanes=3)
+    assert is_stale(net_dir, lanes=2)  # each road has its own net
+
+
+def test_unknown_lane_count_is_a_user_error() -> None:
+    assert check_lanes(3) == 3
+    with pytest.raises(UserError, match="no road with 4 lanes"):
+        check_lanes(4)
+    with pytest.raises(UserError, match="no road with 4 lanes"):
+        ensure_net(lanes=4)
 
 
 def test_read_road_matches_the_lane_shapes() -> None:
@@ -109,7 +156,9 @@ def test_cli_net_rebuilds_and_says_where(
     assert cli.main(["net"]) == 0
     out = capsys.readouterr().out
     assert f"wrote {net_dir / NET_FILE}" in out
+    assert f"wrote {net_dir / net_file(3)}" in out
     assert "2 lanes 3.2 m wide" in out
+    assert "3 lanes 3.2 m wide" in out
     assert cli.main(["net"]) == 0
     assert "up to date" in capsys.readouterr().out
     assert cli.main(["net", "--force"]) == 0

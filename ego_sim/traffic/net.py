@@ -30,6 +30,36 @@ NET_FILE = "road.net.xml"
 # The files netconvert reads; a change to any of them makes road.net.xml stale.
 SOURCES = (NODE_FILE, EDGE_FILE)
 
+LANE_COUNTS = (2, 3)
+"""The roads: one straight edge ``road`` between the same two nodes, with two or three lanes.
+Each has its own edge file and net (``road.*`` for two lanes, ``road_3lanes.*`` for three);
+both share the nodes and the vehicle types."""
+
+
+def edge_file(lanes: int = 2) -> str:
+    """The edge source of the road with ``lanes`` lanes."""
+    return EDGE_FILE if lanes == 2 else f"road_{lanes}lanes.edg.xml"
+
+
+def net_file(lanes: int = 2) -> str:
+    """The built net of the road with ``lanes`` lanes."""
+    return NET_FILE if lanes == 2 else f"road_{lanes}lanes.net.xml"
+
+
+def sources(lanes: int = 2) -> tuple[str, str]:
+    """The files netconvert reads for the road with ``lanes`` lanes."""
+    return (NODE_FILE, edge_file(lanes))
+
+
+def check_lanes(lanes: int, where: str = "--lanes") -> int:
+    """``lanes`` if a road with that many lanes exists, else a UserError naming ``where``."""
+    if isinstance(lanes, bool) or lanes not in LANE_COUNTS:
+        raise UserError(
+            f"there is no road with {lanes!r} lanes", where=where, hint=f"use one of {', '.join(map(str, LANE_COUNTS))}"
+        )
+    return lanes
+
+
 # git does not keep modification times: a checkout writes every file "now", in no set order, so
 # in a fresh clone a source can be a few milliseconds newer than the committed net. A source
 # counts as newer only by more than this [s].
@@ -40,9 +70,9 @@ def _default(net_dir: Path | None) -> Path:
     return paths.SUMO_NET_DIR if net_dir is None else net_dir
 
 
-def net_path(net_dir: Path | None = None) -> Path:
+def net_path(net_dir: Path | None = None, lanes: int = 2) -> Path:
     """Where the built network is (it may not exist yet; see :func:`ensure_net`); default ``sumo_net/``."""
-    return _default(net_dir) / NET_FILE
+    return _default(net_dir) / net_file(lanes)
 
 
 def vtypes_path(net_dir: Path | None = None) -> Path:
@@ -69,21 +99,23 @@ def _netconvert() -> Path:
     return exe
 
 
-def _older_than_sources(out: Path, net_dir: Path) -> bool:
+def _older_than_sources(out: Path, net_dir: Path, lanes: int) -> bool:
     if not out.exists():
         return True
     built = out.stat().st_mtime
-    return any((net_dir / src).stat().st_mtime > built + MTIME_SLACK_S for src in SOURCES if (net_dir / src).exists())
+    return any(
+        (net_dir / src).stat().st_mtime > built + MTIME_SLACK_S for src in sources(lanes) if (net_dir / src).exists()
+    )
 
 
-def is_stale(net_dir: Path | None = None) -> bool:
-    """True when road.net.xml is missing or older than one of its sources (by more than MTIME_SLACK_S)."""
+def is_stale(net_dir: Path | None = None, lanes: int = 2) -> bool:
+    """True when the net is missing or older than one of its sources (by more than MTIME_SLACK_S)."""
     net_dir = _default(net_dir)
-    return _older_than_sources(net_dir / NET_FILE, net_dir)
+    return _older_than_sources(net_dir / net_file(lanes), net_dir, lanes)
 
 
-def ensure_net(force: bool = False, net_dir: Path | None = None) -> Path:
-    """The path of a current road.net.xml for the sources in ``net_dir`` (default ``sumo_net/``).
+def ensure_net(force: bool = False, net_dir: Path | None = None, lanes: int = 2) -> Path:
+    """The path of a current net of the ``lanes``-lane road for the sources in ``net_dir`` (default ``sumo_net/``).
 
     That is ``net_dir``'s own net unless it is stale (or ``force``); then one
     rebuilt with netconvert in :func:`ego_sim.paths.net_build_dir` (``net_dir``
@@ -96,19 +128,20 @@ def ensure_net(force: bool = False, net_dir: Path | None = None) -> Path:
         UserError: a source is missing or netconvert fails (with netconvert's message).
     """
     net_dir = _default(net_dir)
-    if not force and not is_stale(net_dir):
-        return net_dir / NET_FILE
-    for src in SOURCES:
+    check_lanes(lanes)
+    if not force and not is_stale(net_dir, lanes):
+        return net_dir / net_file(lanes)
+    for src in sources(lanes):
         if not (net_dir / src).exists():
             raise UserError("road source file is missing", where=net_dir / src, hint="restore it from git")
     build_dir = paths.net_build_dir(net_dir)
-    out = build_dir / NET_FILE
+    out = build_dir / net_file(lanes)
     if build_dir != net_dir:
-        if not force and not _older_than_sources(out, net_dir):
+        if not force and not _older_than_sources(out, net_dir, lanes):
             return out
         build_dir.mkdir(parents=True, exist_ok=True)
         # The traffic bridge reads the vehicle types from the net's own folder.
-        for name in (*SOURCES, VTYPE_FILE):
+        for name in (*sources(lanes), VTYPE_FILE):
             shutil.copyfile(net_dir / name, build_dir / name)
     fd, tmp_name = tempfile.mkstemp(prefix=".road.", suffix=".net.xml", dir=build_dir)
     os.close(fd)
@@ -118,7 +151,7 @@ def ensure_net(force: bool = False, net_dir: Path | None = None) -> Path:
         "--node-files",
         NODE_FILE,
         "--edge-files",
-        EDGE_FILE,
+        edge_file(lanes),
         "--output-file",
         tmp.name,
         # netconvert otherwise shifts the network so that its lower-left corner is at (0, 0);
