@@ -144,5 +144,7 @@ def test_a_rebuilt_net_goes_to_the_cache_not_into_the_package(installed: Install
     assert done.returncode == 0, done.stderr
     cached = cache / "ego-sim" / "sumo_net"
     assert f"wrote {cached / 'road.net.xml'}" in done.stdout
-    assert {p.name for p in cached.iterdir()} == {"road.nod.xml", "road.edg.xml", "vtypes.add.xml", "road.net.xml"}
+    assert f"wrote {cached / 'road_3lanes.net.xml'}" in done.stdout  # both roads
+    sources = {"road.nod.xml", "road.edg.xml", "road_3lanes.edg.xml", "vtypes.add.xml"}
+    assert {p.name for p in cached.iterdir()} == sources | {"road.net.xml", "road_3lanes.net.xml"}
     assert (packaged.read_bytes(), packaged.stat().st_mtime_ns) == before
