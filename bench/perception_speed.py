@@ -41,7 +41,7 @@ def main(argv: list[str] | None = None) -> int:
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
     from test_perception_synth import lidar_scan, render_road
 
-    from ego_sim.perception import lanes, tracking
+    from ego_sim.perception import clusters, lanes, points, tracking
     from ego_sim.types import CameraSpec, LidarSpec
 
     cam = CameraSpec()
@@ -54,12 +54,12 @@ def main(argv: list[str] | None = None) -> int:
     cars = np.array([[18.0, 0.0], [18.0, 3.2], [0.0, 3.2], [-13.0, 3.2]])
     scans = [lidar_scan(lidar, cars + np.array([[-0.3 * k, 0.0]] * 4), rng) for k in range(10)]
     n_points = int(np.mean([len(s) for s in scans]))
-    kept = [tracking.filter_points(s) for s in scans]
-    centres = [tracking.cluster(k, 0) for k in kept]
+    kept = [points.filter_points(s) for s in scans]
+    centres = [clusters.cluster(k, 0) for k in kept]
     j = iter(range(10**9))
-    filter_ms = _per_call_ms(lambda: tracking.filter_points(scans[next(j) % 10]), args.repeats)
+    filter_ms = _per_call_ms(lambda: points.filter_points(scans[next(j) % 10]), args.repeats)
     j = iter(range(10**9))
-    cluster_ms = _per_call_ms(lambda: tracking.cluster(kept[next(j) % 10], 0), args.repeats)
+    cluster_ms = _per_call_ms(lambda: clusters.cluster(kept[next(j) % 10], 0), args.repeats)
 
     tracker = tracking.Tracker(0.1)
     clock = iter(range(10**9))
@@ -76,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
     def chain_once() -> object:
         k = next(clock2)
         pts = scans[k % 10]
-        return tracker2.update(tracking.cluster(tracking.filter_points(pts), 0), 0.1 * k, ego_speed_mps=5.0)
+        return tracker2.update(clusters.cluster(points.filter_points(pts), 0), 0.1 * k, ego_speed_mps=5.0)
 
     chain_ms = _per_call_ms(chain_once, args.repeats)
 

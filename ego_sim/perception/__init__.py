@@ -5,7 +5,10 @@ here imports a simulator, so every step is testable on synthetic data.
 
 * :mod:`ego_sim.perception.lanes`: Canny + triangular ROI + Hough -> lane borders
   in normal form (rho, theta) (the line convention of :mod:`ego_sim.geometry.camera`).
-* :mod:`ego_sim.perception.tracking`: drop ground and ego points, K-means
-  clusters -> car centres, constant-velocity Kalman tracks.
+* the lidar's three steps (the paper's Sect. 4.2, "Vehicles Speed Estimation"):
+  :mod:`ego_sim.perception.points` drops ground and ego points,
+  :mod:`ego_sim.perception.clusters` groups the rest into cars (K-means) -> car
+  centres, :mod:`ego_sim.perception.tracking` keeps constant-velocity Kalman
+  tracks, associated by :mod:`ego_sim.perception.assign` (min-cost matching).
 * :mod:`ego_sim.perception.occupancy`: tracks -> the regions' occupancy.
 """

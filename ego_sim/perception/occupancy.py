@@ -12,7 +12,9 @@ from collections.abc import Sequence
 import numpy as np
 import numpy.typing as npt
 
-from ego_sim.perception.tracking import EgoBox, Tracker, cluster, filter_points
+from ego_sim.perception.clusters import cluster
+from ego_sim.perception.points import EgoBox, filter_points
+from ego_sim.perception.tracking import Tracker
 from ego_sim.regions import RegionGeometry, occupancy
 from ego_sim.types import Occupancy, Track
 
@@ -62,7 +64,7 @@ def perceive_vehicles(
         time_s: the scan's time [s].
         rng_or_seed: K-means' seed (an int, or a Generator drawn once per scan).
         ego_speed_mps, ego_yaw_rate_radps: the ego's odometry [m/s], [rad/s].
-        ego_box, ground_z_m: see :func:`~ego_sim.perception.tracking.filter_points`.
+        ego_box, ground_z_m: see :func:`~ego_sim.perception.points.filter_points`.
         azimuth_step_deg: the lidar's horizontal resolution [deg].
         car_length_m, car_width_m: the other cars' footprint [m] (default: SUMO's ``car`` type).
     """

@@ -1,0 +1,368 @@
+"""Filtered lidar points -> car centres (the paper's Sect. 4.2, second step).
+
+:func:`cluster` groups the points into cars with K-means (scikit-learn) and turns
+each cluster into an estimate of the car's *centre*; :func:`cluster_labels` and
+:func:`car_centre` are its two halves. Coordinates are the ego frame of
+``ego_sim.types`` (x forward, y left) [m].
+
+Choosing k (:func:`cluster_labels`). Points closer than a link distance
+(default 1.0 m, growing with range to 1.5 lidar azimuth steps so a far car's
+sparse points stay linked; measured between the means of 0.25 m grid cells)
+belong to the same object: the connected components of that radius graph are
+the candidate objects. Two cars side by side in adjacent lanes (3.2 m apart,
+1.4 m of gap) never link. Then
+
+* components whose union fits one car's footprint (axis-aligned with the ego:
+  x extent <= length + 0.6 m, y extent <= width + 0.6 m) are merged: a car whose
+  visible faces came apart (a gap at a corner, a far car's sparse columns);
+* a component that does not fit a car is cut at its widest empty interval along
+  its oversize axis, recursively, until every part fits (cars queued, or side by
+  side, closer than the link distance); parts that then fit together are merged
+  again (a far car's sparse side face can hold wider gaps than the gap between
+  two cars).
+
+So k = the number of car-sized groups, and K-means (scikit-learn) then
+clusters the whole cloud with that k, started from the groups' means
+(``n_init = 1``, ``random_state`` from the caller's seed: the same input gives
+the same labels; when Lloyd's first assignment step from those means already
+reproduces the groups, K-means has converged and scikit-learn is not called).
+K-means' labels are kept if every cluster still fits a car;
+otherwise (K-means' Voronoi cells can steal the end of a long side face from
+a car near another) the groups' labels are. With k = 1 the K-means solution
+is the mean and scikit-learn is not called.
+
+Centre from the visible faces (:func:`car_centre`). A roof lidar only sees the
+faces turned to it, so a cluster's mean lies between the car's centre and the
+ego. With cars parallel to the ego, per axis: if the whole cluster is ahead
+(x_min > 0), its rear face is visible and the centre is ``x_rear + length/2``;
+if it is behind (x_max < 0) the centre is ``x_front - length/2``; if it spans
+x = 0, its side face is seen end to end and the centre is the midpoint. The
+same rule with the width gives y. The rules agree where they meet, so the
+estimate moves continuously as a car passes. A face's coordinate is the
+median of the cluster's points within 0.25 m of its 5th-percentile extreme
+(robust to the 0.1 m range noise).
+Cars are assumed parallel to the ego for this rule; while the ego is
+yawed by psi (a lane change) a centre can be off by up to ``length/2 * sin(psi)``
+laterally (0.2 m at 0.1 rad).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import math
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from ego_sim import vtypes
+from ego_sim.errors import UserError
+from ego_sim.perception.points import as_points
+from ego_sim.types import FloatArray
+
+IntArray = npt.NDArray[np.int64]
+
+_GRID_M = 0.25
+
+
+def car_size_m(length_m: float | None = None, width_m: float | None = None) -> tuple[float, float]:
+    """A car's footprint (length, width) [m]: as given, else SUMO's ``car`` type (``ego_sim.vtypes``)."""
+    if length_m is None or width_m is None:
+        car = vtypes.car()
+        length_m = car.length_m if length_m is None else length_m
+        width_m = car.width_m if width_m is None else width_m
+    return length_m, width_m
+
+
+def _seed_of(rng_or_seed: int | np.random.Generator) -> int:
+    if isinstance(rng_or_seed, np.random.Generator):
+        return int(rng_or_seed.integers(0, 2**31 - 1))
+    return int(rng_or_seed) & 0x7FFFFFFF
+
+
+def _fits(xy: FloatArray, length_m: float, width_m: float, slack_m: float) -> bool:
+    ext = xy.max(axis=0) - xy.min(axis=0)
+    return bool(ext[0] <= length_m + slack_m and ext[1] <= width_m + slack_m)
+
+
+def cluster_labels(
+    points_m: npt.ArrayLike,
+    rng_or_seed: int | np.random.Generator,
+    *,
+    link_m: float = 1.0,
+    azimuth_step_deg: float = 1.0,
+    car_length_m: float | None = None,
+    car_width_m: float | None = None,
+    slack_m: float = 0.6,
+    max_k: int = 12,
+) -> IntArray:
+    """Cluster label (0..k-1) of each filtered point; k by the rule of the module docstring.
+
+    Args:
+        points_m: (n, 2) or (n, 3) filtered points [m]; only x and y are used.
+        rng_or_seed: an int seed or a Generator (one draw) for K-means' ``random_state``.
+        link_m: link distance near the ego [m]; far away it grows to 1.5 azimuth steps.
+        azimuth_step_deg: the lidar's horizontal resolution [deg].
+        car_length_m, car_width_m: a car's footprint [m].
+        slack_m: tolerance on the footprint for noise and slight yaw [m].
+        max_k: at most this many clusters per component.
+    """
+    car_length_m, car_width_m = car_size_m(car_length_m, car_width_m)
+    pts = as_points(points_m, "cluster")
+    n = len(pts)
+    if n == 0:
+        return np.zeros(0, dtype=np.int64)
+    seed = _seed_of(rng_or_seed)
+    xy = pts[:, :2]
+    # Two points link if closer than the larger of their link radii.
+    # Link on a 0.25 m grid (cell means) rather than point pairs: a near car's dense
+    # side face has hundreds of points on a few dozen cells.
+    ij = np.floor(xy / _GRID_M).astype(np.int64)
+    # One integer per cell (cells within +-2**20 * 0.25 m of the ego).
+    key = (ij[:, 0] + (1 << 20)) * (1 << 21) + (ij[:, 1] + (1 << 20))
+    cell_keys, inverse = np.unique(key, return_inverse=True)
+    m = len(cell_keys)
+    counts = np.bincount(inverse, minlength=m).astype(np.float64)
+    cells = np.column_stack([np.bincount(inverse, weights=xy[:, i], minlength=m) / counts for i in (0, 1)])
+    radius = np.maximum(link_m, 1.5 * np.hypot(cells[:, 0], cells[:, 1]) * math.radians(azimuth_step_deg))
+    pairs = _near_pairs(cells, float(radius.max()))
+    if len(pairs):
+        d = np.hypot(*(cells[pairs[:, 0]] - cells[pairs[:, 1]]).T)
+        pairs = pairs[d <= np.maximum(radius[pairs[:, 0]], radius[pairs[:, 1]])]
+    comp = _components(m, pairs)[inverse]
+    order = np.argsort(comp, kind="stable")
+    bounds = np.flatnonzero(np.diff(comp[order])) + 1
+    groups = [np.sort(g) for g in np.split(order, bounds)]
+    groups = _merge_fitting(groups, xy, car_length_m, car_width_m, slack_m)
+    parts: list[IntArray] = []
+    for g in groups:
+        parts.extend(_split_oversize(g, xy, car_length_m, car_width_m, slack_m, max_k))
+    parts = _merge_fitting(parts, xy, car_length_m, car_width_m, slack_m)
+    parts.sort(key=lambda g: int(g.min()))
+    labels = np.empty(n, dtype=np.int64)
+    for c, g in enumerate(parts):
+        labels[g] = c
+    k = len(parts)
+    if k == 1:
+        return labels
+    # K-means over the whole cloud, started from the groups' means (so n_init = 1 and the
+    # result is deterministic); kept only if every cluster still fits a car.
+    init = np.array([xy[g].mean(axis=0) for g in parts])
+    # Lloyd's first assignment step from these means: if it reproduces the groups,
+    # the means do not move and K-means has converged on the groups already.
+    d2 = ((xy[:, None, :] - init[None, :, :]) ** 2).sum(axis=2)
+    if np.array_equal(np.argmin(d2, axis=1), labels):
+        return labels
+    km_labels = _kmeans_labels(xy, init, seed)
+    members = [np.flatnonzero(km_labels == c) for c in range(k)]
+    if all(len(m) and _fits(xy[m], car_length_m, car_width_m, slack_m) for m in members):
+        return km_labels
+    return labels
+
+
+def _near_pairs(xy: FloatArray, reach_m: float) -> IntArray:
+    """Index pairs (k, 2) of the points of ``xy`` whose x differ by at most ``reach_m`` [m] (a
+    superset of the pairs within ``reach_m`` of each other; the caller measures them).
+
+    A sweep along x: a scan's few hundred cells spread along the road, so this is far
+    fewer pairs than all of them (and needs no spatial index, nor SciPy's import).
+    """
+    n = len(xy)
+    order = np.argsort(xy[:, 0], kind="stable")
+    xs = xy[order, 0]
+    # The margin keeps a pair exactly reach_m apart in x however the sum rounds.
+    end = np.searchsorted(xs, xs + (reach_m + 1e-9), side="right")
+    count = end - np.arange(n) - 1
+    total = int(count.sum())
+    first = np.repeat(np.arange(n), count)
+    second = first + 1 + (np.arange(total) - np.repeat(np.cumsum(count) - count, count))
+    return np.column_stack([order[first], order[second]])
+
+
+def _components(n: int, pairs: npt.NDArray[np.integer]) -> IntArray:
+    """Connected-component label of each of ``n`` nodes linked by ``pairs`` (k, 2), numbered in the
+    order of each component's lowest node (as SciPy's ``connected_components`` numbers them).
+
+    Every node takes the lowest node index it is linked to, then follows those pointers to their
+    end (pointer jumping), until nothing changes: each node then holds its component's lowest node.
+    """
+    root = np.arange(n)
+    if len(pairs) == 0:
+        return root
+    i, j = pairs[:, 0], pairs[:, 1]
+    while True:
+        low = np.minimum(root[i], root[j])
+        new = root.copy()
+        np.minimum.at(new, i, low)
+        np.minimum.at(new, j, low)
+        while True:  # a pointer always goes to a lower node, so this ends
+            jumped = new[new]
+            if np.array_equal(jumped, new):
+                break
+            new = jumped
+        if np.array_equal(new, root):
+            break
+        root = new
+    _, labels = np.unique(root, return_inverse=True)
+    return np.asarray(labels, dtype=np.int64).reshape(-1)
+
+
+def _kmeans_labels(xy: FloatArray, init: FloatArray, seed: int) -> IntArray:
+    """scikit-learn's K-means labels of ``xy`` started from the means ``init`` (Lloyd, 20 iterations).
+
+    scikit-learn is imported here, the first time a scan needs it (about one scan in thirty
+    in the paper's scenes): importing it costs a worker about 1 s (it pulls in SciPy's
+    statistics and pandas), more than the rest of the perception's imports together.
+    """
+    import sklearn
+    from sklearn.cluster import KMeans
+
+    with _single_thread(), sklearn.config_context(assume_finite=True, skip_parameter_validation=True):
+        km = KMeans(n_clusters=len(init), init=init, n_init=1, max_iter=20, random_state=seed).fit(xy)
+    return np.asarray(km.labels_, dtype=np.int64)
+
+
+@functools.cache
+def _thread_controller() -> Any:
+    from threadpoolctl import ThreadpoolController
+
+    return ThreadpoolController()
+
+
+def _single_thread() -> contextlib.AbstractContextManager[object]:
+    """OpenMP limited to one thread: scikit-learn's K-means on a few hundred points is
+    ~1 ms on one thread and up to 100x slower when its threads share busy cores."""
+    return _thread_controller().limit(limits=1, user_api="openmp")
+
+
+def _merge_fitting(
+    groups: list[IntArray], xy: FloatArray, length_m: float, width_m: float, slack_m: float
+) -> list[IntArray]:
+    """Merge, nearest pairs first, groups whose union fits one car's footprint.
+
+    The nearest pair is the one whose union's extents (x plus y) are smallest; of equal ones,
+    the first in the order of the groups. A scan has a handful of groups: plain floats.
+    """
+    groups = list(groups)
+    if len(groups) < 2:
+        return groups
+    max_x, max_y = length_m + slack_m, width_m + slack_m
+    lo = [xy[g].min(axis=0).tolist() for g in groups]
+    hi = [xy[g].max(axis=0).tolist() for g in groups]
+    while len(groups) > 1:
+        best, pick = math.inf, None
+        n = len(groups)
+        for i in range(n - 1):
+            (lx, ly), (hx, hy) = lo[i], hi[i]
+            for j in range(i + 1, n):
+                ex = max(hx, hi[j][0]) - min(lx, lo[j][0])
+                ey = max(hy, hi[j][1]) - min(ly, lo[j][1])
+                if ex <= max_x and ey <= max_y and ex + ey < best:
+                    best, pick = ex + ey, (i, j)
+        if pick is None:
+            break
+        i, j = pick
+        groups[i] = np.concatenate([groups[i], groups[j]])
+        lo[i] = [min(lo[i][0], lo[j][0]), min(lo[i][1], lo[j][1])]
+        hi[i] = [max(hi[i][0], hi[j][0]), max(hi[i][1], hi[j][1])]
+        del groups[j], lo[j], hi[j]
+    return groups
+
+
+def _split_oversize(
+    g: IntArray, xy: FloatArray, length_m: float, width_m: float, slack_m: float, max_parts: int
+) -> list[IntArray]:
+    """Split a group bigger than a car at its widest gap along the oversize axis, recursively.
+
+    Cars queue along the road, so the gap between two of them is the widest empty
+    interval of the group's points along x (or y for cars side by side closer
+    than the link distance).
+    """
+    if len(g) < 2 or max_parts <= 1 or _fits(xy[g], length_m, width_m, slack_m):
+        return [g]
+    ext = xy[g].max(axis=0) - xy[g].min(axis=0)
+    axis = 0 if ext[0] - length_m >= ext[1] - width_m else 1
+    order = g[np.argsort(xy[g, axis], kind="stable")]
+    gaps = np.diff(xy[order, axis])
+    cut = int(np.argmax(gaps)) + 1
+    left, right = np.sort(order[:cut]), np.sort(order[cut:])
+    return _split_oversize(left, xy, length_m, width_m, slack_m, max_parts - 1) + _split_oversize(
+        right, xy, length_m, width_m, slack_m, max_parts - 1
+    )
+
+
+def _face(vs: FloatArray, low: bool) -> float:
+    """Coordinate of the face nearest the ego along one axis: robust extreme of sorted ``vs``."""
+    n = len(vs)
+    if low:
+        q = vs[int(0.05 * (n - 1))]
+        return _sorted_median(vs[: int(np.searchsorted(vs, q + 0.25, side="right"))])
+    q = vs[math.ceil(0.95 * (n - 1))]
+    return _sorted_median(vs[int(np.searchsorted(vs, q - 0.25, side="left")) :])
+
+
+def _sorted_median(vs: FloatArray) -> float:
+    """``np.median`` of a sorted array, read off its middle (the mean of the middle two, as NumPy's)."""
+    n = len(vs)
+    if n % 2:
+        return float(vs[n // 2])
+    return (float(vs[n // 2 - 1]) + float(vs[n // 2])) / 2
+
+
+def car_centre(
+    points_xy_m: npt.ArrayLike, *, car_length_m: float | None = None, car_width_m: float | None = None
+) -> tuple[float, float]:
+    """The centre (x, y) [m] of a car whose visible faces produced ``points_xy_m`` (see module docstring)."""
+    car_length_m, car_width_m = car_size_m(car_length_m, car_width_m)
+    xy = as_points(points_xy_m, "car_centre")[:, :2]
+    if len(xy) == 0:
+        raise UserError("a car cluster needs at least one point", where="car_centre")
+    n = len(xy)
+    out = []
+    for axis, size in ((0, car_length_m), (1, car_width_m)):
+        vs = np.sort(xy[:, axis])
+        lo, hi = vs[int(0.02 * (n - 1))], vs[math.ceil(0.98 * (n - 1))]
+        if lo > 0.0:
+            out.append(_face(vs, low=True) + size / 2)
+        elif hi < 0.0:
+            out.append(_face(vs, low=False) - size / 2)
+        else:
+            out.append((float(vs[0]) + float(vs[-1])) / 2)
+    return out[0], out[1]
+
+
+def cluster(
+    points_m: npt.ArrayLike,
+    rng_or_seed: int | np.random.Generator,
+    *,
+    car_length_m: float | None = None,
+    car_width_m: float | None = None,
+    min_points: int = 3,
+    link_m: float = 1.0,
+    azimuth_step_deg: float = 1.0,
+) -> FloatArray:
+    """Centres (k, 2) [m] of the cars in a filtered cloud, sorted by x then y.
+
+    Clusters with fewer than ``min_points`` points are ignored (stray returns).
+    See :func:`cluster_labels` and :func:`car_centre`.
+    """
+    car_length_m, car_width_m = car_size_m(car_length_m, car_width_m)
+    pts = as_points(points_m, "cluster")
+    labels = cluster_labels(
+        pts,
+        rng_or_seed,
+        link_m=link_m,
+        azimuth_step_deg=azimuth_step_deg,
+        car_length_m=car_length_m,
+        car_width_m=car_width_m,
+    )
+    centres = [
+        car_centre(pts[labels == c], car_length_m=car_length_m, car_width_m=car_width_m)
+        for c in range(int(labels.max()) + 1 if len(labels) else 0)
+        if np.count_nonzero(labels == c) >= min_points
+    ]
+    if not centres:
+        return np.zeros((0, 2))
+    arr = np.array(centres, dtype=np.float64)
+    return arr[np.lexsort((arr[:, 1], arr[:, 0]))]
