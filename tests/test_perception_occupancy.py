@@ -6,8 +6,10 @@ import numpy as np
 import pytest
 from test_perception_synth import lidar_scan
 
-from ego_sim.perception import tracking
+from ego_sim.perception.clusters import cluster
 from ego_sim.perception.occupancy import occupancy_from_tracks, perceive_vehicles
+from ego_sim.perception.points import filter_points
+from ego_sim.perception.tracking import Tracker
 from ego_sim.regions import RegionGeometry, occupancy
 from ego_sim.spec import ALL_CONFIGS
 from ego_sim.types import LidarSpec, Occupancy, Track
@@ -33,7 +35,7 @@ def test_occupancy_of_every_paper_configuration(config: str) -> None:
     cars = np.array(_cars_for(config), dtype=float).reshape(-1, 2)
     # The other cars drive 1-3 m/s slower or faster than the ego for 1 s of scans.
     vrel = np.column_stack([rng.uniform(-3.0, 1.0, len(cars)), np.zeros(len(cars))])
-    tracker = tracking.Tracker(0.1)
+    tracker = Tracker(0.1)
     tracks: list[Track] = []
     for k in range(11):
         pts = lidar_scan(SPEC, cars + vrel * (k * 0.1), rng)
@@ -68,11 +70,11 @@ def test_young_tracks_are_ignored() -> None:
 
 def test_perceive_vehicles_chains_the_steps() -> None:
     rng_a, rng_b = np.random.default_rng(3), np.random.default_rng(3)
-    t1, t2 = tracking.Tracker(0.1), tracking.Tracker(0.1)
+    t1, t2 = Tracker(0.1), Tracker(0.1)
     for k in range(3):
         cars = np.array([[18.0 - 0.2 * k, 0.0]])
         a = perceive_vehicles(lidar_scan(SPEC, cars, rng_a), t1, k * 0.1, 5, ego_speed_mps=4.0)
         pts = lidar_scan(SPEC, cars, rng_b)
-        b = t2.update(tracking.cluster(tracking.filter_points(pts), 5), k * 0.1, ego_speed_mps=4.0)
+        b = t2.update(cluster(filter_points(pts), 5), k * 0.1, ego_speed_mps=4.0)
     assert a == b
     assert len(a) == 1

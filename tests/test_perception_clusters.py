@@ -1,0 +1,116 @@
+"""Lidar clusters -> car centres: k from car-sized groups, K-means, centres from the visible faces.
+
+Point clouds come from the analytic box ray cast of ``test_perception_synth`` (no simulator).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_perception_synth import lidar_scan
+
+from ego_sim.errors import UserError
+from ego_sim.perception import clusters
+from ego_sim.perception.points import filter_points
+from ego_sim.types import LidarSpec
+
+SPEC = LidarSpec()
+
+
+def _scan(cars: list[tuple[float, float]], seed: int = 0) -> np.ndarray:
+    return lidar_scan(SPEC, np.array(cars, dtype=float).reshape(-1, 2), np.random.default_rng(seed))
+
+
+def _match(got: np.ndarray, want: list[tuple[float, float]], tol_m: float) -> None:
+    assert got.shape == (len(want), 2), f"found {len(got)} cars, expected {len(want)}: {got.round(2).tolist()}"
+    for w in want:
+        d = np.hypot(*(got - np.array(w)).T)
+        assert d.min() <= tol_m, f"no centre within {tol_m} m of {w}: {got.round(2).tolist()}"
+
+
+def test_car_centre_from_visible_faces_hand_worked() -> None:
+    ys = np.linspace(-0.9, 0.9, 10)
+    rear = np.column_stack([np.full(10, 10.0), ys])  # rear face of a car ahead
+    assert clusters.car_centre(rear) == pytest.approx((12.25, 0.0))
+    front = np.column_stack([np.full(10, -10.0), ys])  # front face of a car behind
+    assert clusters.car_centre(front) == pytest.approx((-12.25, 0.0))
+    side = np.column_stack([np.linspace(-2.25, 2.25, 20), np.full(20, 2.3)])  # right side of a car on the left
+    assert clusters.car_centre(side) == pytest.approx((0.0, 3.2))
+    corner = np.vstack([np.column_stack([np.full(6, 15.75), np.linspace(2.3, 4.1, 6)]), [[16.5, 2.3], [17.2, 2.3]]])
+    assert clusters.car_centre(corner) == pytest.approx((18.0, 3.2))
+    with pytest.raises(UserError):
+        clusters.car_centre(np.zeros((0, 2)))
+
+
+CONFIGS: list[list[tuple[float, float]]] = [
+    [],
+    [(18.0, 0.0)],
+    [(18.0, 0.0), (18.0, 3.2), (0.0, 3.2), (-13.0, 3.2)],  # the paper's regions N, NW, W, SW
+    [(10.0, 0.0), (10.0, 3.2)],  # side by side, 3.2 m apart
+    [(6.0, -3.2), (6.0, 0.0), (6.0, 3.2)],  # three abreast
+    [(25.0, 0.0), (25.0, 3.2), (25.0, -3.2), (-15.0, 3.2), (-15.0, -3.2), (0.0, -3.2)],  # six cars
+    [(-2.5, 3.2), (2.8, 3.2)],  # queued beside the ego, 0.8 m apart: one linked group, split
+    [(22.0, 3.2)],  # far and sparse: its faces fall apart into several groups, merged
+    [(8.0, 1.6)],  # straddling the lane line
+    [(-8.0, -3.2), (-3.0, -3.2)],
+]
+
+
+@pytest.mark.parametrize("cars", CONFIGS)
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_cluster_finds_every_car_centre(cars: list[tuple[float, float]], seed: int) -> None:
+    kept = filter_points(_scan(cars, seed))
+    centres = clusters.cluster(kept, seed)
+    _match(centres, cars, tol_m=0.3)
+
+
+def test_far_car_side_face_is_split_before_merging() -> None:
+    """A far car's grazing side face has hits more than the link distance apart: the merge rule rejoins them."""
+    kept = filter_points(_scan([(22.0, 3.2)]))
+    xy = kept[:, :2]
+    order = np.argsort(xy[:, 0])
+    assert np.diff(xy[order, 0]).max() > 1.0  # raw gaps larger than the link distance
+    assert len(np.unique(clusters.cluster_labels(kept, 0))) == 1
+
+
+def test_cluster_is_deterministic_for_a_seed() -> None:
+    kept = filter_points(_scan(CONFIGS[5], 4))
+    a = clusters.cluster_labels(kept, 123)
+    b = clusters.cluster_labels(kept, 123)
+    np.testing.assert_array_equal(a, b)
+    g1 = clusters.cluster(kept, np.random.default_rng(9))
+    g2 = clusters.cluster(kept, np.random.default_rng(9))
+    np.testing.assert_array_equal(g1, g2)
+    assert clusters.cluster(np.zeros((0, 3)), 0).shape == (0, 2)
+
+
+def test_kmeans_refines_groups_deterministically() -> None:
+    """A long face and a short one 1.2 m beyond it: Lloyd's first step moves points, so scikit-learn runs."""
+    rng = np.random.default_rng(0)
+    long_face = np.column_stack([np.linspace(10.0, 14.4, 40), rng.normal(0.0, 0.02, 40)])
+    short_face = np.column_stack([np.linspace(15.6, 15.8, 10), np.zeros(10)])
+    pts = np.vstack([long_face, short_face])
+    labels = [clusters.cluster_labels(pts, seed) for seed in (0, 0, 5)]
+    np.testing.assert_array_equal(labels[0], labels[1])
+    np.testing.assert_array_equal(labels[0], labels[2])  # the start is the groups' means, not random
+    counts = np.bincount(labels[0])
+    assert len(counts) == 2
+    assert counts.tolist() != [40, 10]  # K-means moved the boundary off the gap (both parts still fit a car)
+
+
+def test_cluster_ignores_stray_points() -> None:
+    kept = np.array([[12.0, -3.0, 0.8], [30.0, 8.0, 1.0]])
+    assert clusters.cluster(kept, 0).shape == (0, 2)
+
+
+def test_near_pairs_holds_every_pair_within_reach() -> None:
+    rng = np.random.default_rng(3)
+    xy = rng.normal(0.0, 8.0, size=(150, 2))
+    pairs = clusters._near_pairs(xy, 1.5)
+    found = {tuple(sorted(p)) for p in pairs.tolist()}
+    assert len(found) == len(pairs)  # each pair once
+    d = np.hypot(xy[:, None, 0] - xy[None, :, 0], xy[:, None, 1] - xy[None, :, 1])
+    close = {(i, j) for i, j in zip(*np.nonzero(d <= 1.5), strict=True) if i < j}
+    assert close
+    assert close <= found
+    assert all(abs(xy[i, 0] - xy[j, 0]) <= 1.5 + 1e-9 for i, j in found)
