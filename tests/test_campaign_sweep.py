@@ -59,6 +59,18 @@ def test_a_campaign_sweeps_gamma_and_lidar_noise(tmp_path: Path) -> None:
     again = rows["FTFT-slow-gamma=0.9-lidar_noise_std_m=0.05-r00"]
     assert {k: v for k, v in quiet.items() if k not in OWN} == {k: v for k, v in again.items() if k not in OWN}
     assert outcome.report.is_file()
+    # The report shows the sweep: a table (and its CSV) per swept field, one row per value and band.
+    page = outcome.report.read_text()
+    assert "<h2>Sweep</h2>" in page
+    assert "<h3>gamma</h3>" in page
+    assert "<h3>lidar_noise_std_m</h3>" in page
+    for rate in ("executes its policy", "decisions agreeing", "crashed", "with a conflict"):  # a plot per rate
+        assert f"{rate} by lidar_noise_std_m (share)" in page
+    table = read_rows(tmp_path / "out" / "sweep_gamma.csv")
+    assert [(r["gamma"], r["band"], r["episodes"], r["executes_policy_n"]) for r in table] == [
+        ("0.5", "slow", "2", "2"), ("0.9", "slow", "2", "2"),
+    ]  # fmt: skip
+    assert {r["crashes"] for r in table} == {"0"}
 
 
 def test_the_policy_cache_keys_on_gamma() -> None:

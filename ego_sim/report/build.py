@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from ego_sim.errors import UserError
-from ego_sim.report import compare
+from ego_sim.report import compare, sweep
 from ego_sim.report.html import render
 from ego_sim.report.safety import safety_summary_text, write_safety_tables
 from ego_sim.report.tables import (
@@ -62,6 +62,7 @@ def build_report(out_dir: Path) -> BuiltReport:
     if any(r.get("kind") == "density" for r in rows):
         tables.append(write_density_table(out_dir, rows))
         texts.append(density_summary_text(rows))
+    tables += sweep.write_sweep_tables(out_dir, rows, campaign)
     tables += write_safety_tables(out_dir, rows)
     texts.append(safety_summary_text(rows))
     if compare.has_policies(rows):

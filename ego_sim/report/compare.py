@@ -34,7 +34,8 @@ device and of the surrogate-safety literature) [s]."""
 RATES = ("crashes", "conflicts", "executes_policy", "agreement")
 
 
-def _conflict(row: Row) -> bool:
+def conflicted(row: Row) -> bool:
+    """Whether an episode had a conflict (see the module docstring)."""
     if row.get("conflicts", "") != "":
         return float(row["conflicts"]) > 0
     ttc = row.get("min_ttc_s", "")
@@ -78,7 +79,7 @@ def comparison(rows: Sequence[Row], by: Sequence[str] = ()) -> pd.DataFrame:
         decided = [r for r in rs if r.get("chosen_action")]
         shares = {
             "crashes": Share(sum(r.get("crash", "") not in ("", "None") for r in rs), n),
-            "conflicts": Share(sum(_conflict(r) for r in rs), n),
+            "conflicts": Share(sum(conflicted(r) for r in rs), n),
             "executes_policy": Share(sum(r.get("correct") == "True" for r in decided), len(decided)),
             "agreement": Share(
                 _sum(rs, "decisions_agreeing"), _sum(rs, "decisions") if _has(rs, "decisions_agreeing") else 0

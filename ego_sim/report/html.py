@@ -16,7 +16,7 @@ from typing import Any
 from urllib.parse import quote
 
 from ego_sim.provenance import KEYS as PROVENANCE_KEYS
-from ego_sim.report import compare, safety, svg
+from ego_sim.report import compare, safety, svg, sweep
 from ego_sim.report.stats import Share
 from ego_sim.report.tables import (
     ACTIONS,
@@ -153,6 +153,7 @@ def render(
         body.append(_paper(rows))
     if any(r.get("kind") == "density" for r in rows):
         body.append(_density(rows))
+    body.append(sweep.section(rows, campaign))
     body.append(_fidelity(rows))
     body.append(_safety(rows))
     if compare.has_policies(rows):
