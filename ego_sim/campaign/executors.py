@@ -23,6 +23,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from collections import deque
 from collections.abc import Callable, Iterator, Sequence
@@ -35,9 +36,13 @@ from ego_sim.spec import EpisodeSpec
 
 
 class Executor(Protocol):
-    """Runs episodes and yields ``(index into episodes, row)`` as each one finishes."""
+    """Runs episodes and yields ``(index into episodes, row)`` as each one finishes.
+
+    ``workers``: how many episodes it runs at once (for a Dask cluster: its worker count once connected).
+    """
 
     name: str
+    workers: int
 
     def run(self, episodes: Sequence[EpisodeSpec]) -> Iterator[tuple[int, Row]]: ...
 
@@ -194,13 +199,10 @@ class LocalExecutor:
                             row = None
                         if row is None:
                             _join(slot.process, timeout_s=5)
-                            died = f"worker process died ({_exit_text(slot.process.returncode)})"
-                            row = failed_row(spec, died, now - slot.started_s)
+                            row = _died_row(spec, slot.process, now - slot.started_s)
                             replace = kill = True
                     elif now - slot.started_s > self.episode_timeout_s:
-                        row = failed_row(
-                            spec, f"timed out after {self.episode_timeout_s:g} s wall time", now - slot.started_s
-                        )
+                        row = _timed_out_row(spec, self.episode_timeout_s, now - slot.started_s)
                         replace = kill = True
                     if row is None:
                         continue
@@ -220,6 +222,14 @@ class LocalExecutor:
         finally:
             for slot in list(slots):
                 _stop(slot)
+
+
+def _died_row(spec: EpisodeSpec, process: subprocess.Popen[bytes], wall_time_s: float) -> Row:
+    return failed_row(spec, f"worker process died ({_exit_text(process.returncode)})", wall_time_s)
+
+
+def _timed_out_row(spec: EpisodeSpec, timeout_s: float, wall_time_s: float) -> Row:
+    return failed_row(spec, f"timed out after {timeout_s:g} s wall time", wall_time_s)
 
 
 def _poll_s(busy: list[_Slot], timeout_s: float) -> float:
@@ -259,6 +269,42 @@ def _exit_text(code: int | None) -> str:
 # ----------------------------------------------------------------------------- dask
 
 
+# A Dask worker runs each episode in a child process of its own, the same fresh interpreter a
+# local worker is (started with worker_env(), whatever environment `dask worker` was started
+# in), and kills it when the episode runs past the campaign's timeout: the same results, the
+# same timeouts and the same failure records as the local executor. The child is kept for the
+# next episode the Dask worker gets, so the policy is solved once per child, as locally.
+_CHILD: list[_Slot] = []
+_CHILD_LOCK = threading.Lock()
+
+
+def run_in_child(spec: EpisodeSpec, timeout_s: float) -> Row:
+    """Run one episode in this process's episode child (started when needed); kill it after ``timeout_s`` [s]."""
+    with _CHILD_LOCK:
+        if _CHILD and _CHILD[0].process.poll() is not None:
+            _stop(_CHILD.pop())
+        if not _CHILD:
+            process, conn = _start_worker({**os.environ, **worker_env()})
+            _CHILD.append(_Slot(process=process, conn=conn))
+        slot = _CHILD[0]
+        started_s = time.monotonic()
+        with contextlib.suppress(BrokenPipeError, OSError):  # a dead child is seen by poll below
+            slot.conn.send((0, spec))
+        row: Row | None = None
+        if slot.conn.poll(timeout_s):  # a row, or the end of the connection: the child died
+            with contextlib.suppress(EOFError, OSError):
+                _, row = slot.conn.recv()
+            if row is None:
+                _join(slot.process, timeout_s=5)
+                row = _died_row(spec, slot.process, time.monotonic() - started_s)
+                _stop(_CHILD.pop())
+        else:
+            row = _timed_out_row(spec, timeout_s, time.monotonic() - started_s)
+            slot.process.kill()
+            _stop(_CHILD.pop())
+        return row
+
+
 @dataclass(slots=True)
 class DaskExecutor:
     """Runs episodes on a Dask distributed cluster.
@@ -266,8 +312,11 @@ class DaskExecutor:
     Args:
         scheduler: the scheduler's address (``tcp://host:8786``); None starts a
             ``distributed.LocalCluster`` with ``workers`` single-threaded process workers.
-        workers: process workers of the local cluster.
-        connect_timeout_s: how long to wait for the scheduler [s].
+        workers: process workers of the local cluster; with a scheduler, the cluster's worker
+            count once connected.
+        episode_timeout_s: an episode still running after this wall time is killed and
+            recorded as failed [s], as by :class:`LocalExecutor`.
+        connect_timeout_s: how long to wait for the scheduler and its first worker [s].
 
     Start remote workers with ``--nthreads 1`` (one simulation per process); a worker
     with more threads still runs one episode at a time, so its other threads idle.
@@ -275,6 +324,7 @@ class DaskExecutor:
 
     scheduler: str | None
     workers: int
+    episode_timeout_s: float = 900.0
     connect_timeout_s: float = 15.0
     name: str = "dask"
 
@@ -295,15 +345,18 @@ class DaskExecutor:
                 )
                 client = distributed.Client(cluster, timeout=self.connect_timeout_s)
             else:
+                hint = "start one with 'dask scheduler' and workers with 'dask worker ADDRESS --nthreads 1'"
+                where = f"--scheduler {self.scheduler}"
                 try:
                     client = distributed.Client(self.scheduler, timeout=self.connect_timeout_s)
                 except (OSError, TimeoutError) as exc:
-                    raise UserError(
-                        f"cannot reach the Dask scheduler: {exc}",
-                        where=f"--scheduler {self.scheduler}",
-                        hint="start one with 'dask scheduler' and workers with 'dask worker ADDRESS --nthreads 1'",
-                    ) from None
-            yield from _run_on(client, distributed, episodes)
+                    raise UserError(f"cannot reach the Dask scheduler: {exc}", where=where, hint=hint) from None
+                try:
+                    client.wait_for_workers(1, timeout=self.connect_timeout_s)
+                except TimeoutError:
+                    raise UserError("the Dask scheduler has no workers", where=where, hint=hint) from None
+            self.workers = len(client.scheduler_info().get("workers", {})) or self.workers
+            yield from _run_on(client, distributed, episodes, self.episode_timeout_s)
         finally:
             if cluster is not None:
                 try:
@@ -314,12 +367,14 @@ class DaskExecutor:
                 client.close()
 
 
-def _run_on(client: Any, distributed: Any, episodes: Sequence[EpisodeSpec]) -> Iterator[tuple[int, Row]]:
+def _run_on(
+    client: Any, distributed: Any, episodes: Sequence[EpisodeSpec], timeout_s: float
+) -> Iterator[tuple[int, Row]]:
     futures = {}
     for index, spec in enumerate(episodes):
         episode = dict(spec.labels).get("episode_id", str(index))
         future = client.submit(
-            run_one, spec, key=f"ego-sim-{index}-{episode}-{os.getpid()}-{time.time_ns()}", pure=False
+            run_in_child, spec, timeout_s, key=f"ego-sim-{index}-{episode}-{os.getpid()}-{time.time_ns()}", pure=False
         )
         futures[future] = index
     try:
@@ -368,7 +423,7 @@ def _local(workers: int, scheduler: str | None, timeout_s: float) -> Executor:
 
 def _dask(workers: int, scheduler: str | None, timeout_s: float) -> Executor:
     _import_distributed()
-    return DaskExecutor(scheduler=scheduler, workers=workers)
+    return DaskExecutor(scheduler=scheduler, workers=workers, episode_timeout_s=timeout_s)
 
 
 register_executor("local", _local)
