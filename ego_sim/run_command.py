@@ -5,12 +5,16 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 from typing import Any
 
 from ego_sim.errors import UserError
 from ego_sim.policy import sandbox
 from ego_sim.spec import EpisodeResult, EpisodeSpec, ScenarioKind, check_spec, choices, input_type, param, spec_fields
 from ego_sim.types import CONFIG_REGIONS
+
+EXIT_EPISODE_FAILED = 1
+"""Exit status of a run whose episode ended with an error (the summary is printed; a user error is 2)."""
 
 
 class _Append(argparse.Action):
@@ -66,7 +70,10 @@ def main(args: argparse.Namespace) -> int:
     spec = check_spec(EpisodeSpec(kind=kind, **values))
     result = run_episode(spec, limits=sandbox.from_args(args))
     print(json.dumps(summary_json(result)) if args.json else summary_text(result))
-    return 0 if not result.end_reason.startswith("error") else 1
+    if result.end_reason.startswith("error"):
+        print(f"ego-sim run: the episode ended with an {result.end_reason}", file=sys.stderr)
+        return EXIT_EPISODE_FAILED
+    return 0
 
 
 def summary_json(r: EpisodeResult) -> dict[str, object]:

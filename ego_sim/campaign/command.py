@@ -12,6 +12,9 @@ from types import FrameType
 from ego_sim.paths import CAMPAIGNS_DIR, REPORTS_DIR
 from ego_sim.policy import sandbox
 
+EXIT_EPISODES_FAILED = 1
+"""Exit status of a campaign that wrote everything but in which episodes failed (a user error is 2, Ctrl-C 130)."""
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
@@ -83,7 +86,14 @@ def main(args: argparse.Namespace) -> int:
     stats = outcome.stats
     print(
         f"{stats.ran} episodes run ({stats.failed} failed), {stats.skipped} already done, "
-        f"in {stats.wall_time_s:.1f} s on {workers} {executor.name} workers"
+        f"in {stats.wall_time_s:.1f} s on {executor.workers} {executor.name} workers"
     )
     print(f"report: {outcome.report}")
+    if stats.failed:  # everything is written; the status says that not every episode ran
+        print(
+            f"ego-sim campaign: {stats.failed} of {stats.ran} episodes failed (their reasons are in the error column "
+            f"of {out / 'episodes.csv'})",
+            file=sys.stderr,
+        )
+        return EXIT_EPISODES_FAILED
     return 0
