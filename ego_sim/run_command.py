@@ -4,14 +4,31 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import math
+import shlex
 import sys
+from collections.abc import Mapping
+from dataclasses import fields
+from pathlib import Path
 from typing import Any
 
 from ego_sim.errors import UserError
 from ego_sim.policy import sandbox
-from ego_sim.spec import EpisodeResult, EpisodeSpec, ScenarioKind, check_spec, choices, input_type, param, spec_fields
-from ego_sim.types import CONFIG_REGIONS
+from ego_sim.spec import (
+    BANDS,
+    EpisodeResult,
+    EpisodeSpec,
+    ScenarioKind,
+    check_spec,
+    choices,
+    input_type,
+    param,
+    spec_fields,
+)
+from ego_sim.types import CONFIG_REGIONS, Band
+
+log = logging.getLogger(__name__)
 
 EXIT_EPISODE_FAILED = 1
 """Exit status of a run whose episode ended with an error (the summary is printed; a user error is 2)."""
@@ -45,35 +62,89 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
             continue
         default = getattr(defaults, name)
         options: dict[str, Any] = {"dest": name, "type": input_type(name), "help": p.help}
-        if choices(name):  # shown, and checked by check_spec like every other value
-            options["metavar"] = "{" + ",".join(choices(name) or ()) + "}"
+        allowed = tuple(BANDS) if name == "band" else choices(name)
+        if allowed:  # shown, and checked by check_spec like every other value
+            options["metavar"] = "{" + ",".join(allowed) + "}"
+        elif input_type(name) is Path:
+            options["metavar"] = "DIR" if p.output == "dir" else "FILE"
         if name == "config":
-            options.update(default=None, help=f"{p.help}; a paper scene unless --scenario is given")
+            options["help"] = f"{p.help}; one of the codes below (a paper scene unless --scenario or --density)"
         elif name == "params":
             options.update(action=_Append, default=(), metavar="K=V", help=f"{p.help}. {_scenario_params()}")
         elif default is not None:
-            shown = default.name if name == "band" else default
-            options.update(default=shown, help=f"{p.help} (default {shown})")
+            options["default"] = default.name if name == "band" else default
         parser.add_argument(p.flag, **options)
     parser.add_argument("--json", action="store_true", help="print exactly one JSON object instead of the summary")
     sandbox.add_arguments(parser)
 
 
+def spec_from_args(args: argparse.Namespace) -> EpisodeSpec:
+    """The episode the flags describe: a scenario (``--config``), or a density episode (``--density``)."""
+    values = {name: getattr(args, name) for name, f in spec_fields().items() if param(f).flag is not None}
+    density = values.get("density_veh_per_km_per_lane") is not None
+    if density and (values.get("config") is not None or values.get("scenario")):
+        raise UserError("a run plays a scene or a traffic density, not both", where="--density")
+    kind: ScenarioKind = "density" if density else "scenarios" if values.get("scenario") else "paper"
+    if kind == "paper" and values.get("config") is None:
+        raise UserError(
+            "give a paper scene (--config FTFT) or a library scenario (--scenario NAME)",
+            where="run",
+            hint="or a traffic density (--density 30)",
+        )
+    # The one validator of every episode, naming the flags: the same checks as a campaign spec's.
+    return check_spec(EpisodeSpec(kind=kind, **values))
+
+
 def main(args: argparse.Namespace) -> int:
     from ego_sim.episode import run_episode
 
-    values = {name: getattr(args, name) for name, f in spec_fields().items() if param(f).flag is not None}
-    kind: ScenarioKind = "scenarios" if values.get("scenario") else "paper"
-    if kind == "paper" and values.get("config") is None:
-        raise UserError("give a paper scene (--config FTFT) or a library scenario (--scenario NAME)", where="run")
-    # The one validator of every episode, naming the flags: the same checks as a campaign spec's.
-    spec = check_spec(EpisodeSpec(kind=kind, **values))
+    spec = spec_from_args(args)
+    log.info("running %s", replay_command(spec))
     result = run_episode(spec, limits=sandbox.from_args(args))
     print(json.dumps(summary_json(result)) if args.json else summary_text(result))
     if result.end_reason.startswith("error"):
         print(f"ego-sim run: the episode ended with an {result.end_reason}", file=sys.stderr)
         return EXIT_EPISODE_FAILED
     return 0
+
+
+def replay_command(spec: EpisodeSpec | Mapping[str, object]) -> str:
+    """The ``ego-sim run`` command line that plays episode ``spec`` again (a spec, or an ``episodes.csv`` row).
+
+    Every schema field with a flag whose value is not the default becomes that flag; the band by
+    name (a campaign's own ``[bands.<name>]`` band has no flag: the command then plays the built-in
+    band of that name, if there is one). Rows give every value as text; empty cells are unset.
+    """
+    defaults = EpisodeSpec()
+    values = {f.name: getattr(spec, f.name) for f in fields(spec)} if isinstance(spec, EpisodeSpec) else dict(spec)
+    words = ["ego-sim", "run"]
+    for name, f in spec_fields().items():
+        p = param(f)
+        if p.flag is None or p.output is not None or name not in values:
+            continue
+        value = values[name]
+        if isinstance(value, Band):
+            value = value.name
+        if value is None or value == "":
+            continue
+        if name != "config" and _same(value, getattr(defaults, name)):
+            continue
+        words += [p.flag, str(value)]
+    return shlex.join(words)
+
+
+def _same(value: object, default: object) -> bool:
+    """A value (perhaps as CSV text) equals a field's default."""
+    if isinstance(default, Band):
+        default = default.name
+    if isinstance(default, bool | int | float) and not isinstance(value, bool):
+        try:
+            return float(str(value)) == float(default)
+        except ValueError:
+            return False
+    if isinstance(default, Path):
+        return Path(str(value)) == default
+    return str(value) == str(default)
 
 
 def summary_json(r: EpisodeResult) -> dict[str, object]:
@@ -129,11 +200,16 @@ def _show(x: float | None, unit: str) -> str:
 def summary_text(r: EpisodeResult) -> str:
     crash = "none" if r.crash is None else f"{r.crash} at {r.crash_time_s:.2f} s with {r.crash_other}"
     rtf = r.sim_time_s / r.wall_time_s if r.wall_time_s > 0 else math.inf
+    what = (
+        f"density {r.density_veh_per_km_per_lane:g} veh/km/lane"
+        if r.kind == "density"
+        else r.config or r.parameters.get("scenario")
+    )
+    verdict = f"  [{'executes its policy' if r.correct else 'does NOT execute its policy'}]" if r.ideal_action else ""
     lines = [
-        f"scenario       {r.config or r.parameters.get('scenario')} ({r.band} band, seed {r.seed}, {r.perception})",
-        f"ideal action   {r.ideal_action}",
-        f"chosen action  {r.chosen_action or '(no decision)'}  "
-        f"[{'executes its policy' if r.correct else 'does NOT execute its policy'}]",
+        f"scenario       {what} ({r.band} band, seed {r.seed}, {r.perception})",
+        f"ideal action   {r.ideal_action or '(none: not a paper scene)'}",
+        f"chosen action  {r.chosen_action or '(no decision)'}{verdict}",
         f"crash          {crash}",
         f"ended by       {r.end_reason}",
         f"distance       {r.distance_m:.1f} m",

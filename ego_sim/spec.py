@@ -161,7 +161,12 @@ class EpisodeSpec:
         ),
     )
     density_veh_per_km_per_lane: float | None = field(
-        default=None, metadata=_p("traffic density of a density episode [veh/km/lane]", above=0)
+        default=None,
+        metadata=_p(
+            "traffic density [veh/km/lane]: a density episode (SUMO flows on both lanes) instead of a scenario",
+            flag="--density",
+            above=0,
+        ),
     )
     duration_s: float = field(default=20.0, metadata=_p("simulated time limit [s]", flag="--duration", above=0))
     until: EpisodeEnd = field(

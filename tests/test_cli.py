@@ -2,13 +2,19 @@
 
 from __future__ import annotations
 
+import argparse
+import io
+import time
 from pathlib import Path
 
 import pytest
 
+import ego_sim
 from ego_sim import cli
 from ego_sim.campaign.log import read_rows
+from ego_sim.campaign.runner import Progress
 from ego_sim.paths import DEFAULT_RULES
+from ego_sim.spec import ALL_CONFIGS
 
 FAILING_SPEC = f"""
 name = "failing"
@@ -61,3 +67,88 @@ def test_a_campaign_whose_episodes_failed_exits_1_after_writing_everything(
     assert "ego-sim campaign: 2 of 2 episodes failed" in err
     assert [r["status"] for r in read_rows(out / "episodes.csv")] == ["failed", "failed"]
     assert (out / "report.html").is_file()
+
+
+def _help(capsys: pytest.CaptureFixture[str], *argv: str) -> str:
+    with pytest.raises(SystemExit) as stop:
+        cli.main([*argv, "--help"])
+    assert stop.value.code == 0
+    return capsys.readouterr().out
+
+
+def test_version(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit):
+        cli.main(["--version"])
+    assert capsys.readouterr().out.strip() == f"ego-sim {ego_sim.__version__}"
+
+
+@pytest.mark.parametrize("command", list(cli.COMMANDS))
+def test_every_help_shows_defaults_examples_and_logging(capsys: pytest.CaptureFixture[str], command: str) -> None:
+    text = _help(capsys, command)
+    assert "examples:\n  ego-sim " + command in text
+    assert "-v, --verbose" in text
+    assert "--log-file FILE" in text
+    assert "(default: (default" not in text
+    assert "(default " not in text.replace("(default: ", "")  # one style: argparse's
+    parser = cli.build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices[command]
+    for action in sub._actions:
+        if action.default not in (None, False, argparse.SUPPRESS) and action.help:
+            assert f"(default: {action.default})" in " ".join(sub.format_help().split()), action.dest
+
+
+@pytest.mark.parametrize("command", ["run", "campaign"])
+def test_run_and_campaign_help_list_the_16_scenario_codes(capsys: pytest.CaptureFixture[str], command: str) -> None:
+    text = _help(capsys, command)
+    assert all(code in text for code in ALL_CONFIGS)
+
+
+def test_run_help_has_choices_and_file_metavars(capsys: pytest.CaptureFixture[str]) -> None:
+    text = _help(capsys, "run")
+    assert "--band {slow,fast}" in text
+    assert "--perception {sensors,ground_truth}" in text
+    for flag in ("--rules FILE", "--net FILE", "--trace FILE", "--video FILE", "--sumo-output DIR"):
+        assert flag in text
+    campaign = _help(capsys, "campaign")
+    assert "--out DIR" in campaign
+    assert "--resume" in campaign
+    assert "--out DIR: run only the episodes missing" in " ".join(campaign.split())
+
+
+def test_top_level_help_is_written_for_users(capsys: pytest.CaptureFixture[str]) -> None:
+    text = _help(capsys)
+    assert text.count("``") == 0  # no reStructuredText
+    assert "Does a logic-MDP driving policy pick the right manoeuvre in traffic" in " ".join(text.split())
+
+
+def test_verbose_and_log_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    log_file = tmp_path / "logs" / "ego-sim.log"
+    argv = ["run", "--config", "TTTT", "--perception", "ground_truth", "--duration", "0.2"]
+    assert cli.main([*argv, "--log-file", str(log_file)]) == 0
+    assert "INFO" not in capsys.readouterr().err  # quiet by default
+    logged = log_file.read_text()
+    assert "running ego-sim run --config TTTT" in logged
+    assert "--no-warnings true" in logged  # SUMO's warnings are off without -v
+    assert cli.main([*argv, "-v"]) == 0
+    assert "ego-sim: INFO: running ego-sim run --config TTTT" in capsys.readouterr().err
+    assert cli.main([*argv, "-vv", "--log-file", str(log_file)]) == 0
+    assert "--no-warnings false" in log_file.read_text()  # from -v on, SUMO prints its warnings
+
+
+class _Terminal(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def test_the_progress_line_moves_between_episodes() -> None:
+    stream = _Terminal()
+    bar = Progress(3, stream, title="t", tick_s=0.01)
+    bar.start_line()
+    try:
+        deadline = time.monotonic() + 30
+        while stream.getvalue().count("\r") < 3 and time.monotonic() < deadline:
+            time.sleep(0.01)
+    finally:
+        bar.close()
+    assert stream.getvalue().count("\r") >= 3  # redrawn with no episode finished
+    assert "0/3 done" in stream.getvalue()

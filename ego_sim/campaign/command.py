@@ -22,15 +22,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         nargs="?",
         type=Path,
         default=CAMPAIGNS_DIR / "paper.toml",
-        help="campaign spec (TOML); default campaigns/paper.toml",
+        metavar="FILE",
+        help="campaign spec (TOML)",
     )
-    parser.add_argument("--workers", type=int, default=None, help="worker processes (default: number of cores)")
-    parser.add_argument("--out", type=Path, default=None, help="output folder (default: reports/<spec name>/)")
-    parser.add_argument("--resume", action="store_true", help="run only the episodes missing from DIR/episodes.csv")
+    parser.add_argument("--workers", type=int, default=None, metavar="N", help="worker processes (unset: one per core)")
+    parser.add_argument(
+        "--out", type=Path, default=None, metavar="DIR", help="output folder (unset: reports/<spec name>/)"
+    )
+    parser.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the campaign in --out DIR: run only the episodes missing from DIR/episodes.csv",
+    )
     parser.add_argument("--retry-failed", action="store_true", help="with --resume, also rerun failed episodes")
-    parser.add_argument("--overwrite", action="store_true", help="start DIR/episodes.csv afresh")
+    parser.add_argument("--overwrite", action="store_true", help="start --out DIR's episodes.csv afresh")
     parser.add_argument("--executor", choices=("local", "dask"), default="local", help="where episodes run")
-    parser.add_argument("--scheduler", default=None, help="Dask scheduler address (default: a local cluster)")
+    parser.add_argument(
+        "--scheduler", default=None, metavar="ADDRESS", help="Dask scheduler address (unset: a local cluster)"
+    )
     sandbox.add_arguments(parser)
 
 

@@ -14,8 +14,10 @@ Files in the output folder::
 from __future__ import annotations
 
 import json
+import logging
 import os
 import sys
+import threading
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
@@ -30,6 +32,8 @@ from ego_sim.errors import UserError
 from ego_sim.policy import DEFAULT_GAMMA, Limits, Policy
 from ego_sim.spec import BUILTIN_POLICIES, EpisodeSpec, campaign_fields
 from ego_sim.types import Band
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True, slots=True)
@@ -52,13 +56,16 @@ class RunStats:
 
 
 class Progress:
-    """One line on a stream: episodes done, failed, elapsed and estimated time left.
+    """One line on a stream: episodes done, failed, running, elapsed and estimated time left.
 
-    On a terminal the line is rewritten in place (``\\r``); otherwise a line is printed at
-    most every ``every_s`` seconds and at the end.
+    On a terminal the line is rewritten in place (``\\r``) as episodes finish and, in between,
+    every ``tick_s`` seconds, so the elapsed time moves while long episodes run; otherwise a line
+    is printed at most every ``every_s`` seconds (also between episodes) and at the end.
     """
 
-    def __init__(self, total: int, stream: TextIO | None, *, title: str, every_s: float = 10.0):
+    def __init__(
+        self, total: int, stream: TextIO | None, *, title: str, every_s: float = 10.0, tick_s: float = 1.0
+    ) -> None:
         self.total = total
         self.stream = stream
         self.title = title
@@ -66,13 +73,19 @@ class Progress:
         self.failed = 0
         self.start = time.monotonic()
         self.every_s = every_s
+        self.tick_s = tick_s
         self._last = -1e9
         self._tty = bool(stream is not None and hasattr(stream, "isatty") and stream.isatty())
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._ticker: threading.Thread | None = None
 
     def update(self, ok: bool) -> None:
-        self.done += 1
-        self.failed += 0 if ok else 1
-        self._show(final=self.done == self.total)
+        with self._lock:
+            self.done += 1
+            self.failed += 0 if ok else 1
+            self._show(final=self.done == self.total)
+        log.info("%d/%d episodes done (%d failed)", self.done, self.total, self.failed)
 
     def _show(self, final: bool = False) -> None:
         if self.stream is None:
@@ -94,11 +107,25 @@ class Progress:
         self.stream.write(("\r" if self._tty else "") + text + end)
         self.stream.flush()
 
+    def _tick(self) -> None:
+        period_s = self.tick_s if self._tty else self.every_s
+        while not self._stop.wait(period_s):
+            with self._lock:
+                if self.done < self.total:
+                    self._show()
+
     def start_line(self) -> None:
-        if self.stream is not None and self._tty and self.total:
+        if self.stream is None or not self.total:
+            return
+        if self._tty:
             self._show()
+        self._ticker = threading.Thread(target=self._tick, name="ego-sim progress", daemon=True)
+        self._ticker.start()
 
     def close(self) -> None:
+        self._stop.set()
+        if self._ticker is not None:
+            self._ticker.join()
         if self.stream is not None and self._tty and 0 < self.done < self.total:
             self.stream.write("\n")
             self.stream.flush()

@@ -40,17 +40,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         nargs="?",
         type=Path,
         default=DEFAULT_RULES,
-        metavar="RULES",
-        help=f"MDP-ProbLog program (default: {DEFAULT_RULES.relative_to(DEFAULT_RULES.parent.parent)})",
+        metavar="FILE",
+        help="MDP-ProbLog program",
     )
-    parser.add_argument("--gamma", type=float, default=DEFAULT_GAMMA, help="discount factor in [0, 1) (default 0.9)")
+    parser.add_argument("--gamma", type=float, default=DEFAULT_GAMMA, help="discount factor in [0, 1)")
     parser.add_argument(
         "--epsilon",
         type=float,
         default=DEFAULT_EPSILON,
-        help=f"the policy is epsilon-optimal; value iteration stops accordingly (default {DEFAULT_EPSILON:g})",
+        help="the policy is epsilon-optimal; value iteration stops accordingly",
     )
-    parser.add_argument("--format", choices=FORMATS, default="table", help="output format (default table)")
+    parser.add_argument("--format", choices=FORMATS, default="table", help="output format")
     parser.add_argument(
         "--allow-unsafe-rules",
         action="store_true",

@@ -88,14 +88,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=float,
         default=DEFAULT_MAX_SECONDS,
         metavar="S",
-        help=f"stop solving the rules file after this wall time [s] (default {DEFAULT_MAX_SECONDS:g})",
+        help="stop solving the rules file after this wall time [s]",
     )
     parser.add_argument(
         "--max-memory",
         type=float,
         default=DEFAULT_MAX_MEMORY_GB,
         metavar="GB",
-        help=f"stop solving the rules file when it needs more memory [GB] (default {DEFAULT_MAX_MEMORY_GB:g})",
+        help="stop solving the rules file when it needs more memory [GB]",
     )
 
 

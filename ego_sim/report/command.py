@@ -7,7 +7,7 @@ from pathlib import Path
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("dir", type=Path, help="a campaign's output folder (holds episodes.csv)")
+    parser.add_argument("dir", type=Path, metavar="DIR", help="a campaign's output folder (holds episodes.csv)")
 
 
 def main(args: argparse.Namespace) -> int:

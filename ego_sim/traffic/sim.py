@@ -22,6 +22,7 @@ Facts about SUMO this module relies on:
 
 from __future__ import annotations
 
+import logging
 import shutil
 import tempfile
 from pathlib import Path
@@ -50,6 +51,11 @@ from ego_sim.traffic.replay import FCD_PRECISION, SumoOutput
 from ego_sim.traffic.twin import EgoTwin
 from ego_sim.types import EgoPose, RoadGeometry, SsmSummary, SumoCollision, VehicleState
 
+log = logging.getLogger(__name__)
+
+SUMO_WARNINGS_LOGGER = "ego_sim.traffic.sumo"
+"""The logger whose level decides whether SUMO prints its own warnings (INFO or lower: it does)."""
+
 _VARS = (libsumo.VAR_POSITION, libsumo.VAR_ANGLE, libsumo.VAR_SPEED, libsumo.VAR_LANE_INDEX)
 _SIM_VARS = (
     libsumo.VAR_DEPARTED_VEHICLES_IDS,
@@ -74,7 +80,9 @@ def _sumo_command(net_path: Path, vtypes: Path, *, seed: int, step_length_s: flo
         **processing_options(lc_duration_s),
         "precision": str(FCD_PRECISION),
         "no-step-log": "true",
-        "no-warnings": "true",
+        # SUMO prints its warnings (a teleport, an emergency brake) on stderr itself, not through logging:
+        # they are shown when SUMO_WARNINGS_LOGGER is enabled for INFO (ego-sim -v).
+        "no-warnings": "false" if logging.getLogger(SUMO_WARNINGS_LOGGER).isEnabledFor(logging.INFO) else "true",
         "duration-log.disable": "true",
         # SUMO validates XML against schemas only when it finds SUMO_HOME; never needed here.
         "xml-validation": "never",
@@ -164,8 +172,10 @@ class Traffic:
         # SUMO's SSM output goes beside the others, or to a directory of our own, removed at close().
         self._ssm_tmp = self._output is None
         self._ssm_dir = Path(tempfile.mkdtemp(prefix="ego_sim_ssm_")) if self._output is None else self._output.dir
+        cmd += ssm.sumo_options(self._ssm_dir / ssm.SSM_FILE)
+        log.debug("starting %s", " ".join(cmd))
         try:
-            libsumo.start(cmd + ssm.sumo_options(self._ssm_dir / ssm.SSM_FILE))
+            libsumo.start(cmd)
         except libsumo.TraCIException as exc:
             if self._ssm_tmp:
                 shutil.rmtree(self._ssm_dir, ignore_errors=True)
