@@ -45,6 +45,7 @@ from ego_sim.regions import RegionGeometry
 from ego_sim.scenario import paper_scenario
 from ego_sim.scenarios import Director
 from ego_sim.spec import EpisodeResult, EpisodeSpec, check_spec, default_net
+from ego_sim.traffic.flows import EgoStart
 from ego_sim.types import CameraSpec, Controls, EgoPose, LidarSpec, Occupancy, RoadGeometry, Surroundings
 
 if TYPE_CHECKING:
@@ -341,8 +342,11 @@ class _Episode:
         start = EgoPose(x_m, road.lane_center_y_m[0], 0.0, cruise, 0.0, self.ego.length_m, self.ego.width_m)
         traffic.add_ego(start)
         density = float(spec.density_veh_per_km_per_lane or 0.0)
-        traffic.add_flows(density, spec.band.speed_mps, seeding.stream(spec.seed, "flows"))
-        return start, set()
+        # Until its first decision the ego holds steady motion, blind to the car ahead: it starts no faster
+        # than lets it stop behind that car after that time (the speed SUMO would insert it at, made safe).
+        blind = EgoStart(blind_s=FIRST_DECISION_S, accel_mps2=behavior.DriverConfig(cruise).accel_max_mps2)
+        speed_mps = traffic.add_flows(density, spec.band.speed_mps, seeding.stream(spec.seed, "flows"), ego_start=blind)
+        return dataclasses.replace(start, speed_mps=cruise if speed_mps is None else speed_mps), set()
 
     def _populate_library(self, traffic: Traffic, road: RoadGeometry) -> tuple[EgoPose, set[str]]:
         """A library scenario (:mod:`ego_sim.scenarios`): the ego as in the paper's scenes, the scenario's cars."""

@@ -27,12 +27,18 @@ EGO = "ego"
 
 @dataclass(frozen=True, slots=True)
 class VehicleType:
-    """One ``<vType>``: its id and bounding box [m]."""
+    """One ``<vType>``: its id, bounding box [m] and the gap it keeps to a standing leader [m]."""
 
     id: str
     length_m: float
     width_m: float
     height_m: float
+    min_gap_m: float = 2.5  # SUMO's default minGap for a passenger car
+
+    @property
+    def jam_density_veh_per_km(self) -> float:
+        """Cars of this type per km of one lane, standing ``min_gap_m`` apart [veh/km]."""
+        return 1000.0 / (self.length_m + self.min_gap_m)
 
 
 @functools.cache
@@ -63,7 +69,14 @@ def read_vtypes(path: Path) -> dict[str, VehicleType]:
             if not (math.isfinite(value) and value > 0):
                 raise UserError(f"vType {vid!r} needs a positive {attribute} [m], got {text!r}", where=path)
             sizes.append(value)
-        out[vid] = VehicleType(vid, *sizes)
+        try:
+            min_gap_m = float(element.get("minGap", "2.5"))
+        except ValueError:
+            min_gap_m = math.nan
+        if not (math.isfinite(min_gap_m) and min_gap_m >= 0):
+            raise UserError(f"vType {vid!r} needs a minGap >= 0 [m], got {element.get('minGap')!r}", where=path)
+        length_m, width_m, height_m = sizes
+        out[vid] = VehicleType(vid, length_m, width_m, height_m, min_gap_m)
     return out
 
 

@@ -33,7 +33,7 @@ def ego(x_m: float, lane: int = 0, speed_mps: float = 8.0) -> EgoPose:
 
 def fill(density: float, seed: int = 0, ego_pose: EgoPose | None = None, clearance_m: float = 20.0) -> list[PlannedCar]:
     rng = np.random.default_rng(seed)
-    return plan_fill(ROAD, density, BAND, rng, CAR, ego=ego_pose, ego_clearance_m=clearance_m)
+    return plan_fill(ROAD, density, BAND, rng, CAR, ego=ego_pose, ego_clearance_m=clearance_m)[0]
 
 
 def by_lane(plan: list[PlannedCar]) -> dict[int, list[PlannedCar]]:

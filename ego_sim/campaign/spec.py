@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import difflib
 import itertools
+import logging
 import math
 import re
 import tomllib
@@ -49,6 +50,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from ego_sim import vtypes
 from ego_sim.errors import UserError
 from ego_sim.paths import data_root
 from ego_sim.seeding import derive_seed
@@ -65,6 +67,8 @@ from ego_sim.spec import (
     spec_fields,
 )
 from ego_sim.types import Band
+
+log = logging.getLogger(__name__)
 
 CAMPAIGN_KEYS = ("name", "description", "seed", "repetitions", "seeds", "episode_timeout_s", "bands")
 """The campaign's own keys; every other key is an :class:`EpisodeSpec` field (``bands`` may be either)."""
@@ -277,6 +281,8 @@ def parse_spec(data: dict[str, Any], *, path: Path, text: str = "") -> CampaignS
     sweep = tuple((f, axes[f]) for f in order)
     template = replace(EpisodeSpec(), kind=kind, config=None, **{f: v for f, v in given.items() if not _swept(f, v)})
     _check_ids(r, keys, sweep)
+    if kind == "density":
+        _warn_beyond_jam(r, keys[cell], axes[cell], Path(template.net).parent)
     first = {"band": axes["band"][0], cell: axes[cell][0]}
     for combination in _relation_combinations(sweep):
         check_relations(replace(template, **first, **combination), where=lambda f: r.where(keys.get(f, f)))
@@ -315,6 +321,20 @@ def parse_spec(data: dict[str, Any], *, path: Path, text: str = "") -> CampaignS
 def _swept(field: str, value: Any) -> bool:
     """A field given several values (the scenario parameters are one value: a tuple of ranges)."""
     return isinstance(value, tuple) and field != "params"
+
+
+def _warn_beyond_jam(r: _Reader, key: str, densities: tuple[Any, ...], net_dir: Path) -> None:
+    """A warning for each density no lane can hold: SUMO's cars standing minGap apart are fewer per km."""
+    car = vtypes.car(net_dir)
+    jam = car.jam_density_veh_per_km
+    for i, density in enumerate(densities):
+        if float(density) >= jam:
+            where = r.where(key if len(densities) == 1 else f"{key}[{i}]")
+            log.warning(
+                "%s: %g veh/km/lane is beyond the jam density, %.0f veh/km/lane (%g m cars %g m apart): "
+                "SUMO cannot place that many cars and these episodes will fail",
+                where, float(density), jam, car.length_m, car.min_gap_m,
+            )  # fmt: skip
 
 
 def _keys(r: _Reader, fields: set[str]) -> dict[str, str]:

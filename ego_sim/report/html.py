@@ -25,6 +25,7 @@ from ego_sim.report.tables import (
     OUTLIER_FACTOR,
     PAPER_CONFUSION,
     PERCEPTION_REGIONS,
+    RATE_NOTE,
     UNTIMED,
     Row,
     action_title,
@@ -292,6 +293,7 @@ def _paper(rows: Sequence[Row]) -> str:
         "Brackets: 95% intervals (Wilson's for shares of episodes, the score interval for crashes per "
         "distance); with 0 failures in n episodes the upper bound is about 3/n.</p>",
         f'<div class="wide"><table id="bands"><thead>{head}</thead><tbody>{"".join(body)}</tbody></table></div>',
+        f'<p class="muted">{_e(RATE_NOTE)}.</p>' if any(s.crashes_per_100km is None for s in summaries) else "",
         _scenarios(rows),
         "<h3>Confusion matrices (rows: ideal action, columns: chosen action)</h3>",
     ]
@@ -613,6 +615,8 @@ def _density(rows: Sequence[Row]) -> str:
             f'<h3>Pooled over seeds</h3><div class="wide"><table id="density" class="sortable">'
             f"<thead><tr>{head}</tr></thead><tbody>{body}</tbody></table></div>"
         )
+        if any(p["crashes_per_100km"] is None for p in pooled):
+            out.append(f'<p class="muted">{_e(RATE_NOTE)}.</p>')
     return "".join(out)
 
 

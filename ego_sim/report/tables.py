@@ -131,6 +131,13 @@ def config_order(code: str) -> tuple[str, ...]:
 _PAPER_COLUMNS = ("kind", "status", "band", "config", "ideal_action", "chosen_action", "correct", "crash", "distance_m")
 
 
+MIN_KM_FOR_RATE = 1.0
+"""A rate per distance (crashes per 100 km) needs at least this distance driven [km]; below it the
+rate is left blank: one crash in a 21 m drive would read as 4766 crashes per 100 km."""
+
+RATE_NOTE = f"crashes per 100 km: – where less than {MIN_KM_FOR_RATE:g} km was driven (too short to be a rate)"
+
+
 @dataclass(frozen=True, slots=True)
 class Confusion:
     """Counts of episodes by ideal action (rows) and chosen action (columns) in one band."""
@@ -203,8 +210,9 @@ class BandSummary:
 
     @property
     def crashes_per_100km(self) -> tuple[float, float, float] | None:
-        """(rate, low, high) [1/100 km], the interval from :func:`~ego_sim.report.stats.poisson_score`."""
-        if self.km <= 0:
+        """(rate, low, high) [1/100 km], the interval from :func:`~ego_sim.report.stats.poisson_score`;
+        None below :data:`MIN_KM_FOR_RATE` driven."""
+        if self.km < MIN_KM_FOR_RATE:
             return None
         low, high = poisson_score(self.crash_total, self.km / 100.0)
         return 100.0 * self.crash_total / self.km, low, high
@@ -534,7 +542,7 @@ def _share(row: Row, key: str) -> float | None:
 @density_metric("crashes_per_100km", "Ego crashes per 100 km driven", "1/100 km")
 def _crashes_per_100km(row: Row) -> float | None:
     km = (as_float(row.get("distance_m")) or 0.0) / 1000.0
-    return (1.0 if row.get("crash") else 0.0) / km * 100.0 if km > 0 else None
+    return (1.0 if row.get("crash") else 0.0) / km * 100.0 if km >= MIN_KM_FOR_RATE else None
 
 
 @density_metric("steady_motion_share", "Time share: steady motion", "fraction")
@@ -701,14 +709,15 @@ def density_pooled(rows: Sequence[Row]) -> list[dict[str, object]]:
     crashes, runs, km = pooled["crashes"], pooled["runs"], pooled["km"]
     shares = [wilson(int(k), int(n)) for k, n in zip(crashes, runs, strict=True)]
     per_km = [
-        poisson_score(int(k), d / 100.0) if d > 0 else (math.nan, math.nan) for k, d in zip(crashes, km, strict=True)
+        poisson_score(int(k), d / 100.0) if d >= MIN_KM_FOR_RATE else (math.nan, math.nan)
+        for k, d in zip(crashes, km, strict=True)
     ]
     pooled = pooled.assign(
         km=km.round(4),
         crash_rate=(crashes / runs).round(4),
         crash_rate_low=[round(lo, 4) for lo, _ in shares],
         crash_rate_high=[round(hi, 4) for _, hi in shares],
-        crashes_per_100km=(100 * crashes / km).where(km > 0).round(4),
+        crashes_per_100km=(100 * crashes / km).where(km >= MIN_KM_FOR_RATE).round(4),
         crashes_per_100km_low=[round(lo, 4) for lo, _ in per_km],
         crashes_per_100km_high=[round(hi, 4) for _, hi in per_km],
         mean_speed_mps=pooled["mean_speed_mps"].round(4),
@@ -741,4 +750,6 @@ def density_summary_text(rows: Sequence[Row]) -> str:
             f"{show(p['mean_time_to_drive_road_s'], '.0f'):>9}{show(p['min_ttc_s'], '.2f'):>11}"
             f"{p['sumo_collisions']:>11}"
         )
+    if any(p["crashes_per_100km"] is None for p in pooled):
+        lines.append(f"  {RATE_NOTE}")
     return "\n".join(lines)

@@ -102,6 +102,35 @@ def krauss_safe_speed_mps(gap_m: float, leader_speed_mps: float, car: CarType) -
     return -tau * b + math.sqrt((tau * b) ** 2 + leader_speed_mps**2 + 2 * b * max(gap_m, 0.0))
 
 
+@dataclass(frozen=True, slots=True)
+class EgoStart:
+    """How the ego may start among the filling cars.
+
+    Attributes:
+        blind_s: how long it drives before it first reacts to the car ahead [s] (its first decision).
+        accel_mps2: how fast it may speed up meanwhile [m/s^2].
+    """
+
+    blind_s: float = 0.0
+    accel_mps2: float = 0.0
+
+
+def safe_ego_speed_mps(
+    gap_m: float, leader_speed_mps: float, wanted_mps: float, car: CarType, start: EgoStart
+) -> float:
+    """The fastest the ego may start [m/s] ``gap_m`` (net of minGap) behind a leader at ``leader_speed_mps``.
+
+    As SUMO inserts a car no faster than it can follow (Krauss' safe speed, :data:`SAFE_SPEED_MARGIN`),
+    with the ego's blind time added to the reaction time and its speed-up over that time taken off:
+    driving on for ``start.blind_s`` and then braking at the car type's deceleration, it stops
+    behind a leader that brakes as hard. At most ``wanted_mps``, at least 0.
+    """
+    blind_s, accel = start.blind_s, start.accel_mps2
+    slower = CarType(car.length_m, car.min_gap_m, car.decel_mps2, car.tau_s + blind_s)
+    v_safe = SAFE_SPEED_MARGIN * krauss_safe_speed_mps(gap_m - accel * blind_s**2 / 2, leader_speed_mps, slower)
+    return float(min(wanted_mps, max(0.0, v_safe - accel * blind_s)))
+
+
 def plan_fill(
     road: RoadGeometry,
     density_veh_per_km_per_lane: float,
@@ -111,8 +140,9 @@ def plan_fill(
     *,
     ego: EgoPose | None,
     ego_clearance_m: float,
-) -> list[PlannedCar]:
-    """The cars that fill the road at the start, lane by lane, front to back.
+    ego_start: EgoStart | None = None,
+) -> tuple[list[PlannedCar], float | None]:
+    """The cars that fill the road at the start, lane by lane, front to back, and the ego's start speed.
 
     On each lane, cars one mean spacing (1000 / density m) apart, each
     shifted by a random amount (at most a quarter spacing, and never so much
@@ -122,7 +152,13 @@ def plan_fill(
     behind the car ahead (or the ego, on its lane). Desired speeds are
     uniform in ``speed_range_mps`` [m/s]. Draws from ``rng`` in a fixed
     order: one lane offset, then per lane the shifts and the desired speeds.
+
+    The ego's start speed (None without ``ego``): its own speed, or less where the car ahead of
+    it is too close for that (:func:`safe_ego_speed_mps` with ``ego_start``); the cars behind it
+    follow it at that speed.
     """
+    start = ego_start or EgoStart()
+    ego_speed: float | None = None if ego is None else max(ego.speed_mps, 0.0)
     lo, hi = (float(v) for v in speed_range_mps)
     length_m, min_gap_m = car.length_m, car.min_gap_m
     spacing_m = 1000.0 / density_veh_per_km_per_lane
@@ -142,13 +178,21 @@ def plan_fill(
             if ego is not None and abs(x_m - ego.x_m) < ego_clearance_m:
                 continue
             if ego is not None and ego_ahead and x_m < ego.x_m:
-                lead_rear_m, lead_speed = ego.x_m - ego.length_m / 2, max(ego.speed_mps, 0.0)
+                ego_speed = _ego_speed(ego, lead_rear_m, lead_speed, car, start)
+                lead_rear_m, lead_speed = ego.x_m - ego.length_m / 2, ego_speed
                 ego_ahead = False
             gap_m = lead_rear_m - (x_m + length_m / 2) - min_gap_m
             v0 = float(min(v_des, SAFE_SPEED_MARGIN * krauss_safe_speed_mps(gap_m, lead_speed, car)))
             plan.append(PlannedCar(f"{FILL_PREFIX}.{lane}.{len(plan)}", lane, float(x_m), v0, float(v_des)))
             lead_rear_m, lead_speed = float(x_m) - length_m / 2, v0
-    return plan
+        if ego is not None and ego_ahead:  # no car behind the ego on its lane
+            ego_speed = _ego_speed(ego, lead_rear_m, lead_speed, car, start)
+    return plan, ego_speed
+
+
+def _ego_speed(ego: EgoPose, lead_rear_m: float, lead_speed_mps: float, car: CarType, start: EgoStart) -> float:
+    gap_m = lead_rear_m - (ego.x_m + ego.length_m / 2) - car.min_gap_m
+    return safe_ego_speed_mps(gap_m, lead_speed_mps, max(ego.speed_mps, 0.0), car, start)
 
 
 class Inflow:

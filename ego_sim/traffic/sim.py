@@ -22,6 +22,7 @@ Facts about SUMO this module relies on:
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import shutil
 import tempfile
@@ -270,7 +271,8 @@ class Traffic:
         rng: np.random.Generator,
         *,
         ego_clearance_m: float = 20.0,
-    ) -> None:
+        ego_start: flows.EgoStart | None = None,
+    ) -> float | None:
         """What-if traffic on every lane at ``density_veh_per_km_per_lane`` [veh/km/lane].
 
         The road is filled now (:func:`~ego_sim.traffic.flows.plan_fill`:
@@ -285,6 +287,11 @@ class Traffic:
         Randomness: positions and speeds are drawn from a generator spawned
         from ``rng`` here, so later draws from ``rng`` by the caller do not
         change the traffic. SUMO itself draws nothing (sigma 0, speedDev 0).
+
+        Returns the ego twin's start speed [m/s] (None without :meth:`add_ego`): its pose's speed,
+        or less when the car ahead of it is too close (``ego_start``: the ego's blind time and
+        speed-up, :func:`~ego_sim.traffic.flows.safe_ego_speed_mps`); the twin is set to it, and
+        the caller starts its ego at it.
         """
         self._check_open()
         car = car_type(CAR_TYPE)
@@ -292,10 +299,13 @@ class Traffic:
         if self._inflow is not None:
             raise UserError("flows were already added to this run", where="add_flows")
         rng = rng.spawn(1)[0]
-        plan = flows.plan_fill(
-            self._road, density_veh_per_km_per_lane, speed_range_mps, rng, car, ego=self._twin.pose,
-            ego_clearance_m=ego_clearance_m,
+        ego = self._twin.pose
+        plan, ego_speed = flows.plan_fill(
+            self._road, density_veh_per_km_per_lane, speed_range_mps, rng, car, ego=ego,
+            ego_clearance_m=ego_clearance_m, ego_start=ego_start,
         )  # fmt: skip
+        if ego is not None and ego_speed is not None and ego_speed != ego.speed_mps:
+            self._twin.move(dataclasses.replace(ego, speed_mps=ego_speed))
         for c in plan:
             self._cars.insert(
                 c.id, lane=c.lane, x_m=c.x_m, speed_mps=c.speed_mps, desired_mps=c.desired_mps, vtype=CAR_TYPE,
@@ -304,6 +314,7 @@ class Traffic:
         self._inflow = flows.Inflow(
             self._road.n_lanes, density_veh_per_km_per_lane, speed_range_mps, rng, start_s=self._time_s
         )
+        return ego_speed
 
     def _feed_inflow(self) -> None:
         if self._inflow is None:
