@@ -147,32 +147,38 @@ def _same(value: object, default: object) -> bool:
     return str(value) == str(default)
 
 
+JSON_ONLY: dict[str, str] = {
+    "timeline": "a list of [time_s, behavior] pairs (episodes.csv: the same pairs as text)",
+}
+"""``--json`` keys whose value is shaped differently from the ``episodes.csv`` column of that name."""
+
+
 def summary_json(r: EpisodeResult) -> dict[str, object]:
-    """The documented JSON shape of ``ego-sim run --json``."""
+    """The documented JSON shape of ``ego-sim run --json`` (docs/outputs.md): the ``episodes.csv`` names."""
     return {
+        "kind": r.kind,
         "config": r.config,
         "scenario": r.parameters.get("scenario"),
         "policy": r.parameters.get("policy"),
         "event_time_s": r.event_time_s,
         "band": r.band,
+        "density_veh_per_km_per_lane": r.density_veh_per_km_per_lane,
         "seed": r.seed,
         "perception": r.perception,
         "ideal_action": r.ideal_action,
         "chosen_action": r.chosen_action,
         "correct": r.correct,
         "crash": r.crash,
-        "crash_time": r.crash_time_s,
+        "crash_time_s": r.crash_time_s,
         "crash_other": r.crash_other or None,
         "end_reason": r.end_reason,
-        "sim_time": r.sim_time_s,
-        "wall_time": round(r.wall_time_s, 3),
+        "sim_time_s": r.sim_time_s,
+        "wall_time_s": round(r.wall_time_s, 3),
         "distance_m": round(r.distance_m, 3),
         "overtakes_started": r.overtakes_started,
         "overtakes_completed": r.overtakes_completed,
         "occupancy_accuracy": r.occupancy_accuracy,
-        "occupancy_accuracy_by_region": (
-            None if r.occupancy_accuracy is None else {k: getattr(r, f"occupancy_accuracy_{k}") for k in CONFIG_REGIONS}
-        ),
+        **{f"occupancy_accuracy_{k}": getattr(r, f"occupancy_accuracy_{k}") for k in CONFIG_REGIONS},
         "velocity_rmse_mps": r.velocity_rmse_mps,
         "lane_offset_rms_m": r.lane_offset_rms_m,
         "decisions": r.decisions,

@@ -566,7 +566,7 @@ class EpisodeResult:
 
     Attributes (units in the names):
         kind, seed, config, band, density_veh_per_km_per_lane, perception: the spec's identity
-            (config "" for density episodes, density 0.0 for paper ones, band by name).
+            (config "" for density episodes, density None for paper ones: an empty cell, band by name).
         parameters: the spec's other parameters (:func:`parameter_columns`).
         ideal_action: Table 1's action for the scenario, from the solved policy
             ("" for density episodes).
@@ -611,7 +611,7 @@ class EpisodeResult:
     seed: int
     config: str
     band: str
-    density_veh_per_km_per_lane: float
+    density_veh_per_km_per_lane: float | None
     perception: str
     parameters: dict[str, object] = field(default_factory=dict)
     ideal_action: str = ""
@@ -687,7 +687,9 @@ class EpisodeResult:
             seed=spec.seed,
             config=(spec.config or "") if spec.kind == "paper" else "",
             band=spec.band.name,
-            density_veh_per_km_per_lane=float(spec.density_veh_per_km_per_lane or 0.0),
+            density_veh_per_km_per_lane=(
+                None if spec.kind == "paper" else float(spec.density_veh_per_km_per_lane or 0.0)
+            ),
             perception=spec.perception,
             parameters=parameter_columns(spec),
             labels=dict(spec.labels),

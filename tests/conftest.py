@@ -23,7 +23,7 @@ def run_twice(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> RunTwice:
             trace = tmp_path / f"t{i}.csv"
             assert main(["run", *args, "--json", "--trace", str(trace)]) == 0
             out = json.loads(capsys.readouterr().out)
-            out.pop("wall_time")
+            out.pop("wall_time_s")
             outs.append(out)
             traces.append(trace.read_bytes())
         return outs, traces

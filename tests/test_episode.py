@@ -78,7 +78,7 @@ def test_same_seed_same_everything(run_twice: RunTwice) -> None:
     assert outs[0] == outs[1]
     assert traces[0] == traces[1]
     assert set(outs[0]) >= {"config", "band", "seed", "ideal_action", "chosen_action", "correct", "crash",
-                            "crash_time", "sim_time", "distance_m"}  # fmt: skip
+                            "crash_time_s", "sim_time_s", "distance_m"}  # fmt: skip
 
 
 def test_different_seeds_differ() -> None:

@@ -53,7 +53,7 @@ def paper_result(
         seed=1000 + i,
         config=config,
         band=band,
-        density_veh_per_km_per_lane=0.0,
+        density_veh_per_km_per_lane=None,
         perception="sensors",
         ideal_action=ideal,
         chosen_action=chosen,
