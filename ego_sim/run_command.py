@@ -6,10 +6,7 @@ import argparse
 import json
 import logging
 import math
-import shlex
 import sys
-from collections.abc import Mapping
-from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
@@ -24,9 +21,10 @@ from ego_sim.spec import (
     choices,
     input_type,
     param,
+    replay_command,
     spec_fields,
 )
-from ego_sim.types import CONFIG_REGIONS, Band
+from ego_sim.types import CONFIG_REGIONS
 
 log = logging.getLogger(__name__)
 
@@ -106,45 +104,6 @@ def main(args: argparse.Namespace) -> int:
         print(f"ego-sim run: the episode ended with an {result.end_reason}", file=sys.stderr)
         return EXIT_EPISODE_FAILED
     return 0
-
-
-def replay_command(spec: EpisodeSpec | Mapping[str, object]) -> str:
-    """The ``ego-sim run`` command line that plays episode ``spec`` again (a spec, or an ``episodes.csv`` row).
-
-    Every schema field with a flag whose value is not the default becomes that flag; the band by
-    name (a campaign's own ``[bands.<name>]`` band has no flag: the command then plays the built-in
-    band of that name, if there is one). Rows give every value as text; empty cells are unset.
-    """
-    defaults = EpisodeSpec()
-    values = {f.name: getattr(spec, f.name) for f in fields(spec)} if isinstance(spec, EpisodeSpec) else dict(spec)
-    words = ["ego-sim", "run"]
-    for name, f in spec_fields().items():
-        p = param(f)
-        if p.flag is None or p.output is not None or name not in values:
-            continue
-        value = values[name]
-        if isinstance(value, Band):
-            value = value.name
-        if value is None or value == "":
-            continue
-        if name != "config" and _same(value, getattr(defaults, name)):
-            continue
-        words += [p.flag, str(value)]
-    return shlex.join(words)
-
-
-def _same(value: object, default: object) -> bool:
-    """A value (perhaps as CSV text) equals a field's default."""
-    if isinstance(default, Band):
-        default = default.name
-    if isinstance(default, bool | int | float) and not isinstance(value, bool):
-        try:
-            return float(str(value)) == float(default)
-        except ValueError:
-            return False
-    if isinstance(default, Path):
-        return Path(str(value)) == default
-    return str(value) == str(default)
 
 
 JSON_ONLY: dict[str, str] = {

@@ -17,6 +17,7 @@ from __future__ import annotations
 import functools
 import math
 import re
+import shlex
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import Field, dataclass, field, fields, replace
 from pathlib import Path
@@ -536,6 +537,48 @@ def check_spec(spec: EpisodeSpec, where: Callable[[str], str] = flag_or_name) ->
     spec = replace(spec, **checked)
     check_relations(spec, where)
     return spec
+
+
+# ----------------------------------------------------------------------------- the command line of an episode
+
+
+def replay_command(spec: EpisodeSpec | Mapping[str, object]) -> str:
+    """The ``ego-sim run`` command line that plays episode ``spec`` again (a spec, or an ``episodes.csv`` row).
+
+    Every schema field with a flag whose value is not the default becomes that flag; the band by
+    name (a campaign's own ``[bands.<name>]`` band has no flag: the command then plays the built-in
+    band of that name, if there is one). Rows give every value as text; empty cells are unset.
+    """
+    defaults = EpisodeSpec()
+    values = {f.name: getattr(spec, f.name) for f in fields(spec)} if isinstance(spec, EpisodeSpec) else dict(spec)
+    words = ["ego-sim", "run"]
+    for name, f in spec_fields().items():
+        p = param(f)
+        if p.flag is None or p.output is not None or name not in values:
+            continue
+        value = values[name]
+        if isinstance(value, Band):
+            value = value.name
+        if value is None or value == "":
+            continue
+        if name != "config" and _same(value, getattr(defaults, name)):
+            continue
+        words += [p.flag, str(value)]
+    return shlex.join(words)
+
+
+def _same(value: object, default: object) -> bool:
+    """A value (perhaps as CSV text) equals a field's default."""
+    if isinstance(default, Band):
+        default = default.name
+    if isinstance(default, bool | int | float) and not isinstance(value, bool):
+        try:
+            return float(str(value)) == float(default)
+        except ValueError:
+            return False
+    if isinstance(default, Path):
+        return Path(str(value)).resolve() == default.resolve()
+    return str(value) == str(default)
 
 
 # ----------------------------------------------------------------------------- the result

@@ -41,6 +41,7 @@ from ego_sim.report.tables import (
     stage_columns,
     timings,
 )
+from ego_sim.spec import replay_command
 from ego_sim.types import CONFIG_REGIONS
 
 VIDEOS_DIR = "videos"
@@ -759,10 +760,14 @@ def _episodes(rows: Sequence[Row], videos: Collection[str] = ()) -> str:
         and (c != "density_veh_per_km_per_lane" or "density" in kinds)
     ] or ["episode_id"]
     with_video = any(r.get("episode_id", "") in videos for r in rows)
-    head = "".join(
-        f"<th class=l>{_e(c)}</th>" if c in ("episode_id", "error", "end_reason") else f"<th>{_e(c)}</th>"
-        for c in present
-    ) + ("<th class=l>video</th>" if with_video else "")
+    head = (
+        "".join(
+            f"<th class=l>{_e(c)}</th>" if c in ("episode_id", "error", "end_reason") else f"<th>{_e(c)}</th>"
+            for c in present
+        )
+        + ("<th class=l>video</th>" if with_video else "")
+        + "<th class=l>replay</th>"
+    )
     body = []
     for r in rows:
         cells = []
@@ -785,9 +790,14 @@ def _episodes(rows: Sequence[Row], videos: Collection[str] = ()) -> str:
                 if episode in videos
                 else "<td></td>"
             )
+        cells.append(
+            f"<td class=l><details><summary>command</summary><code>{_e(replay_command(r))}</code></details></td>"
+        )
         body.append(f"<tr>{''.join(cells)}</tr>")
     return (
         "<h2>Episodes</h2>"
+        '<p class="muted">Each episode plays again from its row\'s command (replay); '
+        "add --trace, --video or --sumo-output to see it.</p>"
         '<input type="search" placeholder="filter rows…" data-filter="episodes" aria-label="filter episodes">'
         f'<div class="scroll"><table id="episodes" class="sortable"><thead><tr>{head}</tr></thead>'
         f"<tbody>{''.join(body)}</tbody></table></div>"

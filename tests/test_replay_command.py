@@ -1,0 +1,57 @@
+"""Any campaign row plays again from the command the report prints for it (``replay_command``)."""
+
+from __future__ import annotations
+
+import json
+import shlex
+from pathlib import Path
+
+import pytest
+
+from ego_sim import cli
+from ego_sim.campaign.executors import LocalExecutor
+from ego_sim.campaign.log import read_rows
+from ego_sim.campaign.runner import run_campaign
+from ego_sim.campaign.spec import load_spec
+from ego_sim.spec import EpisodeSpec, replay_command
+
+SPECS = {
+    "density": 'name = "d"\nkind = "density"\nperception = "ground_truth"\nduration_s = 3.0\nseed = 4\n'
+    'bands = ["fast"]\ndensities_veh_per_km_per_lane = [30]\n',
+    "paper": 'name = "p"\nkind = "paper"\nperception = "ground_truth"\nduration_s = 3.0\nseed = 9\n'
+    'bands = ["slow"]\nconfigs = ["FTFT"]\ngamma = 0.95\ndecision_hz = 5.0\n',
+}
+
+
+def test_the_command_of_a_spec_names_only_what_differs_from_the_defaults() -> None:
+    assert (
+        replay_command(EpisodeSpec(config="FTFT", seed=3, band="fast"))
+        == "ego-sim run --seed 3 --config FTFT --band fast"
+    )
+    density = EpisodeSpec(kind="density", config=None, density_veh_per_km_per_lane=30.0, band="fast", seed=7)
+    assert replay_command(density) == "ego-sim run --seed 7 --band fast --density 30.0"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", list(SPECS))
+def test_a_campaign_row_plays_again_from_its_command(
+    kind: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    spec_file = tmp_path / f"{kind}.toml"
+    spec_file.write_text(SPECS[kind])
+    out = tmp_path / "out"
+    run_campaign(load_spec(spec_file), out, LocalExecutor(workers=1), progress=None)
+    (row,) = read_rows(out / "episodes.csv")
+    assert row["status"] == "ok", row["error"]
+    command = replay_command(row)
+    assert command in (out / "report.html").read_text().replace("&#x27;", "'")  # the report prints it
+    words = shlex.split(command)
+    assert words[:2] == ["ego-sim", "run"]
+    capsys.readouterr()
+    assert cli.main([*words[1:], "--json"]) == 0
+    played = json.loads(capsys.readouterr().out)
+    for key in ("kind", "config", "band", "seed", "chosen_action", "crash", "end_reason"):
+        assert str(played[key] if played[key] is not None else "") == row[key], key
+    assert played["sim_time_s"] == pytest.approx(float(row["sim_time_s"]))
+    assert played["distance_m"] == pytest.approx(float(row["distance_m"]), abs=1e-3)
+    assert str(played["density_veh_per_km_per_lane"] or "") == row["density_veh_per_km_per_lane"]
