@@ -11,8 +11,10 @@ import pytest
 from ego_sim import cli
 from ego_sim.campaign.executors import LocalExecutor
 from ego_sim.campaign.log import read_rows
+from ego_sim.campaign.outputs import worth_keeping
 from ego_sim.campaign.runner import run_campaign
 from ego_sim.campaign.spec import load_spec
+from ego_sim.errors import UserError
 from ego_sim.spec import EpisodeSpec, replay_command
 
 SPECS = {
@@ -55,3 +57,37 @@ def test_a_campaign_row_plays_again_from_its_command(
     assert played["sim_time_s"] == pytest.approx(float(row["sim_time_s"]))
     assert played["distance_m"] == pytest.approx(float(row["distance_m"]), abs=1e-3)
     assert str(played["density_veh_per_km_per_lane"] or "") == row["density_veh_per_km_per_lane"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("choice", "kept"), [("all", ["FTFT-slow-r00", "TTTT-slow-r00"]), ("failures", []), ("none", [])]
+)
+def test_a_campaign_writes_sumo_outputs_per_episode(choice: str, kept: list[str], tmp_path: Path) -> None:
+    spec_file = tmp_path / "s.toml"
+    spec_file.write_text(
+        f'name = "s"\nkind = "paper"\nperception = "ground_truth"\nduration_s = 1.0\nsumo_output = "{choice}"\n'
+        'bands = ["slow"]\nconfigs = ["FTFT", "TTTT"]\n'
+    )
+    out = tmp_path / "out"
+    run_campaign(load_spec(spec_file), out, LocalExecutor(workers=1), progress=None)
+    assert [r["status"] for r in read_rows(out / "episodes.csv")] == ["ok", "ok"]
+    folders = sorted(p.name for p in (out / "sumo").iterdir()) if (out / "sumo").exists() else []
+    assert folders == kept  # "failures": none failed or crashed, so none is kept
+    for name in kept:
+        assert (out / "sumo" / name / "fcd.xml").is_file()
+        assert (out / "sumo" / name / "replay.sumocfg").is_file()
+    assert json.loads((out / "campaign.json").read_text())["sumo_output"] == choice
+
+
+def test_sumo_output_must_be_a_known_choice(tmp_path: Path) -> None:
+    spec_file = tmp_path / "s.toml"
+    spec_file.write_text('name = "s"\nkind = "paper"\nsumo_output = "some"\n')
+    with pytest.raises(UserError, match=r"s.toml:3: sumo_output: must be one of 'failures', 'all', 'none'"):
+        load_spec(spec_file)
+
+
+def test_failures_keeps_the_outputs_of_failed_and_crashed_episodes() -> None:
+    assert worth_keeping({"status": "failed", "crash": ""})
+    assert worth_keeping({"status": "ok", "crash": "rear"})
+    assert not worth_keeping({"status": "ok", "crash": None})

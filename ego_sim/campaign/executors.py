@@ -41,8 +41,11 @@ class Executor(Protocol):
     ``workers``: how many episodes it runs at once (for a Dask cluster: its worker count once connected).
     """
 
-    name: str
-    workers: int
+    @property
+    def name(self) -> str: ...
+
+    @property
+    def workers(self) -> int: ...
 
     def run(self, episodes: Sequence[EpisodeSpec]) -> Iterator[tuple[int, Row]]: ...
 

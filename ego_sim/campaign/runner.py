@@ -26,6 +26,7 @@ from typing import TextIO
 
 from ego_sim.campaign.executors import Executor
 from ego_sim.campaign.log import EPISODES_CSV, EpisodeLog
+from ego_sim.campaign.outputs import sumo_outputs
 from ego_sim.campaign.spec import CELL, CampaignSpec, expand, label
 from ego_sim.campaign.worker import columns
 from ego_sim.errors import UserError
@@ -228,6 +229,7 @@ def spec_record(spec: CampaignSpec) -> dict[str, object]:
         "repetitions": spec.repetitions,
         "seeds": list(spec.seeds),
         "episode_timeout_s": spec.episode_timeout_s,
+        "sumo_output": spec.sumo_output,
         "episodes": spec.n_episodes,
         **template,
         "sweep": {k: [asdict(v) if isinstance(v, Band) else v for v in values] for k, values in spec.sweep},
@@ -296,7 +298,7 @@ def run_campaign(
     from ego_sim.report.build import build_report
 
     out_dir.mkdir(parents=True, exist_ok=True)
-    episodes = expand(spec)
+    episodes, executor = sumo_outputs(expand(spec), executor, spec.sumo_output, out_dir)
     # Solve first, under the limits and on resume too, every rules file and discount of the campaign: one
     # the solver rejects, one that outgrows the limits or one the simulator cannot drive stops the campaign
     # before any episode runs; the workers then solve in-process. The report shows the first one's policy.

@@ -12,6 +12,7 @@ every combination of the lists, times the repetitions::
     repetitions = 10                # episodes per combination ...
     # seeds = [7, 8, 9]             # ... or, instead, these exact episode seeds in every combination
     episode_timeout_s = 900.0       # wall time after which a running episode is killed [s]
+    sumo_output = "none"            # SUMO's FCD + replay per episode: "failures" (failed or crashed), "all", "none"
 
     kind = "paper"                  # "paper" (the occupancy scenarios) or "density" (SUMO flows)
     config = "all"                  # paper: "all", one code like "FTFT", or a list of codes
@@ -70,7 +71,12 @@ from ego_sim.types import Band
 
 log = logging.getLogger(__name__)
 
-CAMPAIGN_KEYS = ("name", "description", "seed", "repetitions", "seeds", "episode_timeout_s", "bands")
+SUMO_OUTPUT_CHOICES: tuple[str, ...] = ("failures", "all", "none")
+"""The values of ``sumo_output`` (see ``ego_sim.campaign.outputs``)."""
+
+CAMPAIGN_KEYS = (
+    "name", "description", "seed", "repetitions", "seeds", "episode_timeout_s", "bands", "sumo_output",
+)  # fmt: skip
 """The campaign's own keys; every other key is an :class:`EpisodeSpec` field (``bands`` may be either)."""
 
 ALIASES = {
@@ -109,6 +115,8 @@ class CampaignSpec:
         episode_timeout_s: wall-time limit of one episode in a worker [s].
         bands: the bands the spec defines under ``[bands.<name>]``.
         description: free text.
+        sumo_output: which episodes keep SUMO's outputs in ``<out>/sumo/<episode_id>/``:
+            ``"failures"`` (failed or crashed), ``"all"`` or ``"none"`` (``ego_sim.campaign.outputs``).
     """
 
     path: Path
@@ -121,6 +129,7 @@ class CampaignSpec:
     episode_timeout_s: float
     bands: tuple[Band, ...] = ()
     description: str = ""
+    sumo_output: str = "none"
 
     @property
     def kind(self) -> str:
@@ -308,6 +317,7 @@ def parse_spec(data: dict[str, Any], *, path: Path, text: str = "") -> CampaignS
         episode_timeout_s=r.number("episode_timeout_s", 900.0, above=0),
         bands=custom,
         description=r.string("description", ""),
+        sumo_output=_sumo_output(r),
     )
     if spec.n_episodes > MAX_EPISODES:
         raise r.fail(
@@ -321,6 +331,13 @@ def parse_spec(data: dict[str, Any], *, path: Path, text: str = "") -> CampaignS
 def _swept(field: str, value: Any) -> bool:
     """A field given several values (the scenario parameters are one value: a tuple of ranges)."""
     return isinstance(value, tuple) and field != "params"
+
+
+def _sumo_output(r: _Reader) -> str:
+    choice = r.string("sumo_output", "none")
+    if choice not in SUMO_OUTPUT_CHOICES:
+        raise r.fail("sumo_output", f"must be one of {', '.join(map(repr, SUMO_OUTPUT_CHOICES))}, got {choice!r}")
+    return choice
 
 
 def _warn_beyond_jam(r: _Reader, key: str, densities: tuple[Any, ...], net_dir: Path) -> None:
