@@ -206,7 +206,7 @@ class _Episode:
         from ego_sim.world import CarParams, World
 
         spec = self.spec
-        net = ensure_net() if Path(spec.net).resolve() == default_net().resolve() else Path(spec.net)
+        net = self._net(ensure_net)
         # Only cars near the ego matter to it; in dense traffic reading all ~200 costs more than SUMO's step.
         view_m = VIEW_RANGE_M if spec.kind == "density" else None
         # Library scenarios' cars change lanes over SCENARIO_LANE_CHANGE_S unless the spec says how long,
@@ -260,6 +260,15 @@ class _Episode:
         timings = {k: round(v, 6) for k, v in self.timer.seconds.items()}
         timings.update({f"perception.{k}": round(v, 6) for k, v in observer.timings_s.items()})
         self.result.timings_s = timings
+
+    def _net(self, ensure_net: Callable[[], Path]) -> Path:
+        """The net the episode drives on: ``net``, or a road of ``road_length_m`` built from the sources."""
+        from ego_sim.traffic.net import road_of_length
+
+        spec = self.spec
+        if spec.road_length_m is not None:
+            return road_of_length(spec.road_length_m)
+        return ensure_net() if Path(spec.net).resolve() == default_net().resolve() else Path(spec.net)
 
     def _loop(self, p: _Parts, progress: Callable[[float], None] | None) -> tuple[float, EgoPose]:
         """The step loop (the paper's Fig. 1); returns the time reached [s] and the ego's last pose."""

@@ -222,6 +222,14 @@ class EpisodeSpec:
         default_factory=default_net,
         metadata=_p(f"SUMO net of the road ({VTYPE_FILE} beside it)", flag="--net", file="net file"),
     )
+    road_length_m: float | None = field(
+        default=None,
+        metadata=_p(
+            "a straight road of this length [m], built with netconvert from the net's sources, instead of --net",
+            flag="--road-length",
+            at_least=500.0,
+        ),
+    )
     perception: PerceptionMode = field(
         default="sensors",
         metadata=_p("where the ego's knowledge comes from: its camera and lidar, or ground truth", flag="--perception"),
@@ -516,6 +524,8 @@ def check_relations(spec: EpisodeSpec, where: Callable[[str], str] = flag_or_nam
         from ego_sim import scenarios
 
         scenarios.check_params(spec.params, spec.scenario, where("params"))
+    if spec.road_length_m is not None and Path(spec.net).resolve() != default_net().resolve():
+        raise UserError("a road length builds its own net: give it or a net, not both", where=where("road_length_m"))
     step = spec.step_length_s
     if step > spec.duration_s:
         raise UserError(f"{step:g} s is longer than duration_s {spec.duration_s:g} s", where=where("step_length_s"))

@@ -91,3 +91,19 @@ def test_failures_keeps_the_outputs_of_failed_and_crashed_episodes() -> None:
     assert worth_keeping({"status": "failed", "crash": ""})
     assert worth_keeping({"status": "ok", "crash": "rear"})
     assert not worth_keeping({"status": "ok", "crash": None})
+
+
+@pytest.mark.slow
+def test_the_road_length_is_a_choice(tmp_path: Path) -> None:
+    from ego_sim.episode import run_episode
+    from ego_sim.traffic.net import read_road, road_of_length
+
+    assert read_road(road_of_length(600.0)).length_m == pytest.approx(600.0)
+    spec = EpisodeSpec(config="TTTT", band="fast", duration_s=60.0, perception="ground_truth", road_length_m=600.0)
+    result = run_episode(spec)
+    assert result.end_reason == "end_of_road"  # 13 m/s for 60 s would be 780 m: the 3000 m road has not ended
+    assert result.sim_time_s < 60.0
+    assert result.as_row()["road_length_m"] == 600.0  # recorded in episodes.csv
+    assert "--road-length 600.0" in replay_command(spec)
+    with pytest.raises(UserError, match="--road-length: a road length builds its own net"):
+        run_episode(EpisodeSpec(config="TTTT", road_length_m=600.0, net=road_of_length(700.0)))

@@ -175,6 +175,48 @@ def ensure_net(force: bool = False, net_dir: Path | None = None, lanes: int = 2)
     return out
 
 
+ROADS_DIR = "roads"
+"""The cache's subfolder of roads built to a length: ``<cache_dir()>/roads/<length>m/``."""
+
+
+def road_of_length(length_m: float, sources: Path | None = None) -> Path:
+    """A net of the road in ``sources`` (default ``sumo_net/``) made ``length_m`` [m] long, built once.
+
+    The road's far end node is moved to ``x = start + length_m``; the edge, lanes and vehicle types
+    stay those of ``sources``. The net and its sources live in ``<cache_dir()>/roads/<length>m/``
+    (a file written whole, then renamed, so concurrent workers never read half of one).
+
+    Raises:
+        UserError: the sources cannot be read, or netconvert fails.
+    """
+    import xml.etree.ElementTree as ET
+
+    sources = _default(sources)
+    try:
+        tree = ET.parse(sources / NODE_FILE)
+    except (OSError, ET.ParseError) as exc:
+        raise UserError(f"cannot read the road's nodes: {exc}", where=sources / NODE_FILE) from None
+    nodes = sorted(tree.getroot().iter("node"), key=lambda n: float(n.get("x", "0")))
+    if len(nodes) != 2:
+        raise UserError(f"a road of a chosen length needs two nodes, found {len(nodes)}", where=sources / NODE_FILE)
+    nodes[1].set("x", repr(float(nodes[0].get("x", "0")) + float(length_m)))
+    folder = paths.cache_dir() / ROADS_DIR / f"{float(length_m):g}m"
+    folder.mkdir(parents=True, exist_ok=True)
+    texts = {
+        NODE_FILE: ET.tostring(tree.getroot(), encoding="unicode"),
+        EDGE_FILE: (sources / EDGE_FILE).read_text(encoding="utf-8"),
+        VTYPE_FILE: (sources / VTYPE_FILE).read_text(encoding="utf-8"),
+    }
+    for name, text in texts.items():
+        target = folder / name
+        if not target.exists() or target.read_text(encoding="utf-8") != text:
+            fd, tmp = tempfile.mkstemp(prefix=f".{name}.", dir=folder)
+            with os.fdopen(fd, "w", encoding="utf-8") as f:
+                f.write(text)
+            Path(tmp).replace(target)
+    return ensure_net(net_dir=folder)
+
+
 def read_road(net_path: Path) -> RoadGeometry:
     """The road's geometry from a built net: its one edge, lane centre lines, lane width, x extent.
 
