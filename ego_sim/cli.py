@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -130,7 +131,23 @@ def setup_logging(verbose: int, log_file: Path | None) -> None:
         root.addHandler(handler)
     root.setLevel(min(h.level for h in handlers))
     root.propagate = False
-    # SUMO writes its warnings to stderr itself: they follow the verbosity, not the log file.
+    # SUMO writes its warnings to stderr itself: they follow the verbosity, not the log file. Campaign
+    # workers are other processes: they read the verbosity from the environment they inherit.
+    os.environ[VERBOSE_ENV] = str(max(verbose, 0))
+    sumo_warnings_follow(verbose)
+
+
+VERBOSE_ENV = "EGO_SIM_VERBOSE"
+"""The environment variable a campaign's worker processes read ``-v`` from (a count)."""
+
+
+def sumo_warnings_follow(verbose: int | None = None) -> None:
+    """Let SUMO print its warnings from ``-v`` on (``verbose``; None: read :data:`VERBOSE_ENV`)."""
+    if verbose is None:
+        try:
+            verbose = int(os.environ.get(VERBOSE_ENV, "0"))
+        except ValueError:
+            verbose = 0
     logging.getLogger("ego_sim.traffic.sumo").setLevel(logging.INFO if verbose >= 1 else logging.WARNING)
 
 

@@ -121,7 +121,10 @@ def test_top_level_help_is_written_for_users(capsys: pytest.CaptureFixture[str])
     assert "Does a logic-MDP driving policy pick the right manoeuvre in traffic" in " ".join(text.split())
 
 
-def test_verbose_and_log_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_verbose_and_log_file(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv(cli.VERBOSE_ENV, "0")  # restored afterwards: campaign workers read it
     log_file = tmp_path / "logs" / "ego-sim.log"
     argv = ["run", "--config", "TTTT", "--perception", "ground_truth", "--duration", "0.2"]
     assert cli.main([*argv, "--log-file", str(log_file)]) == 0
@@ -133,6 +136,8 @@ def test_verbose_and_log_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]
     assert "ego-sim: INFO: running ego-sim run --config TTTT" in capsys.readouterr().err
     assert cli.main([*argv, "-vv", "--log-file", str(log_file)]) == 0
     assert "--no-warnings false" in log_file.read_text()  # from -v on, SUMO prints its warnings
+    assert cli.os.environ[cli.VERBOSE_ENV] == "2"  # what a campaign's workers read
+    cli.sumo_warnings_follow(0)
 
 
 class _Terminal(io.StringIO):

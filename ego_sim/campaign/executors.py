@@ -101,6 +101,9 @@ def _start_worker(env: dict[str, str]) -> tuple[subprocess.Popen[bytes], multipr
 def serve(fd: int) -> None:
     """A worker process's main: serve episodes on the connected socket ``fd`` (see :func:`_worker_main`)."""
     os.set_inheritable(fd, False)  # a process the episode starts (netconvert) must not hold the socket open
+    from ego_sim.cli import sumo_warnings_follow
+
+    sumo_warnings_follow()  # the campaign's -v
     _worker_main(multiprocessing.connection.Connection(fd))
 
 
