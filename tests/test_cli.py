@@ -8,25 +8,13 @@ import time
 from pathlib import Path
 
 import pytest
+from test_campaign_executors import TIMEOUT_SPEC
 
 import ego_sim
 from ego_sim import cli
 from ego_sim.campaign.log import read_rows
 from ego_sim.campaign.runner import Progress
-from ego_sim.paths import DEFAULT_RULES
 from ego_sim.spec import ALL_CONFIGS
-
-FAILING_SPEC = f"""
-name = "failing"
-kind = "paper"
-rules = "{DEFAULT_RULES}"
-perception = "ground_truth"
-duration_s = 120.0
-seed = 5
-episode_timeout_s = 1.0
-configs = ["FTFT", "TTTT"]
-bands = ["slow"]
-"""
 
 
 @pytest.mark.slow
@@ -58,8 +46,8 @@ def test_a_run_ending_in_an_error_exits_1_with_one_line(tmp_path: Path, capsys: 
 def test_a_campaign_whose_episodes_failed_exits_1_after_writing_everything(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    spec = tmp_path / "failing.toml"
-    spec.write_text(FAILING_SPEC)
+    spec = tmp_path / "timeouts.toml"
+    spec.write_text(TIMEOUT_SPEC)  # 1 s timeouts: both episodes fail
     out = tmp_path / "out"
     status = cli.main(["campaign", str(spec), "--out", str(out), "--workers", "1"])
     _, err = capsys.readouterr()
