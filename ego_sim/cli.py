@@ -95,7 +95,7 @@ def build_parser() -> argparse.ArgumentParser:
     common = _common()
     for name, (module, help_text) in COMMANDS.items():
         examples = f"examples:\n{EXAMPLES[name]}"
-        if name in ("run", "campaign"):
+        if name in ("policy", "run", "campaign"):
             examples += "\n\n" + SCENARIOS_EPILOG
         p = sub.add_parser(
             name, help=help_text, description=help_text, epilog=examples, formatter_class=HelpFormatter,

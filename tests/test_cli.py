@@ -52,9 +52,12 @@ def test_a_campaign_whose_episodes_failed_exits_1_after_writing_everything(
     status = cli.main(["campaign", str(spec), "--out", str(out), "--workers", "1"])
     _, err = capsys.readouterr()
     assert status == 1
-    assert "ego-sim campaign: 2 of 2 episodes failed" in err
+    assert "ego-sim campaign: 2 episodes failed" in err
     assert [r["status"] for r in read_rows(out / "episodes.csv")] == ["failed", "failed"]
     assert (out / "report.html").is_file()
+    # A resume that leaves the failed episodes alone still ends with 1: the campaign holds failures.
+    assert cli.main(["campaign", str(spec), "--out", str(out), "--workers", "1", "--resume"]) == 1
+    assert "2 episodes failed" in capsys.readouterr().err
 
 
 def _help(capsys: pytest.CaptureFixture[str], *argv: str) -> str:
@@ -85,7 +88,7 @@ def test_every_help_shows_defaults_examples_and_logging(capsys: pytest.CaptureFi
             assert f"(default: {action.default})" in " ".join(sub.format_help().split()), action.dest
 
 
-@pytest.mark.parametrize("command", ["run", "campaign"])
+@pytest.mark.parametrize("command", ["policy", "run", "campaign"])
 def test_run_and_campaign_help_list_the_16_scenario_codes(capsys: pytest.CaptureFixture[str], command: str) -> None:
     text = _help(capsys, command)
     assert all(code in text for code in ALL_CONFIGS)

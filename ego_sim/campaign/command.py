@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import csv
 import os
 import signal
 import sys
@@ -49,6 +50,15 @@ def _cores() -> int:
         return max(1, len(os.sched_getaffinity(0)))
     except AttributeError:  # not on Linux
         return os.cpu_count() or 1
+
+
+def _failed_in(episodes_csv: Path) -> int:
+    """How many rows of a campaign's ``episodes.csv`` have ``status`` failed."""
+    try:
+        with episodes_csv.open(newline="", encoding="utf-8") as f:
+            return sum(1 for row in csv.DictReader(f) if row.get("status") != "ok")
+    except OSError:
+        return 0
 
 
 def _terminate(signum: int, frame: FrameType | None) -> None:
@@ -98,10 +108,11 @@ def main(args: argparse.Namespace) -> int:
         f"in {stats.wall_time_s:.1f} s on {executor.workers} {executor.name} workers"
     )
     print(f"report: {outcome.report}")
-    if stats.failed:  # everything is written; the status says that not every episode ran
+    failed = _failed_in(out / "episodes.csv")  # this run's, and earlier ones a --resume left alone
+    if failed:  # everything is written; the status says that not every episode ran
         print(
-            f"ego-sim campaign: {stats.failed} of {stats.ran} episodes failed (their reasons are in the error column "
-            f"of {out / 'episodes.csv'})",
+            f"ego-sim campaign: {failed} episode{'s' if failed > 1 else ''} failed (their reasons are in the "
+            f"error column of {out / 'episodes.csv'}; rerun them with --resume --retry-failed)",
             file=sys.stderr,
         )
         return EXIT_EPISODES_FAILED
