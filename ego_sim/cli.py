@@ -106,7 +106,18 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def setup_logging(verbose: int, log_file: Path | None) -> None:
+class _OneLine(logging.Formatter):
+    """``ego-sim run: warning: ...``, as the command's other messages read."""
+
+    def __init__(self, command: str) -> None:
+        super().__init__()
+        self.prefix = f"ego-sim {command}".strip()
+
+    def format(self, record: logging.LogRecord) -> str:
+        return f"{self.prefix}: {record.levelname.lower()}: {record.getMessage()}"
+
+
+def setup_logging(verbose: int, log_file: Path | None, command: str = "") -> None:
     """Stdlib logging for the ``ego_sim`` loggers: stderr at WARNING, INFO (-v) or DEBUG (-vv); ``log_file``
     gets everything at DEBUG. SUMO's own warnings are shown from INFO on (``ego_sim.traffic``)."""
     root = logging.getLogger("ego_sim")
@@ -116,7 +127,7 @@ def setup_logging(verbose: int, log_file: Path | None) -> None:
     level = logging.WARNING if verbose <= 0 else logging.INFO if verbose == 1 else logging.DEBUG
     stderr = logging.StreamHandler(sys.stderr)
     stderr.setLevel(level)
-    stderr.setFormatter(logging.Formatter("ego-sim: %(levelname)s: %(message)s"))
+    stderr.setFormatter(_OneLine(command))
     handlers: list[logging.Handler] = [stderr]
     if log_file is not None:
         try:
@@ -154,7 +165,7 @@ def sumo_warnings_follow(verbose: int | None = None) -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        setup_logging(args.verbose, args.log_file)
+        setup_logging(args.verbose, args.log_file, args.command)
         return int(importlib.import_module(args._module).main(args) or 0)
     except UserError as exc:
         print(f"ego-sim {args.command}: {exc.one_line()}", file=sys.stderr)

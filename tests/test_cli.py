@@ -119,12 +119,12 @@ def test_verbose_and_log_file(
     log_file = tmp_path / "logs" / "ego-sim.log"
     argv = ["run", "--config", "TTTT", "--perception", "ground_truth", "--duration", "0.2"]
     assert cli.main([*argv, "--log-file", str(log_file)]) == 0
-    assert "INFO" not in capsys.readouterr().err  # quiet by default
+    assert "info:" not in capsys.readouterr().err  # quiet by default
     logged = log_file.read_text()
     assert "running ego-sim run --config TTTT" in logged
     assert "--no-warnings true" in logged  # SUMO's warnings are off without -v
     assert cli.main([*argv, "-v"]) == 0
-    assert "ego-sim: INFO: running ego-sim run --config TTTT" in capsys.readouterr().err
+    assert "ego-sim run: info: running ego-sim run --config TTTT" in capsys.readouterr().err
     assert cli.main([*argv, "-vv", "--log-file", str(log_file)]) == 0
     assert "--no-warnings false" in log_file.read_text()  # from -v on, SUMO prints its warnings
     assert cli.os.environ[cli.VERBOSE_ENV] == "2"  # what a campaign's workers read
