@@ -6,13 +6,13 @@ started by hand (``dask worker``, no single-thread settings) runs its episodes l
 
 from __future__ import annotations
 
+import csv
 from pathlib import Path
 
 import pytest
 
 from ego_sim.campaign import executors
 from ego_sim.campaign.executors import SINGLE_THREADED_ENV, DaskExecutor, make_executor, run_in_child
-from ego_sim.campaign.log import read_rows
 from ego_sim.campaign.runner import run_campaign
 from ego_sim.campaign.spec import load_spec
 from ego_sim.campaign.worker import WALL_CLOCK_COLUMNS
@@ -32,8 +32,14 @@ bands = ["slow"]
 """
 
 
+def csv_rows(path: Path) -> list[dict[str, str]]:
+    """The rows of a CSV file such as a campaign's ``episodes.csv``, as text."""
+    with path.open(newline="", encoding="utf-8") as f:
+        return list(csv.DictReader(f))
+
+
 def _rows(path: Path) -> list[dict[str, str]]:
-    return [{k: v for k, v in r.items() if k not in WALL_CLOCK_COLUMNS} for r in read_rows(path / "episodes.csv")]
+    return [{k: v for k, v in r.items() if k not in WALL_CLOCK_COLUMNS} for r in csv_rows(path / "episodes.csv")]
 
 
 @pytest.mark.slow

@@ -8,11 +8,10 @@ import time
 from pathlib import Path
 
 import pytest
-from test_campaign_executors import TIMEOUT_SPEC
+from test_campaign_executors import TIMEOUT_SPEC, csv_rows
 
 import ego_sim
 from ego_sim import cli
-from ego_sim.campaign.log import read_rows
 from ego_sim.campaign.runner import Progress
 from ego_sim.spec import ALL_CONFIGS
 
@@ -53,7 +52,7 @@ def test_a_campaign_whose_episodes_failed_exits_1_after_writing_everything(
     _, err = capsys.readouterr()
     assert status == 1
     assert "ego-sim campaign: 2 episodes failed" in err
-    assert [r["status"] for r in read_rows(out / "episodes.csv")] == ["failed", "failed"]
+    assert [r["status"] for r in csv_rows(out / "episodes.csv")] == ["failed", "failed"]
     assert (out / "report.html").is_file()
     # A resume that leaves the failed episodes alone still ends with 1: the campaign holds failures.
     assert cli.main(["campaign", str(spec), "--out", str(out), "--workers", "1", "--resume"]) == 1

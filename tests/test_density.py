@@ -7,10 +7,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_campaign_executors import csv_rows
+from test_report import write_campaign
 
-from ego_sim.campaign.log import EpisodeLog, read_rows
 from ego_sim.campaign.spec import load_spec
-from ego_sim.campaign.worker import columns, result_row
+from ego_sim.campaign.worker import result_row
 from ego_sim.episode import run_episode
 from ego_sim.report.build import build_report
 from ego_sim.report.tables import MIN_KM_FOR_RATE, RATE_NOTE, density_pooled, density_rows, density_summary_text
@@ -85,10 +86,8 @@ def _density_result(seed: int, distance_m: float, crash: str | None) -> EpisodeR
 
 def test_crashes_per_100km_need_enough_distance(tmp_path: Path) -> None:
     # One crash in a 21 m drive is no rate (it read 4766 per 100 km): blank, with a note below the table.
-    log = EpisodeLog(tmp_path / "episodes.csv", columns(), resume=False)
-    log.append(result_row(_density_result(0, 21.0, "rear")))
-    log.finish([])
-    rows = read_rows(tmp_path / "episodes.csv")
+    write_campaign(tmp_path, [_density_result(0, 21.0, "rear")])
+    rows = csv_rows(tmp_path / "episodes.csv")
     assert density_rows(rows)[0]["crashes_per_100km"] is None
     (pooled,) = density_pooled(rows)
     assert pooled["crashes"] == 1

@@ -7,10 +7,10 @@ import shlex
 from pathlib import Path
 
 import pytest
+from test_campaign_executors import csv_rows
 
 from ego_sim import cli
 from ego_sim.campaign.executors import LocalExecutor
-from ego_sim.campaign.log import read_rows
 from ego_sim.campaign.outputs import worth_keeping
 from ego_sim.campaign.runner import run_campaign
 from ego_sim.campaign.spec import load_spec
@@ -43,7 +43,7 @@ def test_a_campaign_row_plays_again_from_its_command(
     spec_file.write_text(SPECS[kind])
     out = tmp_path / "out"
     run_campaign(load_spec(spec_file), out, LocalExecutor(workers=1), progress=None)
-    (row,) = read_rows(out / "episodes.csv")
+    (row,) = csv_rows(out / "episodes.csv")
     assert row["status"] == "ok", row["error"]
     command = replay_command(row)
     assert command in (out / "report.html").read_text().replace("&#x27;", "'")  # the report prints it
@@ -71,7 +71,7 @@ def test_a_campaign_writes_sumo_outputs_per_episode(choice: str, kept: list[str]
     )
     out = tmp_path / "out"
     run_campaign(load_spec(spec_file), out, LocalExecutor(workers=1), progress=None)
-    assert [r["status"] for r in read_rows(out / "episodes.csv")] == ["ok", "ok"]
+    assert [r["status"] for r in csv_rows(out / "episodes.csv")] == ["ok", "ok"]
     folders = sorted(p.name for p in (out / "sumo").iterdir()) if (out / "sumo").exists() else []
     assert folders == kept  # "failures": none failed or crashed, so none is kept
     for name in kept:
