@@ -142,10 +142,8 @@ def summary_json(r: EpisodeResult) -> dict[str, object]:
         "lane_offset_rms_m": r.lane_offset_rms_m,
         "decisions": r.decisions,
         "decisions_agreeing": r.decisions_agreeing,
-        "fluent_confusion": {
-            f"free_{k}": {c: getattr(r, f"free_{k}_{c}") for c in ("tp", "fp", "fn", "tn")} for k in CONFIG_REGIONS
-        },
-        "disagreements_by_region": {k: getattr(r, f"disagreements_{k}") for k in CONFIG_REGIONS},
+        **{f"free_{k}_{c}": getattr(r, f"free_{k}_{c}") for k in CONFIG_REGIONS for c in ("tp", "fp", "fn", "tn")},
+        **{f"disagreements_{k}": getattr(r, f"disagreements_{k}") for k in CONFIG_REGIONS},
         "min_ttc_s": r.min_ttc_s,
         "max_drac_mps2": r.max_drac_mps2,
         "min_pet_s": r.min_pet_s,

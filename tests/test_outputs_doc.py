@@ -9,7 +9,7 @@ import pytest
 
 from ego_sim.campaign.worker import columns, result_row
 from ego_sim.paths import REPO_ROOT
-from ego_sim.record import TRACE_HEADER, TRACE_SENSOR_HEADER
+from ego_sim.record import DECISION_HEADER, TRACE_HEADER, TRACE_SENSOR_HEADER
 from ego_sim.run_command import JSON_ONLY, summary_json
 from ego_sim.spec import EpisodeResult, EpisodeSpec
 
@@ -37,6 +37,7 @@ def _json_keys() -> list[str]:
     [
         ("episodes.csv", columns()),
         ("The trace", [*TRACE_HEADER, *TRACE_SENSOR_HEADER]),
+        ("The decision trace", DECISION_HEADER),
         ("`ego-sim run --json`", _json_keys()),
     ],
 )
