@@ -21,7 +21,7 @@ from ego_sim.spec import ALL_CONFIGS
 COMMANDS: dict[str, tuple[str, str]] = {
     "policy": ("ego_sim.policy.command", "solve an MDP-ProbLog program and print its policy (the paper's Table 1)"),
     "net": ("ego_sim.traffic.command", "rebuild sumo_net/road.net.xml from its plain-XML sources with netconvert"),
-    "run": ("ego_sim.run_command", "play one scenario: SUMO traffic, MuJoCo ego car, logic-MDP behaviors"),
+    "run": ("ego_sim.run_command", "play one scenario or density episode: SUMO traffic, MuJoCo ego, logic-MDP policy"),
     "campaign": ("ego_sim.campaign.command", "run a Monte Carlo campaign from a TOML spec into CSV and HTML reports"),
     "report": ("ego_sim.report.command", "rewrite a campaign's report.html from its CSV files"),
 }
