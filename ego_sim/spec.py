@@ -557,10 +557,16 @@ def replay_command(spec: EpisodeSpec | Mapping[str, object]) -> str:
 
     Every schema field with a flag whose value is not the default becomes that flag; the band by
     name (a campaign's own ``[bands.<name>]`` band has no flag: the command then plays the built-in
-    band of that name, if there is one). Rows give every value as text; empty cells are unset.
+    band of that name, if there is one). Rows give every value as text; empty cells are unset; a
+    row's ``policy`` is a built-in's name or the rules file's stem (the file is its ``rules``), and its
+    ``params`` the ``k=v;k=low:high`` text, one ``--param`` each.
     """
     defaults = EpisodeSpec()
-    values = {f.name: getattr(spec, f.name) for f in fields(spec)} if isinstance(spec, EpisodeSpec) else dict(spec)
+    if isinstance(spec, EpisodeSpec):
+        values: dict[str, object] = {f.name: getattr(spec, f.name) for f in fields(spec)}
+        values["params"] = parameter_columns(spec)["params"]
+    else:
+        values = dict(spec)
     words = ["ego-sim", "run"]
     for name, f in spec_fields().items():
         p = param(f)
@@ -571,6 +577,11 @@ def replay_command(spec: EpisodeSpec | Mapping[str, object]) -> str:
             value = value.name
         if value is None or value == "":
             continue
+        if name == "params":
+            words += [w for item in str(value).split(";") if item for w in (p.flag, item)]
+            continue
+        if name == "policy" and isinstance(spec, Mapping) and value not in BUILTIN_POLICIES:
+            continue  # the rules file's stem: the row's rules cell names the file
         if name != "config" and _same(value, getattr(defaults, name)):
             continue
         words += [p.flag, str(value)]
