@@ -45,6 +45,7 @@ from ego_sim.regions import RegionGeometry
 from ego_sim.scenario import paper_scenario
 from ego_sim.scenarios import Director
 from ego_sim.spec import EpisodeResult, EpisodeSpec, check_spec, default_net
+from ego_sim.traffic.flows import EgoStart
 from ego_sim.types import CameraSpec, Controls, EgoPose, LidarSpec, Occupancy, RoadGeometry, Surroundings
 
 if TYPE_CHECKING:
@@ -205,7 +206,7 @@ class _Episode:
         from ego_sim.world import CarParams, World
 
         spec = self.spec
-        net = ensure_net() if Path(spec.net).resolve() == default_net().resolve() else Path(spec.net)
+        net = self._net(ensure_net)
         # Only cars near the ego matter to it; in dense traffic reading all ~200 costs more than SUMO's step.
         view_m = VIEW_RANGE_M if spec.kind == "density" else None
         # Library scenarios' cars change lanes over SCENARIO_LANE_CHANGE_S unless the spec says how long,
@@ -259,6 +260,15 @@ class _Episode:
         timings = {k: round(v, 6) for k, v in self.timer.seconds.items()}
         timings.update({f"perception.{k}": round(v, 6) for k, v in observer.timings_s.items()})
         self.result.timings_s = timings
+
+    def _net(self, ensure_net: Callable[[], Path]) -> Path:
+        """The net the episode drives on: ``net``, or a road of ``road_length_m`` built from the sources."""
+        from ego_sim.traffic.net import road_of_length
+
+        spec = self.spec
+        if spec.road_length_m is not None:
+            return road_of_length(spec.road_length_m)
+        return ensure_net() if Path(spec.net).resolve() == default_net().resolve() else Path(spec.net)
 
     def _loop(self, p: _Parts, progress: Callable[[float], None] | None) -> tuple[float, EgoPose]:
         """The step loop (the paper's Fig. 1); returns the time reached [s] and the ego's last pose."""
@@ -341,8 +351,11 @@ class _Episode:
         start = EgoPose(x_m, road.lane_center_y_m[0], 0.0, cruise, 0.0, self.ego.length_m, self.ego.width_m)
         traffic.add_ego(start)
         density = float(spec.density_veh_per_km_per_lane or 0.0)
-        traffic.add_flows(density, spec.band.speed_mps, seeding.stream(spec.seed, "flows"))
-        return start, set()
+        # Until its first decision the ego holds steady motion, blind to the car ahead: it starts no faster
+        # than lets it stop behind that car after that time (the speed SUMO would insert it at, made safe).
+        blind = EgoStart(blind_s=FIRST_DECISION_S, accel_mps2=behavior.DriverConfig(cruise).accel_max_mps2)
+        speed_mps = traffic.add_flows(density, spec.band.speed_mps, seeding.stream(spec.seed, "flows"), ego_start=blind)
+        return dataclasses.replace(start, speed_mps=cruise if speed_mps is None else speed_mps), set()
 
     def _populate_library(self, traffic: Traffic, road: RoadGeometry) -> tuple[EgoPose, set[str]]:
         """A library scenario (:mod:`ego_sim.scenarios`): the ego as in the paper's scenes, the scenario's cars."""

@@ -4,13 +4,32 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import math
+import sys
+from pathlib import Path
 from typing import Any
 
 from ego_sim.errors import UserError
 from ego_sim.policy import sandbox
-from ego_sim.spec import EpisodeResult, EpisodeSpec, ScenarioKind, check_spec, choices, input_type, param, spec_fields
+from ego_sim.spec import (
+    BANDS,
+    EpisodeResult,
+    EpisodeSpec,
+    ScenarioKind,
+    check_spec,
+    choices,
+    input_type,
+    param,
+    replay_command,
+    spec_fields,
+)
 from ego_sim.types import CONFIG_REGIONS
+
+log = logging.getLogger(__name__)
+
+EXIT_EPISODE_FAILED = 1
+"""Exit status of a run whose episode ended with an error (the summary is printed; a user error is 2)."""
 
 
 class _Append(argparse.Action):
@@ -41,68 +60,90 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
             continue
         default = getattr(defaults, name)
         options: dict[str, Any] = {"dest": name, "type": input_type(name), "help": p.help}
-        if choices(name):  # shown, and checked by check_spec like every other value
-            options["metavar"] = "{" + ",".join(choices(name) or ()) + "}"
+        allowed = tuple(BANDS) if name == "band" else choices(name)
+        if allowed:  # shown, and checked by check_spec like every other value
+            options["metavar"] = "{" + ",".join(allowed) + "}"
+        elif input_type(name) is Path:
+            options["metavar"] = "DIR" if p.output == "dir" else "FILE"
         if name == "config":
-            options.update(default=None, help=f"{p.help}; a paper scene unless --scenario is given")
+            options["help"] = f"{p.help}; one of the codes below (a paper scene unless --scenario or --density)"
         elif name == "params":
             options.update(action=_Append, default=(), metavar="K=V", help=f"{p.help}. {_scenario_params()}")
         elif default is not None:
-            shown = default.name if name == "band" else default
-            options.update(default=shown, help=f"{p.help} (default {shown})")
+            options["default"] = default.name if name == "band" else default
         parser.add_argument(p.flag, **options)
     parser.add_argument("--json", action="store_true", help="print exactly one JSON object instead of the summary")
     sandbox.add_arguments(parser)
 
 
+def spec_from_args(args: argparse.Namespace) -> EpisodeSpec:
+    """The episode the flags describe: a scenario (``--config``), or a density episode (``--density``)."""
+    values = {name: getattr(args, name) for name, f in spec_fields().items() if param(f).flag is not None}
+    density = values.get("density_veh_per_km_per_lane") is not None
+    if density and (values.get("config") is not None or values.get("scenario")):
+        raise UserError("a run plays a scene or a traffic density, not both", where="--density")
+    kind: ScenarioKind = "density" if density else "scenarios" if values.get("scenario") else "paper"
+    if kind == "paper" and values.get("config") is None:
+        raise UserError(
+            "give a paper scene (--config FTFT) or a library scenario (--scenario NAME)",
+            where="run",
+            hint="or a traffic density (--density 30)",
+        )
+    # The one validator of every episode, naming the flags: the same checks as a campaign spec's.
+    return check_spec(EpisodeSpec(kind=kind, **values))
+
+
 def main(args: argparse.Namespace) -> int:
     from ego_sim.episode import run_episode
 
-    values = {name: getattr(args, name) for name, f in spec_fields().items() if param(f).flag is not None}
-    kind: ScenarioKind = "scenarios" if values.get("scenario") else "paper"
-    if kind == "paper" and values.get("config") is None:
-        raise UserError("give a paper scene (--config FTFT) or a library scenario (--scenario NAME)", where="run")
-    # The one validator of every episode, naming the flags: the same checks as a campaign spec's.
-    spec = check_spec(EpisodeSpec(kind=kind, **values))
+    spec = spec_from_args(args)
+    log.info("running %s", replay_command(spec))
     result = run_episode(spec, limits=sandbox.from_args(args))
     print(json.dumps(summary_json(result)) if args.json else summary_text(result))
-    return 0 if not result.end_reason.startswith("error") else 1
+    if result.end_reason.startswith("error"):
+        print(f"ego-sim run: the episode ended with an {result.end_reason}", file=sys.stderr)
+        return EXIT_EPISODE_FAILED
+    return 0
+
+
+JSON_ONLY: dict[str, str] = {
+    "timeline": "a list of [time_s, behavior] pairs (episodes.csv: the same pairs as text)",
+}
+"""``--json`` keys whose value is shaped differently from the ``episodes.csv`` column of that name."""
 
 
 def summary_json(r: EpisodeResult) -> dict[str, object]:
-    """The documented JSON shape of ``ego-sim run --json``."""
+    """The documented JSON shape of ``ego-sim run --json`` (docs/outputs.md): the ``episodes.csv`` names."""
     return {
+        "kind": r.kind,
         "config": r.config,
         "scenario": r.parameters.get("scenario"),
         "policy": r.parameters.get("policy"),
         "event_time_s": r.event_time_s,
         "band": r.band,
+        "density_veh_per_km_per_lane": r.density_veh_per_km_per_lane,
         "seed": r.seed,
         "perception": r.perception,
         "ideal_action": r.ideal_action,
         "chosen_action": r.chosen_action,
         "correct": r.correct,
         "crash": r.crash,
-        "crash_time": r.crash_time_s,
+        "crash_time_s": r.crash_time_s,
         "crash_other": r.crash_other or None,
         "end_reason": r.end_reason,
-        "sim_time": r.sim_time_s,
-        "wall_time": round(r.wall_time_s, 3),
+        "sim_time_s": r.sim_time_s,
+        "wall_time_s": round(r.wall_time_s, 3),
         "distance_m": round(r.distance_m, 3),
         "overtakes_started": r.overtakes_started,
         "overtakes_completed": r.overtakes_completed,
         "occupancy_accuracy": r.occupancy_accuracy,
-        "occupancy_accuracy_by_region": (
-            None if r.occupancy_accuracy is None else {k: getattr(r, f"occupancy_accuracy_{k}") for k in CONFIG_REGIONS}
-        ),
+        **{f"occupancy_accuracy_{k}": getattr(r, f"occupancy_accuracy_{k}") for k in CONFIG_REGIONS},
         "velocity_rmse_mps": r.velocity_rmse_mps,
         "lane_offset_rms_m": r.lane_offset_rms_m,
         "decisions": r.decisions,
         "decisions_agreeing": r.decisions_agreeing,
-        "fluent_confusion": {
-            f"free_{k}": {c: getattr(r, f"free_{k}_{c}") for c in ("tp", "fp", "fn", "tn")} for k in CONFIG_REGIONS
-        },
-        "disagreements_by_region": {k: getattr(r, f"disagreements_{k}") for k in CONFIG_REGIONS},
+        **{f"free_{k}_{c}": getattr(r, f"free_{k}_{c}") for k in CONFIG_REGIONS for c in ("tp", "fp", "fn", "tn")},
+        **{f"disagreements_{k}": getattr(r, f"disagreements_{k}") for k in CONFIG_REGIONS},
         "min_ttc_s": r.min_ttc_s,
         "max_drac_mps2": r.max_drac_mps2,
         "min_pet_s": r.min_pet_s,
@@ -122,11 +163,16 @@ def _show(x: float | None, unit: str) -> str:
 def summary_text(r: EpisodeResult) -> str:
     crash = "none" if r.crash is None else f"{r.crash} at {r.crash_time_s:.2f} s with {r.crash_other}"
     rtf = r.sim_time_s / r.wall_time_s if r.wall_time_s > 0 else math.inf
+    what = (
+        f"density {r.density_veh_per_km_per_lane:g} veh/km/lane"
+        if r.kind == "density"
+        else r.config or r.parameters.get("scenario")
+    )
+    verdict = f"  [{'executes its policy' if r.correct else 'does NOT execute its policy'}]" if r.ideal_action else ""
     lines = [
-        f"scenario       {r.config or r.parameters.get('scenario')} ({r.band} band, seed {r.seed}, {r.perception})",
-        f"ideal action   {r.ideal_action}",
-        f"chosen action  {r.chosen_action or '(no decision)'}  "
-        f"[{'executes its policy' if r.correct else 'does NOT execute its policy'}]",
+        f"scenario       {what} ({r.band} band, seed {r.seed}, {r.perception})",
+        f"ideal action   {r.ideal_action or '(none: not a paper scene)'}",
+        f"chosen action  {r.chosen_action or '(no decision)'}{verdict}",
         f"crash          {crash}",
         f"ended by       {r.end_reason}",
         f"distance       {r.distance_m:.1f} m",

@@ -17,6 +17,7 @@ from __future__ import annotations
 import functools
 import math
 import re
+import shlex
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import Field, dataclass, field, fields, replace
 from pathlib import Path
@@ -161,7 +162,12 @@ class EpisodeSpec:
         ),
     )
     density_veh_per_km_per_lane: float | None = field(
-        default=None, metadata=_p("traffic density of a density episode [veh/km/lane]", above=0)
+        default=None,
+        metadata=_p(
+            "traffic density [veh/km/lane]: a density episode (SUMO flows on both lanes) instead of a scenario",
+            flag="--density",
+            above=0,
+        ),
     )
     duration_s: float = field(default=20.0, metadata=_p("simulated time limit [s]", flag="--duration", above=0))
     until: EpisodeEnd = field(
@@ -215,6 +221,14 @@ class EpisodeSpec:
     net: Path = field(
         default_factory=default_net,
         metadata=_p(f"SUMO net of the road ({VTYPE_FILE} beside it)", flag="--net", file="net file"),
+    )
+    road_length_m: float | None = field(
+        default=None,
+        metadata=_p(
+            "a straight road of this length [m], built with netconvert from the net's sources, instead of --net",
+            flag="--road-length",
+            at_least=500.0,
+        ),
     )
     perception: PerceptionMode = field(
         default="sensors",
@@ -510,6 +524,8 @@ def check_relations(spec: EpisodeSpec, where: Callable[[str], str] = flag_or_nam
         from ego_sim import scenarios
 
         scenarios.check_params(spec.params, spec.scenario, where("params"))
+    if spec.road_length_m is not None and Path(spec.net).resolve() != default_net().resolve():
+        raise UserError("a road length builds its own net: give it or a net, not both", where=where("road_length_m"))
     step = spec.step_length_s
     if step > spec.duration_s:
         raise UserError(f"{step:g} s is longer than duration_s {spec.duration_s:g} s", where=where("step_length_s"))
@@ -531,6 +547,59 @@ def check_spec(spec: EpisodeSpec, where: Callable[[str], str] = flag_or_name) ->
     spec = replace(spec, **checked)
     check_relations(spec, where)
     return spec
+
+
+# ----------------------------------------------------------------------------- the command line of an episode
+
+
+def replay_command(spec: EpisodeSpec | Mapping[str, object]) -> str:
+    """The ``ego-sim run`` command line that plays episode ``spec`` again (a spec, or an ``episodes.csv`` row).
+
+    Every schema field with a flag whose value is not the default becomes that flag; the band by
+    name (a campaign's own ``[bands.<name>]`` band has no flag: the command then plays the built-in
+    band of that name, if there is one). Rows give every value as text; empty cells are unset; a
+    row's ``policy`` is a built-in's name or the rules file's stem (the file is its ``rules``), and its
+    ``params`` the ``k=v;k=low:high`` text, one ``--param`` each.
+    """
+    defaults = EpisodeSpec()
+    if isinstance(spec, EpisodeSpec):
+        values: dict[str, object] = {f.name: getattr(spec, f.name) for f in fields(spec)}
+        values["params"] = parameter_columns(spec)["params"]
+    else:
+        values = dict(spec)
+    words = ["ego-sim", "run"]
+    for name, f in spec_fields().items():
+        p = param(f)
+        if p.flag is None or p.output is not None or name not in values:
+            continue
+        value = values[name]
+        if isinstance(value, Band):
+            value = value.name
+        if value is None or value == "":
+            continue
+        if name == "params":
+            words += [w for item in str(value).split(";") if item for w in (p.flag, item)]
+            continue
+        if name == "policy" and isinstance(spec, Mapping) and value not in BUILTIN_POLICIES:
+            continue  # the rules file's stem: the row's rules cell names the file
+        if name != "config" and _same(value, getattr(defaults, name)):
+            continue
+        words += [p.flag, str(value)]
+    return shlex.join(words)
+
+
+def _same(value: object, default: object) -> bool:
+    """A value (perhaps as CSV text) equals a field's default."""
+    if isinstance(default, Band):
+        default = default.name
+    if isinstance(default, bool | int | float) and not isinstance(value, bool):
+        try:
+            return float(str(value)) == float(default)
+        except ValueError:
+            return False
+    if isinstance(default, Path):
+        return Path(str(value)).resolve() == default.resolve()
+    return str(value) == str(default)
 
 
 # ----------------------------------------------------------------------------- the result
@@ -561,7 +630,7 @@ class EpisodeResult:
 
     Attributes (units in the names):
         kind, seed, config, band, density_veh_per_km_per_lane, perception: the spec's identity
-            (config "" for density episodes, density 0.0 for paper ones, band by name).
+            (config "" for density episodes, density None for paper ones: an empty cell, band by name).
         parameters: the spec's other parameters (:func:`parameter_columns`).
         ideal_action: Table 1's action for the scenario, from the solved policy
             ("" for density episodes).
@@ -606,7 +675,7 @@ class EpisodeResult:
     seed: int
     config: str
     band: str
-    density_veh_per_km_per_lane: float
+    density_veh_per_km_per_lane: float | None
     perception: str
     parameters: dict[str, object] = field(default_factory=dict)
     ideal_action: str = ""
@@ -682,7 +751,9 @@ class EpisodeResult:
             seed=spec.seed,
             config=(spec.config or "") if spec.kind == "paper" else "",
             band=spec.band.name,
-            density_veh_per_km_per_lane=float(spec.density_veh_per_km_per_lane or 0.0),
+            density_veh_per_km_per_lane=(
+                None if spec.kind == "paper" else float(spec.density_veh_per_km_per_lane or 0.0)
+            ),
             perception=spec.perception,
             parameters=parameter_columns(spec),
             labels=dict(spec.labels),

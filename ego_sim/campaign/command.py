@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import csv
 import os
 import signal
 import sys
@@ -12,6 +13,9 @@ from types import FrameType
 from ego_sim.paths import CAMPAIGNS_DIR, REPORTS_DIR
 from ego_sim.policy import sandbox
 
+EXIT_EPISODES_FAILED = 1
+"""Exit status of a campaign that wrote everything but in which episodes failed (a user error is 2, Ctrl-C 130)."""
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
@@ -19,15 +23,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         nargs="?",
         type=Path,
         default=CAMPAIGNS_DIR / "paper.toml",
-        help="campaign spec (TOML); default campaigns/paper.toml",
+        metavar="FILE",
+        help="campaign spec (TOML)",
     )
-    parser.add_argument("--workers", type=int, default=None, help="worker processes (default: number of cores)")
-    parser.add_argument("--out", type=Path, default=None, help="output folder (default: reports/<spec name>/)")
-    parser.add_argument("--resume", action="store_true", help="run only the episodes missing from DIR/episodes.csv")
+    parser.add_argument("--workers", type=int, default=None, metavar="N", help="worker processes (unset: one per core)")
+    parser.add_argument(
+        "--out", type=Path, default=None, metavar="DIR", help="output folder (unset: reports/<spec name>/)"
+    )
+    parser.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the campaign in --out DIR: run only the episodes missing from DIR/episodes.csv",
+    )
     parser.add_argument("--retry-failed", action="store_true", help="with --resume, also rerun failed episodes")
-    parser.add_argument("--overwrite", action="store_true", help="start DIR/episodes.csv afresh")
+    parser.add_argument("--overwrite", action="store_true", help="start --out DIR's episodes.csv afresh")
     parser.add_argument("--executor", choices=("local", "dask"), default="local", help="where episodes run")
-    parser.add_argument("--scheduler", default=None, help="Dask scheduler address (default: a local cluster)")
+    parser.add_argument(
+        "--scheduler", default=None, metavar="ADDRESS", help="Dask scheduler address (unset: a local cluster)"
+    )
     sandbox.add_arguments(parser)
 
 
@@ -37,6 +50,15 @@ def _cores() -> int:
         return max(1, len(os.sched_getaffinity(0)))
     except AttributeError:  # not on Linux
         return os.cpu_count() or 1
+
+
+def _failed_in(episodes_csv: Path) -> int:
+    """How many rows of a campaign's ``episodes.csv`` have ``status`` failed."""
+    try:
+        with episodes_csv.open(newline="", encoding="utf-8") as f:
+            return sum(1 for row in csv.DictReader(f) if row.get("status") != "ok")
+    except OSError:
+        return 0
 
 
 def _terminate(signum: int, frame: FrameType | None) -> None:
@@ -83,7 +105,15 @@ def main(args: argparse.Namespace) -> int:
     stats = outcome.stats
     print(
         f"{stats.ran} episodes run ({stats.failed} failed), {stats.skipped} already done, "
-        f"in {stats.wall_time_s:.1f} s on {workers} {executor.name} workers"
+        f"in {stats.wall_time_s:.1f} s on {executor.workers} {executor.name} workers"
     )
     print(f"report: {outcome.report}")
+    failed = _failed_in(out / "episodes.csv")  # this run's, and earlier ones a --resume left alone
+    if failed:  # everything is written; the status says that not every episode ran
+        print(
+            f"ego-sim campaign: {failed} episode{'s' if failed > 1 else ''} failed (their reasons are in the "
+            f"error column of {out / 'episodes.csv'}; rerun them with --resume --retry-failed)",
+            file=sys.stderr,
+        )
+        return EXIT_EPISODES_FAILED
     return 0

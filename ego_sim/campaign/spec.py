@@ -12,6 +12,7 @@ every combination of the lists, times the repetitions::
     repetitions = 10                # episodes per combination ...
     # seeds = [7, 8, 9]             # ... or, instead, these exact episode seeds in every combination
     episode_timeout_s = 900.0       # wall time after which a running episode is killed [s]
+    sumo_output = "none"            # SUMO's FCD + replay per episode: "failures" (failed or crashed), "all", "none"
 
     kind = "paper"                  # "paper" (the occupancy scenarios) or "density" (SUMO flows)
     config = "all"                  # paper: "all", one code like "FTFT", or a list of codes
@@ -41,6 +42,7 @@ from __future__ import annotations
 
 import difflib
 import itertools
+import logging
 import math
 import re
 import tomllib
@@ -49,6 +51,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from ego_sim import vtypes
 from ego_sim.errors import UserError
 from ego_sim.paths import data_root
 from ego_sim.seeding import derive_seed
@@ -66,7 +69,14 @@ from ego_sim.spec import (
 )
 from ego_sim.types import Band
 
-CAMPAIGN_KEYS = ("name", "description", "seed", "repetitions", "seeds", "episode_timeout_s", "bands")
+log = logging.getLogger(__name__)
+
+SUMO_OUTPUT_CHOICES: tuple[str, ...] = ("failures", "all", "none")
+"""The values of ``sumo_output`` (see ``ego_sim.campaign.outputs``)."""
+
+CAMPAIGN_KEYS = (
+    "name", "description", "seed", "repetitions", "seeds", "episode_timeout_s", "bands", "sumo_output",
+)  # fmt: skip
 """The campaign's own keys; every other key is an :class:`EpisodeSpec` field (``bands`` may be either)."""
 
 ALIASES = {
@@ -105,6 +115,8 @@ class CampaignSpec:
         episode_timeout_s: wall-time limit of one episode in a worker [s].
         bands: the bands the spec defines under ``[bands.<name>]``.
         description: free text.
+        sumo_output: which episodes keep SUMO's outputs in ``<out>/sumo/<episode_id>/``:
+            ``"failures"`` (failed or crashed), ``"all"`` or ``"none"`` (``ego_sim.campaign.outputs``).
     """
 
     path: Path
@@ -117,6 +129,7 @@ class CampaignSpec:
     episode_timeout_s: float
     bands: tuple[Band, ...] = ()
     description: str = ""
+    sumo_output: str = "none"
 
     @property
     def kind(self) -> str:
@@ -277,6 +290,8 @@ def parse_spec(data: dict[str, Any], *, path: Path, text: str = "") -> CampaignS
     sweep = tuple((f, axes[f]) for f in order)
     template = replace(EpisodeSpec(), kind=kind, config=None, **{f: v for f, v in given.items() if not _swept(f, v)})
     _check_ids(r, keys, sweep)
+    if kind == "density":
+        _warn_beyond_jam(r, keys[cell], axes[cell], Path(template.net).parent)
     first = {"band": axes["band"][0], cell: axes[cell][0]}
     for combination in _relation_combinations(sweep):
         check_relations(replace(template, **first, **combination), where=lambda f: r.where(keys.get(f, f)))
@@ -302,6 +317,7 @@ def parse_spec(data: dict[str, Any], *, path: Path, text: str = "") -> CampaignS
         episode_timeout_s=r.number("episode_timeout_s", 900.0, above=0),
         bands=custom,
         description=r.string("description", ""),
+        sumo_output=_sumo_output(r),
     )
     if spec.n_episodes > MAX_EPISODES:
         raise r.fail(
@@ -315,6 +331,27 @@ def parse_spec(data: dict[str, Any], *, path: Path, text: str = "") -> CampaignS
 def _swept(field: str, value: Any) -> bool:
     """A field given several values (the scenario parameters are one value: a tuple of ranges)."""
     return isinstance(value, tuple) and field != "params"
+
+
+def _sumo_output(r: _Reader) -> str:
+    choice = r.string("sumo_output", "none")
+    if choice not in SUMO_OUTPUT_CHOICES:
+        raise r.fail("sumo_output", f"must be one of {', '.join(map(repr, SUMO_OUTPUT_CHOICES))}, got {choice!r}")
+    return choice
+
+
+def _warn_beyond_jam(r: _Reader, key: str, densities: tuple[Any, ...], net_dir: Path) -> None:
+    """A warning for each density no lane can hold: SUMO's cars standing minGap apart are fewer per km."""
+    car = vtypes.car(net_dir)
+    jam = car.jam_density_veh_per_km
+    for i, density in enumerate(densities):
+        if float(density) >= jam:
+            where = r.where(key if len(densities) == 1 else f"{key}[{i}]")
+            log.warning(
+                "%s: %g veh/km/lane is beyond the jam density, %.0f veh/km/lane (%g m cars %g m apart): "
+                "SUMO cannot place that many cars and these episodes will fail",
+                where, float(density), jam, car.length_m, car.min_gap_m,
+            )  # fmt: skip
 
 
 def _keys(r: _Reader, fields: set[str]) -> dict[str, str]:

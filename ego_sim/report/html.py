@@ -25,6 +25,7 @@ from ego_sim.report.tables import (
     OUTLIER_FACTOR,
     PAPER_CONFUSION,
     PERCEPTION_REGIONS,
+    RATE_NOTE,
     UNTIMED,
     Row,
     action_title,
@@ -40,6 +41,7 @@ from ego_sim.report.tables import (
     stage_columns,
     timings,
 )
+from ego_sim.spec import replay_command
 from ego_sim.types import CONFIG_REGIONS
 
 VIDEOS_DIR = "videos"
@@ -293,6 +295,7 @@ def _paper(rows: Sequence[Row]) -> str:
         "Brackets: 95% intervals (Wilson's for shares of episodes, the score interval for crashes per "
         "distance); with 0 failures in n episodes the upper bound is about 3/n.</p>",
         f'<div class="wide"><table id="bands"><thead>{head}</thead><tbody>{"".join(body)}</tbody></table></div>',
+        f'<p class="muted">{_e(RATE_NOTE)}.</p>' if any(s.crashes_per_100km is None for s in summaries) else "",
         _scenarios(rows),
         "<h3>Confusion matrices (rows: ideal action, columns: chosen action)</h3>",
     ]
@@ -614,6 +617,8 @@ def _density(rows: Sequence[Row]) -> str:
             f'<h3>Pooled over seeds</h3><div class="wide"><table id="density" class="sortable">'
             f"<thead><tr>{head}</tr></thead><tbody>{body}</tbody></table></div>"
         )
+        if any(p["crashes_per_100km"] is None for p in pooled):
+            out.append(f'<p class="muted">{_e(RATE_NOTE)}.</p>')
     return "".join(out)
 
 
@@ -756,10 +761,14 @@ def _episodes(rows: Sequence[Row], videos: Collection[str] = ()) -> str:
         and (c != "density_veh_per_km_per_lane" or "density" in kinds)
     ] or ["episode_id"]
     with_video = any(r.get("episode_id", "") in videos for r in rows)
-    head = "".join(
-        f"<th class=l>{_e(c)}</th>" if c in ("episode_id", "error", "end_reason") else f"<th>{_e(c)}</th>"
-        for c in present
-    ) + ("<th class=l>video</th>" if with_video else "")
+    head = (
+        "".join(
+            f"<th class=l>{_e(c)}</th>" if c in ("episode_id", "error", "end_reason") else f"<th>{_e(c)}</th>"
+            for c in present
+        )
+        + ("<th class=l>video</th>" if with_video else "")
+        + "<th class=l>replay</th>"
+    )
     body = []
     for r in rows:
         cells = []
@@ -782,9 +791,14 @@ def _episodes(rows: Sequence[Row], videos: Collection[str] = ()) -> str:
                 if episode in videos
                 else "<td></td>"
             )
+        cells.append(
+            f"<td class=l><details><summary>command</summary><code>{_e(replay_command(r))}</code></details></td>"
+        )
         body.append(f"<tr>{''.join(cells)}</tr>")
     return (
         "<h2>Episodes</h2>"
+        '<p class="muted">Each episode plays again from its row\'s command (replay); '
+        "add --trace, --video or --sumo-output to see it.</p>"
         '<input type="search" placeholder="filter rows…" data-filter="episodes" aria-label="filter episodes">'
         f'<div class="scroll"><table id="episodes" class="sortable"><thead><tr>{head}</tr></thead>'
         f"<tbody>{''.join(body)}</tbody></table></div>"

@@ -22,6 +22,8 @@ Facts about SUMO this module relies on:
 
 from __future__ import annotations
 
+import dataclasses
+import logging
 import shutil
 import tempfile
 from pathlib import Path
@@ -50,6 +52,11 @@ from ego_sim.traffic.replay import FCD_PRECISION, SumoOutput
 from ego_sim.traffic.twin import EgoTwin
 from ego_sim.types import EgoPose, RoadGeometry, SsmSummary, SumoCollision, VehicleState
 
+log = logging.getLogger(__name__)
+
+SUMO_WARNINGS_LOGGER = "ego_sim.traffic.sumo"
+"""The logger whose level decides whether SUMO prints its own warnings (INFO or lower: it does)."""
+
 _VARS = (libsumo.VAR_POSITION, libsumo.VAR_ANGLE, libsumo.VAR_SPEED, libsumo.VAR_LANE_INDEX)
 _SIM_VARS = (
     libsumo.VAR_DEPARTED_VEHICLES_IDS,
@@ -74,7 +81,9 @@ def _sumo_command(net_path: Path, vtypes: Path, *, seed: int, step_length_s: flo
         **processing_options(lc_duration_s),
         "precision": str(FCD_PRECISION),
         "no-step-log": "true",
-        "no-warnings": "true",
+        # SUMO prints its warnings (a teleport, an emergency brake) on stderr itself, not through logging:
+        # they are shown when SUMO_WARNINGS_LOGGER is enabled for INFO (ego-sim -v).
+        "no-warnings": "false" if logging.getLogger(SUMO_WARNINGS_LOGGER).isEnabledFor(logging.INFO) else "true",
         "duration-log.disable": "true",
         # SUMO validates XML against schemas only when it finds SUMO_HOME; never needed here.
         "xml-validation": "never",
@@ -164,8 +173,10 @@ class Traffic:
         # SUMO's SSM output goes beside the others, or to a directory of our own, removed at close().
         self._ssm_tmp = self._output is None
         self._ssm_dir = Path(tempfile.mkdtemp(prefix="ego_sim_ssm_")) if self._output is None else self._output.dir
+        cmd += ssm.sumo_options(self._ssm_dir / ssm.SSM_FILE)
+        log.debug("starting %s", " ".join(cmd))
         try:
-            libsumo.start(cmd + ssm.sumo_options(self._ssm_dir / ssm.SSM_FILE))
+            libsumo.start(cmd)
         except libsumo.TraCIException as exc:
             if self._ssm_tmp:
                 shutil.rmtree(self._ssm_dir, ignore_errors=True)
@@ -260,7 +271,8 @@ class Traffic:
         rng: np.random.Generator,
         *,
         ego_clearance_m: float = 20.0,
-    ) -> None:
+        ego_start: flows.EgoStart | None = None,
+    ) -> float | None:
         """What-if traffic on every lane at ``density_veh_per_km_per_lane`` [veh/km/lane].
 
         The road is filled now (:func:`~ego_sim.traffic.flows.plan_fill`:
@@ -275,6 +287,11 @@ class Traffic:
         Randomness: positions and speeds are drawn from a generator spawned
         from ``rng`` here, so later draws from ``rng`` by the caller do not
         change the traffic. SUMO itself draws nothing (sigma 0, speedDev 0).
+
+        Returns the ego twin's start speed [m/s] (None without :meth:`add_ego`): its pose's speed,
+        or less when the car ahead of it is too close (``ego_start``: the ego's blind time and
+        speed-up, :func:`~ego_sim.traffic.flows.safe_ego_speed_mps`); the twin is set to it, and
+        the caller starts its ego at it.
         """
         self._check_open()
         car = car_type(CAR_TYPE)
@@ -282,10 +299,13 @@ class Traffic:
         if self._inflow is not None:
             raise UserError("flows were already added to this run", where="add_flows")
         rng = rng.spawn(1)[0]
-        plan = flows.plan_fill(
-            self._road, density_veh_per_km_per_lane, speed_range_mps, rng, car, ego=self._twin.pose,
-            ego_clearance_m=ego_clearance_m,
+        ego = self._twin.pose
+        plan, ego_speed = flows.plan_fill(
+            self._road, density_veh_per_km_per_lane, speed_range_mps, rng, car, ego=ego,
+            ego_clearance_m=ego_clearance_m, ego_start=ego_start,
         )  # fmt: skip
+        if ego is not None and ego_speed is not None and ego_speed != ego.speed_mps:
+            self._twin.move(dataclasses.replace(ego, speed_mps=ego_speed))
         for c in plan:
             self._cars.insert(
                 c.id, lane=c.lane, x_m=c.x_m, speed_mps=c.speed_mps, desired_mps=c.desired_mps, vtype=CAR_TYPE,
@@ -294,6 +314,7 @@ class Traffic:
         self._inflow = flows.Inflow(
             self._road.n_lanes, density_veh_per_km_per_lane, speed_range_mps, rng, start_s=self._time_s
         )
+        return ego_speed
 
     def _feed_inflow(self) -> None:
         if self._inflow is None:
