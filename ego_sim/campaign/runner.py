@@ -13,6 +13,7 @@ Files in the output folder::
 
 from __future__ import annotations
 
+import csv
 import json
 import logging
 import os
@@ -26,11 +27,12 @@ from typing import TextIO
 
 from ego_sim.campaign.executors import Executor
 from ego_sim.campaign.log import EPISODES_CSV, EpisodeLog
-from ego_sim.campaign.outputs import sumo_outputs
+from ego_sim.campaign.outputs import film_failures, sumo_outputs, videos_up_front
 from ego_sim.campaign.spec import CELL, CampaignSpec, expand, label
 from ego_sim.campaign.worker import columns
 from ego_sim.errors import UserError
 from ego_sim.policy import DEFAULT_GAMMA, Limits, Policy
+from ego_sim.provenance import provenance
 from ego_sim.spec import BUILTIN_POLICIES, EpisodeSpec, campaign_fields
 from ego_sim.types import Band
 
@@ -230,6 +232,7 @@ def spec_record(spec: CampaignSpec) -> dict[str, object]:
         "seeds": list(spec.seeds),
         "episode_timeout_s": spec.episode_timeout_s,
         "sumo_output": spec.sumo_output,
+        "video": spec.video,
         "episodes": spec.n_episodes,
         **template,
         "sweep": {k: [asdict(v) if isinstance(v, Band) else v for v in values] for k, values in spec.sweep},
@@ -263,6 +266,11 @@ def write_policy(rules: Path, out_dir: Path, policy: Policy | None = None) -> Pa
     path = out_dir / "policy.json"
     _write_text(path, json.dumps(record, indent=1, sort_keys=True, default=str) + "\n")
     return path
+
+
+def _rows_by_id(path: Path) -> dict[str, dict[str, str]]:
+    with path.open(newline="", encoding="utf-8") as f:
+        return {row["episode_id"]: row for row in csv.DictReader(f)}
 
 
 def _write_text(path: Path, text: str) -> None:
@@ -299,6 +307,7 @@ def run_campaign(
 
     out_dir.mkdir(parents=True, exist_ok=True)
     episodes, executor = sumo_outputs(expand(spec), executor, spec.sumo_output, out_dir)
+    episodes = videos_up_front(episodes, spec.video, out_dir)
     # Solve first, under the limits and on resume too, every rules file and discount of the campaign: one
     # the solver rejects, one that outgrows the limits or one the simulator cannot drive stops the campaign
     # before any episode runs; the workers then solve in-process. The report shows the first one's policy.
@@ -313,7 +322,8 @@ def run_campaign(
     except OSError:
         source = ""
     _write_text(out_dir / "spec.toml", source)
-    _write_text(out_dir / "campaign.json", json.dumps(spec_record(spec), indent=1) + "\n")
+    record = {**spec_record(spec), "provenance": provenance(rules=spec.values("rules")[0], road=spec.template.net)}
+    _write_text(out_dir / "campaign.json", json.dumps(record, indent=1) + "\n")
     stats = run_episodes(
         episodes,
         out_dir,
@@ -324,5 +334,7 @@ def run_campaign(
         progress=progress,
         title=f"{spec.name} ({executor.name})",
     )
+    if spec.video == "failures":
+        film_failures(episodes, _rows_by_id(out_dir / "episodes.csv"), executor, out_dir)
     built = build_report(out_dir)
     return CampaignOutcome(out_dir=out_dir, stats=stats, report=built.report, summary=built.summary)

@@ -13,6 +13,7 @@ every combination of the lists, times the repetitions::
     # seeds = [7, 8, 9]             # ... or, instead, these exact episode seeds in every combination
     episode_timeout_s = 900.0       # wall time after which a running episode is killed [s]
     sumo_output = "none"            # SUMO's FCD + replay per episode: "failures" (failed or crashed), "all", "none"
+    video = "failures"              # the camera + top-down video per episode, in videos/: the same three choices
 
     kind = "paper"                  # "paper" (the occupancy scenarios) or "density" (SUMO flows)
     config = "all"                  # paper: "all", one code like "FTFT", or a list of codes
@@ -72,10 +73,10 @@ from ego_sim.types import Band
 log = logging.getLogger(__name__)
 
 SUMO_OUTPUT_CHOICES: tuple[str, ...] = ("failures", "all", "none")
-"""The values of ``sumo_output`` (see ``ego_sim.campaign.outputs``)."""
+"""The values of ``sumo_output`` and ``video`` (see ``ego_sim.campaign.outputs``)."""
 
 CAMPAIGN_KEYS = (
-    "name", "description", "seed", "repetitions", "seeds", "episode_timeout_s", "bands", "sumo_output",
+    "name", "description", "seed", "repetitions", "seeds", "episode_timeout_s", "bands", "sumo_output", "video",
 )  # fmt: skip
 """The campaign's own keys; every other key is an :class:`EpisodeSpec` field (``bands`` may be either)."""
 
@@ -117,6 +118,7 @@ class CampaignSpec:
         description: free text.
         sumo_output: which episodes keep SUMO's outputs in ``<out>/sumo/<episode_id>/``:
             ``"failures"`` (failed or crashed), ``"all"`` or ``"none"`` (``ego_sim.campaign.outputs``).
+        video: which episodes get a video ``<out>/videos/<episode_id>.mp4``, the same three choices.
     """
 
     path: Path
@@ -130,6 +132,7 @@ class CampaignSpec:
     bands: tuple[Band, ...] = ()
     description: str = ""
     sumo_output: str = "none"
+    video: str = "failures"
 
     @property
     def kind(self) -> str:
@@ -317,7 +320,8 @@ def parse_spec(data: dict[str, Any], *, path: Path, text: str = "") -> CampaignS
         episode_timeout_s=r.number("episode_timeout_s", 900.0, above=0),
         bands=custom,
         description=r.string("description", ""),
-        sumo_output=_sumo_output(r),
+        sumo_output=_outputs(r, "sumo_output", "none"),
+        video=_outputs(r, "video", "failures"),
     )
     if spec.n_episodes > MAX_EPISODES:
         raise r.fail(
@@ -333,10 +337,10 @@ def _swept(field: str, value: Any) -> bool:
     return isinstance(value, tuple) and field != "params"
 
 
-def _sumo_output(r: _Reader) -> str:
-    choice = r.string("sumo_output", "none")
+def _outputs(r: _Reader, key: str, default: str) -> str:
+    choice = r.string(key, default)
     if choice not in SUMO_OUTPUT_CHOICES:
-        raise r.fail("sumo_output", f"must be one of {', '.join(map(repr, SUMO_OUTPUT_CHOICES))}, got {choice!r}")
+        raise r.fail(key, f"must be one of {', '.join(map(repr, SUMO_OUTPUT_CHOICES))}, got {choice!r}")
     return choice
 
 

@@ -77,6 +77,6 @@ def build_report(out_dir: Path) -> BuiltReport:
         texts.append("\n".join(lines))
     report = out_dir / "report.html"
     tmp = report.with_name(report.name + ".tmp")
-    tmp.write_text(render(rows, campaign, policy), encoding="utf-8")
+    tmp.write_text(render(rows, campaign, policy, folder=out_dir), encoding="utf-8")
     os.replace(tmp, report)
     return BuiltReport(report=report, tables=tuple(tables), summary="\n\n".join(t for t in texts if t))
