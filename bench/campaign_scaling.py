@@ -32,9 +32,9 @@ from collections import defaultdict
 from pathlib import Path
 
 from ego_sim.campaign.executors import LocalExecutor
-from ego_sim.campaign.log import read_rows
 from ego_sim.campaign.runner import run_campaign, run_episodes
 from ego_sim.campaign.spec import expand, load_spec
+from ego_sim.campaign.store import read_episodes_csv
 from ego_sim.paths import CAMPAIGNS_DIR, DEFAULT_RULES
 
 SMALL = """
@@ -74,7 +74,7 @@ def timed_run(spec_path: Path, workers: int, sample: int = 0) -> tuple[float, fl
             failed = run_campaign(spec, Path(tmp), LocalExecutor(workers=workers), progress=sys.stderr).stats.failed
         wall_s = time.perf_counter() - start
         cpu_s = _children_cpu_s() - cpu0  # the worker processes, reaped when the pool closed
-        rows = read_rows(Path(tmp) / "episodes.csv")
+        rows = read_episodes_csv(Path(tmp) / "episodes.csv")
     print(
         f"  workers used {cpu_s:.1f} CPU-s in {wall_s:.1f} s on {workers} worker(s): "
         f"{100 * cpu_s / (wall_s * workers):.0f}% of the cores they could have had "

@@ -1,14 +1,20 @@
-"""Fixtures shared by the episode tests."""
+"""Fixtures shared by the episode and campaign tests."""
 
 from __future__ import annotations
 
+import csv
 import json
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import pytest
 
+from ego_sim.campaign.executors import LocalExecutor
+from ego_sim.campaign.runner import run_campaign
+from ego_sim.campaign.spec import load_spec
+from ego_sim.campaign.worker import WALL_CLOCK_COLUMNS
 from ego_sim.cli import main
+from ego_sim.paths import DEFAULT_RULES
 
 RunTwice = Callable[[Sequence[str]], tuple[list[dict[str, object]], list[bytes]]]
 
@@ -29,3 +35,44 @@ def run_twice(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> RunTwice:
         return outs, traces
 
     return run
+
+
+# A campaign of every configuration in both bands, 32 ground-truth episodes of 3 s.
+TINY_SPEC = f"""
+name = "tiny"
+kind = "paper"
+rules = "{DEFAULT_RULES}"
+perception = "ground_truth"
+duration_s = 3.0
+seed = 11
+repetitions = 1
+configs = "all"
+bands = ["slow", "fast"]
+"""
+
+
+@pytest.fixture(scope="session")
+def spec_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("spec") / "tiny.toml"
+    path.write_text(TINY_SPEC)
+    return path
+
+
+@pytest.fixture(scope="session")
+def reference(spec_file: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The folder of the tiny campaign run once, uninterrupted, on two local workers."""
+    out = tmp_path_factory.mktemp("reference")
+    run_campaign(load_spec(spec_file), out, LocalExecutor(workers=2), progress=None)
+    return out
+
+
+def without_wall_clock(path: Path) -> list[dict[str, str]]:
+    """An ``episodes.csv`` as a plain CSV reader sees it, without the columns that depend on the machine."""
+    with path.open(newline="", encoding="utf-8") as f:
+        return [{k: v for k, v in r.items() if k not in WALL_CLOCK_COLUMNS} for r in csv.DictReader(f)]
+
+
+@pytest.fixture
+def episodes_of() -> Callable[[Path], list[dict[str, str]]]:
+    """:func:`without_wall_clock`, for test modules."""
+    return without_wall_clock

@@ -73,12 +73,12 @@ import json
 from pathlib import Path
 
 import ego_sim
-from ego_sim.campaign.log import read_rows
+from ego_sim.campaign.store import read_episodes_csv
 
 with open("ran.txt", "a") as marker:
     marker.write("ran\\n")
 outcome = ego_sim.run_campaign("{spec}", "out", workers=2, progress=None)
-print(json.dumps([[r["status"], r["error"]] for r in read_rows(outcome.out_dir / "episodes.csv")]))
+print(json.dumps([[r["status"], r["error"]] for r in read_episodes_csv(outcome.out_dir / "episodes.csv")]))
 """
 
 SPEC = """

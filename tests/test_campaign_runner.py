@@ -10,34 +10,24 @@ from __future__ import annotations
 
 import csv
 import os
+import shutil
 import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
 
 from ego_sim.campaign.executors import DaskExecutor, LocalExecutor, make_executor
-from ego_sim.campaign.log import read_rows
 from ego_sim.campaign.runner import run_campaign, run_episodes
 from ego_sim.campaign.spec import expand, load_spec
-from ego_sim.campaign.worker import WALL_CLOCK_COLUMNS, run_one
+from ego_sim.campaign.store import read_episodes_csv, stored_rows
+from ego_sim.campaign.worker import run_one
 from ego_sim.errors import UserError
 from ego_sim.paths import DEFAULT_RULES
 from ego_sim.spec import EpisodeSpec
-
-SPEC = f"""
-name = "tiny"
-kind = "paper"
-rules = "{DEFAULT_RULES}"
-perception = "ground_truth"
-duration_s = 3.0
-seed = 11
-repetitions = 1
-configs = "all"
-bands = ["slow", "fast"]
-"""
 
 REQUIRED_COLUMNS = (
     "campaign", "episode_id", "config", "band", "repetition", "seed", "status", "error", "ideal_action",
@@ -45,29 +35,13 @@ REQUIRED_COLUMNS = (
     "occupancy_accuracy", "velocity_rmse_mps", "lane_offset_rms_m", "timings_s",
 )  # fmt: skip
 
-
-def without_wall_clock(path: Path) -> list[dict[str, str]]:
-    return [{k: v for k, v in r.items() if k not in WALL_CLOCK_COLUMNS} for r in read_rows(path)]
-
-
-@pytest.fixture(scope="module")
-def spec_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    path = tmp_path_factory.mktemp("spec") / "tiny.toml"
-    path.write_text(SPEC)
-    return path
-
-
-@pytest.fixture(scope="module")
-def reference(spec_file: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("reference")
-    run_campaign(load_spec(spec_file), out, LocalExecutor(workers=2), progress=None)
-    return out
+Episodes = Callable[[Path], list[dict[str, str]]]
 
 
 @pytest.mark.slow
 def test_reference_campaign_writes_every_file(reference: Path, spec_file: Path) -> None:
     episodes = expand(load_spec(spec_file))
-    rows = read_rows(reference / "episodes.csv")
+    rows = read_episodes_csv(reference / "episodes.csv")
     assert [r["episode_id"] for r in rows] == [dict(e.labels)["episode_id"] for e in episodes]  # canonical order
     assert [r["status"] for r in rows] == ["ok"] * 32, [r["error"] for r in rows if r["error"]]
     assert set(REQUIRED_COLUMNS) <= set(rows[0])
@@ -75,23 +49,28 @@ def test_reference_campaign_writes_every_file(reference: Path, spec_file: Path) 
     assert all(r["ideal_action"] in ("steady_motion", "keep_distance", "overtaking") for r in rows)
     assert all(float(r["sim_time_s"]) > 0 and float(r["wall_time_s"]) > 0 and r["timings_s"] for r in rows)
     for name in ("report.html", "confusion_slow.csv", "confusion_fast.csv", "bands.csv", "crashes.csv",
-                 "policy.json", "campaign.json", "spec.toml"):  # fmt: skip
+                 "policy.json", "campaign.json", "spec.toml", "campaign.sqlite"):  # fmt: skip
         assert (reference / name).is_file(), name
+    assert stored_rows(reference) == rows  # episodes.csv is the store's export
     with (reference / "bands.csv").open() as f:
         assert [b["episodes"] for b in csv.DictReader(f)] == ["16", "16"]
 
 
 @pytest.mark.slow
-def test_one_worker_gives_the_same_episodes(reference: Path, spec_file: Path, tmp_path: Path) -> None:
+def test_one_worker_gives_the_same_episodes(
+    reference: Path, spec_file: Path, tmp_path: Path, episodes_of: Episodes
+) -> None:
     run_campaign(load_spec(spec_file), tmp_path, LocalExecutor(workers=1), progress=None)
-    assert without_wall_clock(tmp_path / "episodes.csv") == without_wall_clock(reference / "episodes.csv")
+    assert episodes_of(tmp_path / "episodes.csv") == episodes_of(reference / "episodes.csv")
 
 
 @pytest.mark.slow
-def test_dask_local_cluster_gives_the_same_episodes(reference: Path, spec_file: Path, tmp_path: Path) -> None:
+def test_dask_local_cluster_gives_the_same_episodes(
+    reference: Path, spec_file: Path, tmp_path: Path, episodes_of: Episodes
+) -> None:
     pytest.importorskip("distributed", reason="--executor dask needs: pip install dask distributed")
     run_campaign(load_spec(spec_file), tmp_path, DaskExecutor(scheduler=None, workers=2), progress=None)
-    assert without_wall_clock(tmp_path / "episodes.csv") == without_wall_clock(reference / "episodes.csv")
+    assert episodes_of(tmp_path / "episodes.csv") == episodes_of(reference / "episodes.csv")
 
 
 def _worker_pids(parent: int) -> list[int]:
@@ -110,15 +89,15 @@ def _worker_pids(parent: int) -> list[int]:
     return pids
 
 
-def _wait_for_rows(path: Path, n: int, proc: subprocess.Popen[str], timeout_s: float = 60.0) -> None:
+def _wait_for_rows(out: Path, n: int, proc: subprocess.Popen[str], timeout_s: float = 60.0) -> None:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        if path.exists() and len(read_rows(path)) >= n:
+        if len(stored_rows(out)) >= n:
             return
         if proc.poll() is not None:
             pytest.fail(f"campaign ended early with status {proc.returncode}")
         time.sleep(0.01)
-    pytest.fail(f"{path} did not reach {n} rows")
+    pytest.fail(f"{out} did not reach {n} stored episodes")
 
 
 def _cli(*args: str) -> list[str]:
@@ -126,7 +105,9 @@ def _cli(*args: str) -> list[str]:
 
 
 @pytest.mark.slow
-def test_killed_worker_ctrl_c_and_resume(reference: Path, spec_file: Path, tmp_path: Path) -> None:
+def test_killed_worker_ctrl_c_and_resume(
+    reference: Path, spec_file: Path, tmp_path: Path, episodes_of: Episodes
+) -> None:
     out = tmp_path / "out"
     csv_path = out / "episodes.csv"
     proc = subprocess.Popen(
@@ -134,12 +115,12 @@ def test_killed_worker_ctrl_c_and_resume(reference: Path, spec_file: Path, tmp_p
         text=True, env={**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")},
     )  # fmt: skip
     try:
-        _wait_for_rows(csv_path, 1, proc)
+        _wait_for_rows(out, 1, proc)
         # The runner hands the worker its next episode before writing a row, so the worker
         # dies holding an episode.
         (worker,) = _worker_pids(proc.pid)
         os.kill(worker, signal.SIGKILL)
-        _wait_for_rows(csv_path, 3, proc)  # the campaign goes on with a new worker
+        _wait_for_rows(out, 3, proc)  # the campaign goes on with a new worker
         replacement = _worker_pids(proc.pid)
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=60)
@@ -149,7 +130,8 @@ def test_killed_worker_ctrl_c_and_resume(reference: Path, spec_file: Path, tmp_p
     assert proc.returncode == 130, err
     assert "interrupted" in err
     assert "--resume" in err
-    rows = read_rows(csv_path)
+    rows = read_episodes_csv(csv_path)  # exported from the store when the campaign was interrupted
+    assert rows == stored_rows(out)
     assert 3 <= len(rows) < 32
     failed = [r for r in rows if r["status"] != "ok"]
     assert len(failed) == 1
@@ -170,7 +152,7 @@ def test_killed_worker_ctrl_c_and_resume(reference: Path, spec_file: Path, tmp_p
     assert f"{32 - len(rows) + 1} episodes run (0 failed), {len(rows) - 1} already done" in done.stdout
     assert "done, 0 failed, elapsed" in done.stderr
     assert "Confusion, slow band" in done.stdout
-    assert without_wall_clock(csv_path) == without_wall_clock(reference / "episodes.csv")
+    assert episodes_of(csv_path) == episodes_of(reference / "episodes.csv")
 
 
 @pytest.mark.slow
@@ -183,7 +165,7 @@ def test_an_episode_that_raises_is_recorded_and_the_others_run(tmp_path: Path) -
 
     episodes = [episode("a", "TTTT"), episode("b", "TTXT"), episode("c", "FTFT")]
     stats = run_episodes(episodes, tmp_path, LocalExecutor(workers=1))
-    rows = read_rows(tmp_path / "episodes.csv")
+    rows = read_episodes_csv(tmp_path / "episodes.csv")
     assert [r["episode_id"] for r in rows] == ["a", "b", "c"]
     assert [r["status"] for r in rows] == ["ok", "failed", "ok"]
     assert rows[1]["error"].startswith("UserError: --config: unknown scenario 'TTXT'")
@@ -195,16 +177,15 @@ def test_an_episode_that_raises_is_recorded_and_the_others_run(tmp_path: Path) -
 
 def test_an_existing_campaign_is_not_overwritten_or_mixed(reference: Path, spec_file: Path, tmp_path: Path) -> None:
     out = tmp_path / "copy"
-    out.mkdir()
-    (out / "episodes.csv").write_bytes((reference / "episodes.csv").read_bytes())
+    shutil.copytree(reference, out)
     spec = load_spec(spec_file)
     with pytest.raises(UserError, match=r"already holds 32 episodes.*--resume"):
         run_campaign(spec, out, LocalExecutor(workers=1), progress=None)
     stats = run_campaign(spec, out, LocalExecutor(workers=1), resume=True, progress=None).stats
     assert (stats.ran, stats.skipped) == (0, 32)
     other = tmp_path / "other.toml"
-    other.write_text(SPEC.replace("seed = 11", "seed = 12"))
-    with pytest.raises(UserError, match="the spec changed since it was written"):
+    other.write_text(spec_file.read_text().replace("seed = 11", "seed = 12"))
+    with pytest.raises(UserError, match="holds 32 episodes of another campaign; differs: seed 11 there, 12 now"):
         run_campaign(load_spec(other), out, LocalExecutor(workers=1), resume=True, progress=None)
 
 
@@ -232,7 +213,7 @@ def test_an_episode_past_its_timeout_is_killed_and_recorded(tmp_path: Path) -> N
     ]
     executor = LocalExecutor(workers=1, episode_timeout_s=0.5)
     stats = run_episodes(episodes, tmp_path, executor)
-    rows = read_rows(tmp_path / "episodes.csv")
+    rows = read_episodes_csv(tmp_path / "episodes.csv")
     assert [r["error"] for r in rows] == ["timed out after 0.5 s wall time"] * 2
     assert stats.failed == 2
     assert len(executor.worker_pids) == 2  # the killed worker was replaced for the second episode

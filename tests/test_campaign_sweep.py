@@ -4,14 +4,15 @@ no behavior carries out: tests/test_policy_sandbox.py)."""
 
 from __future__ import annotations
 
+import csv
 from pathlib import Path
 
 import pytest
 
 from ego_sim.campaign.executors import LocalExecutor
-from ego_sim.campaign.log import read_rows
 from ego_sim.campaign.runner import run_campaign
 from ego_sim.campaign.spec import load_spec
+from ego_sim.campaign.store import read_episodes_csv
 from ego_sim.episode import _policy, run_episode
 from ego_sim.errors import UserError
 from ego_sim.paths import DEFAULT_RULES
@@ -38,7 +39,7 @@ def test_a_campaign_sweeps_gamma_and_lidar_noise(tmp_path: Path) -> None:
     spec_path = tmp_path / "sweep.toml"
     spec_path.write_text(SWEEP)
     outcome = run_campaign(load_spec(spec_path), tmp_path / "out", LocalExecutor(workers=1), progress=None)
-    rows = {r["episode_id"]: r for r in read_rows(tmp_path / "out" / "episodes.csv")}
+    rows = {r["episode_id"]: r for r in read_episodes_csv(tmp_path / "out" / "episodes.csv")}
     assert list(rows) == [
         "FTFT-slow-gamma=0.5-lidar_noise_std_m=0.05-r00",
         "FTFT-slow-gamma=0.5-lidar_noise_std_m=0.3-r00",
@@ -66,7 +67,8 @@ def test_a_campaign_sweeps_gamma_and_lidar_noise(tmp_path: Path) -> None:
     assert "<h3>lidar_noise_std_m</h3>" in page
     for rate in ("executes its policy", "decisions agreeing", "crashed", "with a conflict"):  # a plot per rate
         assert f"{rate} by lidar_noise_std_m (share)" in page
-    table = read_rows(tmp_path / "out" / "sweep_gamma.csv")
+    with (tmp_path / "out" / "sweep_gamma.csv").open(newline="") as f:
+        table = list(csv.DictReader(f))
     assert [(r["gamma"], r["band"], r["episodes"], r["executes_policy_n"]) for r in table] == [
         ("0.5", "slow", "2", "2"), ("0.9", "slow", "2", "2"),
     ]  # fmt: skip

@@ -1,24 +1,29 @@
 """Reports from campaign files: the paper's tables, the density summary, and an escaped HTML page.
 
-The rows are EpisodeResults written through the campaign's own CSV log, so these tests
-read exactly what a campaign writes.
+The rows are EpisodeResults written through the campaign's own store, so these tests
+read exactly what a campaign writes (folders of earlier versions, an episodes.csv and
+no store: tests/test_report_input.py).
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import json
 import math
 import re
+import sqlite3
 import subprocess
+from collections.abc import Sequence
 from pathlib import Path
 
 import pytest
 
 from ego_sim import cli
-from ego_sim.campaign.log import EpisodeLog, read_rows
-from ego_sim.campaign.worker import columns, failed_row, result_row
+from ego_sim.campaign.runner import policy_json
+from ego_sim.campaign.store import CampaignStore, fingerprint, read_episodes_csv
+from ego_sim.campaign.worker import Row, failed_row, result_row
 from ego_sim.paths import DEFAULT_RULES
 from ego_sim.provenance import provenance
 from ego_sim.report.build import build_report
@@ -30,6 +35,7 @@ from ego_sim.report.tables import (
     PAPER_CONFUSION,
     band_summaries,
     confusion,
+    confusion_file,
     density_pooled,
     density_rows,
     density_summary_text,
@@ -82,14 +88,21 @@ def papers_outcomes(band: str, name: str = "t") -> list[EpisodeResult]:
     return out
 
 
-def write_campaign(out: Path, results: list[EpisodeResult], extra: list[dict[str, object]] = ()) -> None:  # type: ignore[assignment]
-    out.mkdir(parents=True, exist_ok=True)
-    log = EpisodeLog(out / "episodes.csv", columns(), resume=False)
-    for r in results:
-        log.append(result_row(r))
-    for row in extra:
-        log.append(row)
-    log.finish([])
+def write_campaign(out: Path, results: list[EpisodeResult], extra: Sequence[Row] = ()) -> None:
+    """A campaign folder as the runner writes it: the store and its exports."""
+    with CampaignStore.open(out, fingerprint({"test": out.name}, [], []), resume=False, overwrite=False) as store:
+        store.start()
+        for i, row in enumerate([*map(result_row, results), *extra]):
+            store.add(i, row)
+
+
+def write_records(out: Path, *, campaign: object = None, policy: object = None) -> None:
+    """Store a ``campaign.json`` and/or ``policy.json`` record with ``out``'s episodes (as a resume does)."""
+    with CampaignStore.open(out, fingerprint({"test": out.name}, [], []), resume=True, overwrite=False) as store:
+        store.start(
+            campaign=None if campaign is None else json.dumps(campaign),
+            policy=None if policy is None else json.dumps(policy),
+        )
 
 
 def test_tables_reproduce_the_papers_figures_from_the_papers_outcomes(tmp_path: Path) -> None:
@@ -97,7 +110,7 @@ def test_tables_reproduce_the_papers_figures_from_the_papers_outcomes(tmp_path: 
         EpisodeSpec(config="FTFT", band="slow", labels=(("campaign", "t"), ("episode_id", "FTFT-slow-x"))), "boom"
     )
     write_campaign(tmp_path, papers_outcomes("slow") + papers_outcomes("fast"), [failed])
-    rows = read_rows(tmp_path / "episodes.csv")
+    rows = read_episodes_csv(tmp_path / "episodes.csv")
     assert len(rows) == 321
     for band in ("slow", "fast"):
         assert confusion(rows, band).counts == PAPER_CONFUSION[band]
@@ -155,7 +168,7 @@ def test_tables_reproduce_the_papers_figures_from_the_papers_outcomes(tmp_path: 
 def test_an_unexpected_chosen_action_gets_its_own_column(tmp_path: Path) -> None:
     results = [paper_result(0, "slow", "overtaking", "overtaking"), paper_result(1, "slow", "overtaking", "")]
     write_campaign(tmp_path, results)
-    m = confusion(read_rows(tmp_path / "episodes.csv"), "slow")
+    m = confusion(read_episodes_csv(tmp_path / "episodes.csv"), "slow")
     assert m.cols == ("steady_motion", "keep_distance", "overtaking", "(other)")
     assert m.counts[2] == (0, 0, 1, 1)
 
@@ -213,8 +226,8 @@ def test_density_summary_has_one_row_per_density_and_seed(tmp_path: Path) -> Non
     assert float(table[0]["time_to_drive_road_s"]) == pytest.approx(200.0)
     assert float(crashed["min_ttc_s"]) == pytest.approx(3.5)
     assert crashed["sumo_collisions"] == "1"
-    assert len(density_rows(read_rows(tmp_path / "episodes.csv"))) == 3
-    five, twenty = density_pooled(read_rows(tmp_path / "episodes.csv"))
+    assert len(density_rows(read_episodes_csv(tmp_path / "episodes.csv"))) == 3
+    five, twenty = density_pooled(read_episodes_csv(tmp_path / "episodes.csv"))
     assert (twenty["runs"], twenty["km"], twenty["crashes"]) == (2, 3.0, 1)
     assert twenty["crashes_per_100km"] == pytest.approx(100 / 3, abs=1e-3)  # 1 crash in 3 km, pooled
     low, high = poisson_score(1, 0.03)
@@ -223,7 +236,7 @@ def test_density_summary_has_one_row_per_density_and_seed(tmp_path: Path) -> Non
         (0.5, *wilson(1, 2)), abs=1e-4
     )
     assert (twenty["overtakes_started"], twenty["sumo_collisions"]) == (6, 1)
-    text = density_summary_text(read_rows(tmp_path / "episodes.csv"))
+    text = density_summary_text(read_episodes_csv(tmp_path / "episodes.csv"))
     assert f"33.33 [{low:.2f}–{high:.2f}]" in text  # per 100 km, with its interval
     assert isinstance(twenty["overtakes_started"], int)
     assert (five["reached_end"], five["mean_time_to_drive_road_s"], twenty["reached_end"]) == (1, 200.0, 0)
@@ -240,8 +253,8 @@ def test_every_string_from_files_is_escaped(tmp_path: Path) -> None:
     )
     write_campaign(tmp_path, results, [evil_failure])
     evil_provenance = {"git_commit": EVIL, "command_line": EVIL, "rules_file": EVIL, "road_sha256": EVIL}
-    (tmp_path / "campaign.json").write_text(
-        json.dumps({"name": EVIL, "description": EVIL, "kind": "paper", "provenance": evil_provenance})
+    write_records(
+        tmp_path, campaign={"name": EVIL, "description": EVIL, "kind": "paper", "provenance": evil_provenance}
     )
     policy = {
         "rules": EVIL,
@@ -256,7 +269,7 @@ def test_every_string_from_files_is_escaped(tmp_path: Path) -> None:
             }
         ],
     }
-    (tmp_path / "policy.json").write_text(json.dumps(policy))
+    write_records(tmp_path, policy=policy)
     page = build_report(tmp_path).report.read_text()
     assert page.count("<script") == 1  # the page's own sorting script, nothing else
     assert "<img" not in page
@@ -295,7 +308,7 @@ def test_scenario_heatmap_shows_which_states_fail(tmp_path: Path) -> None:
     # The paper's slow band: TTTT 80/80 correct, FFFF 57/60, FTTT 11/20; FTFT only failed.
     failed = failed_row(EpisodeSpec(config="FTFT", band="slow", labels=(("episode_id", "FTFT-slow-x"),)), "boom")
     write_campaign(tmp_path, papers_outcomes("slow"), [failed])
-    rows = read_rows(tmp_path / "episodes.csv")
+    rows = read_episodes_csv(tmp_path / "episodes.csv")
     table = scenario_table(rows)
     assert list(table["config"]) == ["FFFF", "FTFT", "FTTT", "TTTT"]  # the policy table's order
     ftft, fttt = table.iloc[1], table.iloc[2]
@@ -334,7 +347,7 @@ def test_perception_quality_per_band_and_region(tmp_path: Path) -> None:
     slow = papers_outcomes("slow")
     results = [with_perception(slow[0], 1.0, 0.1, 0.02), with_perception(slow[1], 0.5, 0.3, 0.04), slow[2]]
     write_campaign(tmp_path, results)
-    table = perception_table(read_rows(tmp_path / "episodes.csv"))
+    table = perception_table(read_episodes_csv(tmp_path / "episodes.csv"))
     assert list(table.index) == ["slow"]
     slow_row = table.loc["slow"]
     assert slow_row["episodes"] == 2  # the third ran without perception figures
@@ -361,7 +374,7 @@ def test_where_the_time_went_flags_an_episode_50x_slower_than_the_median(tmp_pat
     slow = results[4]
     slow.wall_time_s, slow.timings_s = 52.0, {"sumo": 49.0, "mujoco": 0.5}
     write_campaign(tmp_path, results)
-    rows = read_rows(tmp_path / "episodes.csv")
+    rows = read_episodes_csv(tmp_path / "episodes.csv")
     t = timings(rows)
     assert t["untimed"].iloc[0] == pytest.approx(0.24)  # 1.04 s wall - 0.8 s in the timed stages
     flagged = outliers(t)
@@ -382,7 +395,7 @@ def test_provenance_is_printed_at_the_top(tmp_path: Path) -> None:
     write_campaign(tmp_path, papers_outcomes("slow")[:4])
     assert "Provenance: not recorded in campaign.json." in build_report(tmp_path).report.read_text()
     record = provenance(rules=DEFAULT_RULES, argv=["ego-sim", "campaign", "campaigns/smoke.toml"])
-    (tmp_path / "campaign.json").write_text(json.dumps({"name": "t", "kind": "paper", "provenance": record}))
+    write_records(tmp_path, campaign={"name": "t", "kind": "paper", "provenance": record})
     page = build_report(tmp_path).report.read_text()
     top = page[page.index('<dl class="prov" id="provenance">') : page.index("</dl>")]
     assert page.index('id="provenance"') < page.index("<h2>")
@@ -485,7 +498,7 @@ def test_a_recorded_video_sits_next_to_its_episode(tmp_path: Path) -> None:
 
     results = papers_outcomes("slow")[:3]
     write_campaign(tmp_path, results)
-    rows = read_rows(tmp_path / "episodes.csv")
+    rows = read_episodes_csv(tmp_path / "episodes.csv")
     with_video = results[1].labels["episode_id"]
     with H264Writer(tmp_path / VIDEOS_DIR / f"{with_video}.mp4", fps=10.0) as w:
         w.write(np.zeros((48, 64, 3), np.uint8))
@@ -654,18 +667,14 @@ def test_chromium_plays_the_video_and_refuses_mp4v(tmp_path: Path) -> None:
 @pytest.mark.browser
 @browser
 def test_the_report_does_not_scroll_sideways_in_a_700px_window(tmp_path: Path) -> None:
-    from ego_sim.campaign.runner import write_policy
-
     failed = failed_row(EpisodeSpec(config="FTFT", band="fast", labels=(("episode_id", "FTFT-fast-x"),)), "boom " * 60)
     results = papers_outcomes("slow") + [
         density_result(d, rep, False, 1500.0, "duration") for d in (5, 20, 45) for rep in (0, 1)
     ]
     write_campaign(tmp_path, results, [failed])
-    write_policy(DEFAULT_RULES, tmp_path)
+    write_records(tmp_path, policy=json.loads(policy_json(DEFAULT_RULES)))
     record = provenance(rules=DEFAULT_RULES, argv=["ego-sim", "campaign", "--out", "/a/long/path/" * 12])
-    (tmp_path / "campaign.json").write_text(
-        json.dumps({"name": "t", "rules": str(DEFAULT_RULES), "provenance": record})
-    )
+    write_records(tmp_path, campaign={"name": "t", "rules": str(DEFAULT_RULES), "provenance": record})
     page = build_report(tmp_path).report.read_text()
     probe = tmp_path / "probe.html"
     probe.write_text(
@@ -681,3 +690,28 @@ def test_the_report_does_not_scroll_sideways_in_a_700px_window(tmp_path: Path) -
     width = re.search(r'data-scroll-width="(\d+)"', dom)
     assert width is not None
     assert int(width.group(1)) <= 700
+
+
+def test_report_reads_the_store_and_rewrites_its_exports(tmp_path: Path) -> None:
+    write_campaign(tmp_path, papers_outcomes("slow")[:8])
+    exported = (tmp_path / "episodes.csv").read_bytes()
+    lines = exported.splitlines(keepends=True)
+    (tmp_path / "episodes.csv").write_bytes(exported + lines[1] + lines[2][:30])  # a copied row, a cut one
+    assert cli.main(["report", str(tmp_path)]) == 0
+    assert (tmp_path / "episodes.csv").read_bytes() == exported
+    with (tmp_path / "bands.csv").open() as f:
+        assert [b["episodes"] for b in csv.DictReader(f)] == ["8"]
+
+
+def test_a_crafted_band_in_the_store_names_no_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    write_campaign(tmp_path, papers_outcomes("slow")[:2])
+    with contextlib.closing(sqlite3.connect(tmp_path / "campaign.sqlite")) as conn, conn:
+        (episode, text), _ = conn.execute("SELECT episode_id, row FROM episodes").fetchall()
+        row = dict(json.loads(text), band="../../escaped")
+        conn.execute("UPDATE episodes SET row = ? WHERE episode_id = ?", (json.dumps(row), episode))
+    before = sorted(tmp_path.parent.rglob("*"))
+    assert cli.main(["report", str(tmp_path)]) == 2
+    assert f"episode '{episode}': band '../../escaped' is not a band name" in capsys.readouterr().err
+    assert sorted(tmp_path.parent.rglob("*")) == before
+    with pytest.raises(ValueError, match="no confusion table for band"):
+        confusion_file("../../escaped")

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 from test_report import paper_result, write_campaign
 
-from ego_sim.campaign.log import read_rows
+from ego_sim.campaign.store import read_episodes_csv
 from ego_sim.report import safety, svg
 from ego_sim.report.build import build_report
 from ego_sim.report.stats import wilson
@@ -35,7 +35,7 @@ def campaign(tmp_path: Path) -> list[dict[str, str]]:
         scored(3, "fast", decisions=30, agreeing=30, min_ttc_footprint_s=5.0, max_decel_mps2=1.0),
     ]  # fmt: skip
     write_campaign(tmp_path, results)
-    return read_rows(tmp_path / "episodes.csv")
+    return read_episodes_csv(tmp_path / "episodes.csv")
 
 
 def test_agreement_per_band_and_scenario_with_wilson_intervals(tmp_path: Path) -> None:

@@ -33,10 +33,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--resume",
         action="store_true",
-        help="continue the campaign in --out DIR: run only the episodes missing from DIR/episodes.csv",
+        help="continue the campaign in --out DIR: run only the episodes missing from it (same spec, rules, road)",
     )
     parser.add_argument("--retry-failed", action="store_true", help="with --resume, also rerun failed episodes")
-    parser.add_argument("--overwrite", action="store_true", help="start --out DIR's episodes.csv afresh")
+    parser.add_argument("--overwrite", action="store_true", help="start --out DIR afresh (its episodes are deleted)")
     parser.add_argument("--executor", choices=("local", "dask"), default="local", help="where episodes run")
     parser.add_argument(
         "--scheduler", default=None, metavar="ADDRESS", help="Dask scheduler address (unset: a local cluster)"

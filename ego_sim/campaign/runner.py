@@ -2,35 +2,37 @@
 
 Files in the output folder::
 
+    campaign.sqlite    the store: every finished episode and what produced it (ego_sim.campaign.store)
+    campaign.lock      locked while a campaign (or report) writes the folder
     spec.toml          the spec as given (a copy, for the record)
     campaign.json      the resolved spec (name, kind, perception, ...) for the report
     policy.json        the policy solved once from the spec's rules file, with its Q-values
-    episodes.csv       one row per episode (see ego_sim.campaign.log)
+    episodes.csv       one row per episode, exported from the store
     confusion_<band>.csv, bands.csv, crashes.csv      paper campaigns
     density_summary.csv                               density campaigns
     report.html        the self-contained report
+
+Every check (the folder's lock, its episodes, the spec, rules and road they were run with, the
+rules file's policy) passes before the first of these files is written.
 """
 
 from __future__ import annotations
 
-import csv
+import hashlib
 import json
 import logging
-import os
 import sys
 import threading
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import TextIO
+from typing import Any, TextIO
 
 from ego_sim.campaign.executors import Executor
-from ego_sim.campaign.log import EPISODES_CSV, EpisodeLog
 from ego_sim.campaign.outputs import film_failures, sumo_outputs, videos_up_front
 from ego_sim.campaign.spec import CELL, CampaignSpec, expand, label
-from ego_sim.campaign.worker import columns
-from ego_sim.errors import UserError
+from ego_sim.campaign.store import CampaignStore, Fingerprint, fingerprint, stored_rows
 from ego_sim.policy import DEFAULT_GAMMA, Limits, Policy
 from ego_sim.provenance import provenance
 from ego_sim.spec import BUILTIN_POLICIES, EpisodeSpec, campaign_fields
@@ -152,42 +154,36 @@ def run_episodes(
     progress: TextIO | None = None,
     title: str = "campaign",
 ) -> RunStats:
-    """Run ``episodes`` (each labelled with an ``episode_id``) into ``out_dir/episodes.csv``.
+    """Run ``episodes`` (each labelled with an ``episode_id``) into ``out_dir``'s store and ``episodes.csv``.
 
-    With ``resume`` only episodes missing from the CSV run (and, with ``retry_failed``,
-    those recorded as failed). The file ends sorted in the order of ``episodes``.
+    With ``resume`` only episodes missing from the store run (and, with ``retry_failed``, those
+    recorded as failed); the folder must hold these same episodes. ``episodes.csv`` ends sorted
+    in the order of ``episodes``.
     """
+    with CampaignStore.open(out_dir, episodes_fingerprint(episodes), resume=resume, overwrite=overwrite) as store:
+        store.start(retry_failed=retry_failed)
+        return _run(store, episodes, executor, progress=progress, title=title)
+
+
+def _run(
+    store: CampaignStore, episodes: Sequence[EpisodeSpec], executor: Executor, *, progress: TextIO | None, title: str
+) -> RunStats:
     start = time.monotonic()
-    out_dir.mkdir(parents=True, exist_ok=True)
-    log = EpisodeLog(out_dir / EPISODES_CSV, columns(), resume=resume, overwrite=overwrite)
-    order = [label(e, "episode_id") for e in episodes]
-    try:
-        _check_same_campaign(log, episodes)
-        if retry_failed:
-            log.drop(log.ids() - log.ids(ok_only=True))
-    except BaseException:
-        log.close()
-        raise
-    have = log.ids()
+    position = {label(e, "episode_id"): i for i, e in enumerate(episodes)}
+    have = store.ids()
     todo = [e for e in episodes if label(e, "episode_id") not in have]
     bar = Progress(len(todo), progress, title=title)
     failed = 0
-    interrupted = True
     try:
         bar.start_line()
         for index, row in executor.run(todo):
-            row.setdefault("episode_id", label(todo[index], "episode_id"))
-            log.append(row)
+            episode = str(row.setdefault("episode_id", label(todo[index], "episode_id")))
+            store.add(position.get(episode, len(position)), row)
             ok = row.get("status") == "ok"
             failed += 0 if ok else 1
             bar.update(ok)
-        interrupted = False
     finally:
         bar.close()
-        if interrupted:
-            log.close()
-        else:
-            log.finish(order)
     return RunStats(
         total=len(episodes),
         skipped=len(episodes) - len(todo),
@@ -195,27 +191,6 @@ def run_episodes(
         failed=failed,
         wall_time_s=time.monotonic() - start,
     )
-
-
-def _check_same_campaign(log: EpisodeLog, episodes: Sequence[EpisodeSpec]) -> None:
-    """Refuse to resume into a CSV written for another spec (an id with another seed, or another campaign)."""
-    seeds = {label(e, "episode_id"): str(e.seed) for e in episodes}
-    names = {label(e, "campaign") for e in episodes}
-    for row in log.rows:
-        episode = row.get("episode_id", "")
-        if row.get("campaign", "") not in names:
-            raise UserError(
-                f"holds episodes of campaign {row.get('campaign')!r}, not {', '.join(sorted(names))!r}",
-                where=log.path,
-                hint="use another --out, or --overwrite",
-            )
-        if episode in seeds and row.get("seed") != seeds[episode]:
-            raise UserError(
-                f"episode {episode} has seed {row.get('seed')} there but {seeds[episode]} in the spec; "
-                "the spec changed since it was written",
-                where=log.path,
-                hint="use another --out, or --overwrite",
-            )
 
 
 def spec_record(spec: CampaignSpec) -> dict[str, object]:
@@ -240,6 +215,55 @@ def spec_record(spec: CampaignSpec) -> dict[str, object]:
     return json.loads(json.dumps(record, default=str))
 
 
+# Fields of a spec record that do not change what its episodes do: free text, where the spec
+# file, the rules file and the road's net are (their contents are hashed instead), a count
+# derived from the others, how long a worker waits for an episode, and which SUMO outputs and
+# videos are kept.
+NOT_DETERMINING: frozenset[str] = frozenset(
+    {"description", "spec_file", "path", "rules", "net", "episodes", "episode_timeout_s", "sumo_output", "video"}
+)
+
+
+def determining_record(spec: CampaignSpec) -> dict[str, Any]:
+    """The spec's canonical episode-determining content: its record without the fields above, at any depth."""
+    return _without(spec_record(spec), NOT_DETERMINING)
+
+
+def _without(value: Any, keys: frozenset[str]) -> Any:
+    if isinstance(value, dict):
+        return {k: _without(v, keys) for k, v in value.items() if k not in keys}
+    if isinstance(value, list | tuple):
+        return [_without(v, keys) for v in value]
+    return value
+
+
+def policy_files(spec: CampaignSpec) -> list[Path]:
+    """Every rules file the campaign's episodes solve: its rules, and the policies and references
+    given as files (not the built-in policies), each once."""
+    files = [*spec.values("rules"), *(Path(f) for f in (*spec.values("policy"), *spec.values("reference")) if f)]
+    return list(dict.fromkeys(f for f in files if str(f) not in BUILTIN_POLICIES))
+
+
+def campaign_fingerprint(spec: CampaignSpec) -> Fingerprint:
+    """What a resume of ``spec`` must find in the folder: its determining fields, its rules files, the road."""
+    return fingerprint(determining_record(spec), policy_files(spec), spec.values("net"))
+
+
+# Fields of an episode that say where it writes, not what it does, and the files hashed instead.
+_EPISODE_OUTPUTS = ("trace_path", "sumo_output_dir", "video_path", "rules", "net")
+
+
+def episodes_fingerprint(episodes: Sequence[EpisodeSpec]) -> Fingerprint:
+    """The fingerprint of episodes run without a campaign spec: every episode's own fields, hashed."""
+    records = [{k: v for k, v in asdict(e).items() if k not in _EPISODE_OUTPUTS} for e in episodes]
+    text = json.dumps(records, sort_keys=True, default=str)
+    return fingerprint(
+        {"episodes": len(records), "episodes_sha256": hashlib.sha256(text.encode()).hexdigest()},
+        [e.rules for e in episodes],
+        [e.net for e in episodes],
+    )
+
+
 def solve_policy(rules: Path, limits: Limits, gamma: float = DEFAULT_GAMMA) -> Policy:
     """Solve ``rules`` with discount ``gamma`` under ``limits`` in a child process, refused unless the
     simulator can drive it (:func:`ego_sim.episode.check_policy`)."""
@@ -251,9 +275,9 @@ def solve_policy(rules: Path, limits: Limits, gamma: float = DEFAULT_GAMMA) -> P
     return policy
 
 
-def write_policy(rules: Path, out_dir: Path, policy: Policy | None = None) -> Path:
-    """Write the policy solved from ``rules`` (solved here, under the default limits, if not given)
-    to ``out_dir/policy.json`` (the report's policy table)."""
+def policy_json(rules: Path, policy: Policy | None = None) -> str:
+    """The text of ``policy.json`` (the report's policy table) for the policy solved from ``rules``
+    (solved here, under the default limits, if not given)."""
     if policy is None:
         policy = solve_policy(rules, Limits())
     record = {
@@ -263,20 +287,7 @@ def write_policy(rules: Path, out_dir: Path, policy: Policy | None = None) -> Pa
         "actions": list(policy.actions),
         "rows": policy.rows(),
     }
-    path = out_dir / "policy.json"
-    _write_text(path, json.dumps(record, indent=1, sort_keys=True, default=str) + "\n")
-    return path
-
-
-def _rows_by_id(path: Path) -> dict[str, dict[str, str]]:
-    with path.open(newline="", encoding="utf-8") as f:
-        return {row["episode_id"]: row for row in csv.DictReader(f)}
-
-
-def _write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
+    return json.dumps(record, indent=1, sort_keys=True, default=str) + "\n"
 
 
 @dataclass(frozen=True, slots=True)
@@ -302,39 +313,35 @@ def run_campaign(
 ) -> CampaignOutcome:
     """The whole campaign: files, policy, episodes, tables, report; returns the printed summary too.
 
-    ``limits`` bound the up-front solve of the rules file (default: ``Limits()``)."""
+    ``limits`` bound the up-front solve of the rules file (default: ``Limits()``). The folder
+    stays locked from the first check to the report.
+    """
     from ego_sim.report.build import build_report
 
-    out_dir.mkdir(parents=True, exist_ok=True)
     episodes, executor = sumo_outputs(expand(spec), executor, spec.sumo_output, out_dir)
     episodes = videos_up_front(episodes, spec.video, out_dir)
-    # Solve first, under the limits and on resume too, every rules file and discount of the campaign: one
-    # the solver rejects, one that outgrows the limits or one the simulator cannot drive stops the campaign
-    # before any episode runs; the workers then solve in-process. The report shows the first one's policy.
     limits = limits if limits is not None else Limits()
-    files = [*spec.values("rules"), *(Path(f) for f in (*spec.values("policy"), *spec.values("reference")) if f)]
-    files = [f for f in files if str(f) not in BUILTIN_POLICIES]
-    policies = [solve_policy(r, limits, g) for r in dict.fromkeys(files) for g in spec.values("gamma")]
-    if not (resume and (out_dir / "policy.json").exists()):
-        write_policy(spec.values("rules")[0], out_dir, policies[0])
-    try:
-        source = spec.path.read_text(encoding="utf-8")
-    except OSError:
-        source = ""
-    _write_text(out_dir / "spec.toml", source)
-    record = {**spec_record(spec), "provenance": provenance(rules=spec.values("rules")[0], road=spec.template.net)}
-    _write_text(out_dir / "campaign.json", json.dumps(record, indent=1) + "\n")
-    stats = run_episodes(
-        episodes,
-        out_dir,
-        executor,
-        resume=resume,
-        retry_failed=retry_failed,
-        overwrite=overwrite,
-        progress=progress,
-        title=f"{spec.name} ({executor.name})",
-    )
-    if spec.video == "failures":
-        film_failures(episodes, _rows_by_id(out_dir / "episodes.csv"), executor, out_dir)
-    built = build_report(out_dir)
+    with CampaignStore.open(out_dir, campaign_fingerprint(spec), resume=resume, overwrite=overwrite) as store:
+        # Solve first, under the limits and on resume too, every rules file and discount of the campaign: one
+        # the solver rejects, one that outgrows the limits or one the simulator cannot drive stops the campaign
+        # before any episode runs and before the folder is written; the workers then solve in-process. The
+        # report shows the first one's policy (a resume keeps the one stored with its episodes).
+        policies = [solve_policy(r, limits, g) for r in policy_files(spec) for g in spec.values("gamma")]
+        policy = store.stored_policy() or policy_json(spec.values("rules")[0], policies[0])
+        try:
+            source = spec.path.read_text(encoding="utf-8")
+        except OSError:
+            source = ""
+        record = {**spec_record(spec), "provenance": provenance(rules=spec.values("rules")[0], road=spec.template.net)}
+        store.start(
+            campaign=json.dumps(record, indent=1) + "\n",
+            spec_toml=source,
+            policy=policy,
+            retry_failed=retry_failed,
+        )
+        stats = _run(store, episodes, executor, progress=progress, title=f"{spec.name} ({executor.name})")
+        store.finish()
+        if spec.video == "failures":
+            film_failures(episodes, {r["episode_id"]: r for r in stored_rows(out_dir)}, executor, out_dir)
+        built = build_report(out_dir, export=False)
     return CampaignOutcome(out_dir=out_dir, stats=stats, report=built.report, summary=built.summary)

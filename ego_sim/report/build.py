@@ -1,25 +1,28 @@
-"""Build a campaign folder's tables and ``report.html`` from its files alone.
+"""Build a campaign folder's tables and ``report.html`` from what the folder holds.
 
-Reads ``episodes.csv`` (required), ``campaign.json`` and ``policy.json`` (optional);
+Reads the folder's store (``campaign.sqlite``), or, in a folder written by an earlier
+version, ``episodes.csv`` (required), ``campaign.json`` and ``policy.json`` (optional);
 writes the CSV tables and ``report.html``; returns the text printed at the end of a run.
+Everything is read and checked before the first file is written, and every file is written
+whole (a temporary file, then a rename): bad input leaves the folder as it was.
 """
 
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from ego_sim.campaign.store import FolderData, export_folder, read_folder, write_text_atomic
 from ego_sim.errors import UserError
 from ego_sim.report import compare, sweep
 from ego_sim.report.html import render
 from ego_sim.report.safety import safety_summary_text, write_safety_tables
 from ego_sim.report.tables import (
     density_summary_text,
+    is_table_file,
     paper_summary_text,
-    read_csv,
     write_density_table,
     write_paper_tables,
 )
@@ -34,49 +37,91 @@ class BuiltReport:
     summary: str
 
 
-def _json(path: Path) -> dict[str, Any] | None:
-    if not path.exists():
+def printable(text: str, *, newlines: bool = False) -> str:
+    """``text`` safe to print on a terminal: control and format characters (an ANSI escape, ``\\r``,
+    a bidi override) become Python escapes such as ``\\x1b``; with ``newlines``, ``\\n`` is kept."""
+    if text.isprintable():
+        return text
+    return "".join(c if c.isprintable() or (newlines and c == "\n") else ascii(c)[1:-1] for c in text)
+
+
+def _record(data: FolderData, name: str, text: str | None) -> dict[str, Any] | None:
+    if text is None:
         return None
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError) as exc:
-        raise UserError(f"cannot read it: {exc}", where=path) from None
-    if not isinstance(data, dict):
-        raise UserError("is not a JSON object", where=path)
-    return data
+        record = json.loads(text)
+    except ValueError as exc:
+        raise UserError(f"is not valid JSON: {exc}", where=data.where(name)) from None
+    if not isinstance(record, dict):
+        raise UserError("is not a JSON object", where=data.where(name))
+    return record
 
 
-def build_report(out_dir: Path) -> BuiltReport:
-    """Write the tables and ``out_dir/report.html`` from the CSV and JSON files in ``out_dir``."""
-    episodes = out_dir / "episodes.csv"
-    if not episodes.is_file():
-        raise UserError("no episodes.csv here", where=out_dir, hint="pass the folder a campaign wrote (its --out)")
-    rows = read_csv(episodes)
-    campaign = _json(out_dir / "campaign.json") or {}
-    policy = _json(out_dir / "policy.json")
-    tables: list[Path] = []
+def check_policy(policy: dict[str, Any] | None, where: str) -> dict[str, Any] | None:
+    """Refuse a ``policy.json`` record whose shape the report's policy table cannot show."""
+    if policy is None:
+        return None
+    for key in ("fluents", "actions"):
+        names = policy.get(key)
+        if names is not None and not (isinstance(names, list) and all(isinstance(n, str) for n in names)):
+            raise UserError(f"{key} must be a list of names, got {type(names).__name__}", where=where)
+    rows = policy.get("rows", [])
+    if not isinstance(rows, list):
+        raise UserError(f"rows must be a list, got {type(rows).__name__}", where=where)
+    for i, row in enumerate(rows):
+        if not isinstance(row, dict):
+            raise UserError(f"rows[{i}] must be an object, got {type(row).__name__}", where=where)
+        for key in ("state", "q"):
+            if key in row and not isinstance(row[key], dict):
+                raise UserError(f"rows[{i}].{key} must be an object, got {type(row[key]).__name__}", where=where)
+    return policy
+
+
+def build_report(out_dir: Path, *, export: bool = True) -> BuiltReport:
+    """Write the tables and ``out_dir/report.html`` from the folder's episodes and records.
+
+    Args:
+        out_dir: a campaign folder.
+        export: also rewrite ``episodes.csv`` and the other exports from the store (a folder
+            with one); the runner, which has just done so, passes False.
+    """
+    data = read_folder(out_dir)
+    rows = data.rows
+    campaign = _record(data, "campaign.json", data.campaign) or {}
+    policy = check_policy(_record(data, "policy.json", data.policy), data.where("policy.json"))
+    page = render(rows, campaign, policy, folder=out_dir)
     texts = []
     if any(r.get("kind") == "paper" for r in rows):
-        tables += write_paper_tables(out_dir, rows)
         texts.append(paper_summary_text(rows))
     if any(r.get("kind") == "density" for r in rows):
-        tables.append(write_density_table(out_dir, rows))
         texts.append(density_summary_text(rows))
-    tables += sweep.write_sweep_tables(out_dir, rows, campaign)
-    tables += write_safety_tables(out_dir, rows)
     texts.append(safety_summary_text(rows))
     if compare.has_policies(rows):
-        tables += compare.write_comparison_tables(out_dir, rows)
         texts.append(compare.comparison_text(rows))
     failed = [r for r in rows if r.get("status") != "ok"]
     if failed:
         lines = [f"{len(failed)} episodes failed:"]
-        lines += [f"  {r.get('episode_id', '?')}: {r.get('error', '')}" for r in failed[:10]]
+        lines += [f"  {printable(r.get('episode_id', '?'))}: {printable(r.get('error', ''))}" for r in failed[:10]]
         if len(failed) > 10:
             lines.append(f"  ... and {len(failed) - 10} more (see episodes.csv)")
         texts.append("\n".join(lines))
+
+    # Everything is read and checked: the writing starts.
+    if data.stored and export:
+        export_folder(out_dir)
+    tables: list[Path] = []
+    if any(r.get("kind") == "paper" for r in rows):
+        tables += write_paper_tables(out_dir, rows)
+    if any(r.get("kind") == "density" for r in rows):
+        tables.append(write_density_table(out_dir, rows))
+    tables += sweep.write_sweep_tables(out_dir, rows, campaign)
+    tables += write_safety_tables(out_dir, rows)
+    if compare.has_policies(rows):
+        tables += compare.write_comparison_tables(out_dir, rows)
+    for path in sorted(out_dir.glob("*.csv")):  # a table of what this folder held before --overwrite
+        if path not in tables and is_table_file(path.name):
+            path.unlink()
     report = out_dir / "report.html"
-    tmp = report.with_name(report.name + ".tmp")
-    tmp.write_text(render(rows, campaign, policy, folder=out_dir), encoding="utf-8")
-    os.replace(tmp, report)
-    return BuiltReport(report=report, tables=tuple(tables), summary="\n\n".join(t for t in texts if t))
+    write_text_atomic(report, page)
+    summary = "\n\n".join(t for t in texts if t)
+    return BuiltReport(report=report, tables=tuple(tables), summary=printable(summary, newlines=True))

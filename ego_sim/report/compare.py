@@ -24,6 +24,7 @@ from pathlib import Path
 import pandas as pd
 
 from ego_sim.report.stats import Share
+from ego_sim.report.tables import write_frame
 
 Row = dict[str, str]
 
@@ -117,9 +118,7 @@ def write_comparison_tables(out_dir: Path, rows: Sequence[Row]) -> list[Path]:
     paths = []
     by_scenario = [c for c in ("scenario", "config", "band") if any(r.get(c) for r in rows)]
     for name, by in (("policies.csv", ()), ("policies_by_scenario.csv", by_scenario)):
-        path = out_dir / name
-        comparison(rows, by).to_csv(path, index=False)
-        paths.append(path)
+        paths.append(write_frame(out_dir / name, comparison(rows, by)))
     return paths
 
 

@@ -28,6 +28,7 @@ import pandas as pd
 from ego_sim.report import svg
 from ego_sim.report.compare import conflicted
 from ego_sim.report.stats import Share
+from ego_sim.report.tables import write_frame
 
 Row = dict[str, str]
 
@@ -107,9 +108,7 @@ def write_sweep_tables(out_dir: Path, rows: Sequence[Row], campaign: Mapping[str
     """``sweep_<field>.csv`` for every swept field (see :func:`swept_fields`)."""
     paths = []
     for field in swept_fields(campaign):
-        path = out_dir / f"sweep_{field}.csv"
-        sweep_table(rows, field).to_csv(path, index=False)
-        paths.append(path)
+        paths.append(write_frame(out_dir / f"sweep_{field}.csv", sweep_table(rows, field)))
     return paths
 
 

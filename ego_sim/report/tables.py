@@ -17,6 +17,7 @@ from typing import get_args
 
 import pandas as pd
 
+from ego_sim.campaign.store import BAND_NAME, atomic_file
 from ego_sim.report.stats import Share, poisson_score, wilson
 from ego_sim.types import CONFIG_REGIONS, CrashKind
 
@@ -67,13 +68,59 @@ def as_bool(value: str | None) -> bool:
     return (value or "").strip().lower() in ("true", "1", "yes")
 
 
-def read_csv(path: Path) -> list[Row]:
-    with path.open(newline="", encoding="utf-8") as f:
-        return list(csv.DictReader(f))
+def confusion_file(band: str) -> str:
+    """The confusion table's file name for ``band``: a band name as campaign specs write it, never a path."""
+    if not BAND_NAME.fullmatch(band):
+        raise ValueError(f"no confusion table for band {band!r}")
+    return f"confusion_{band}.csv"
+
+
+# The report's tables besides confusion_<band>.csv and sweep_<field>.csv (it removes those a
+# folder no longer has data for).
+TABLE_FILES: tuple[str, ...] = (
+    "bands.csv",
+    "crashes.csv",
+    "scenarios.csv",
+    "density_summary.csv",
+    "agreement.csv",
+    "disagreement_causes.csv",
+    "safety.csv",
+    "worst_episodes.csv",
+    "policies.csv",
+    "policies_by_scenario.csv",
+)
+
+
+def is_table_file(name: str) -> bool:
+    """True for the name of one of the report's tables: :data:`TABLE_FILES`, ``confusion_<band>.csv``
+    for a band name, ``sweep_<field>.csv`` for an episode field."""
+    from ego_sim.spec import spec_fields
+
+    band = name.removeprefix("confusion_").removesuffix(".csv")
+    field = name.removeprefix("sweep_").removesuffix(".csv")
+    return (
+        name in TABLE_FILES
+        or (name == f"confusion_{band}.csv" and BAND_NAME.fullmatch(band) is not None)
+        or (name == f"sweep_{field}.csv" and field in spec_fields())
+    )
+
+
+def _table_path(path: Path) -> Path:
+    if not is_table_file(path.name):
+        raise ValueError(f"{path.name!r} is not one of the report's tables")
+    return path
+
+
+def write_frame(path: Path, table: pd.DataFrame) -> Path:
+    """Write a pandas table whole (a temporary file, then a rename)."""
+    with atomic_file(_table_path(path)) as f:
+        table.to_csv(f, index=False)
+    return path
 
 
 def write_csv(path: Path, header: Sequence[str], rows: Iterable[Sequence[object]]) -> Path:
-    with path.open("w", newline="", encoding="utf-8") as f:
+    """Write a table whole (a temporary file, then a rename)."""
+    with atomic_file(_table_path(path)) as f:
         writer = csv.writer(f)
         writer.writerow(header)
         for row in rows:
@@ -297,7 +344,7 @@ def write_paper_tables(out_dir: Path, rows: Sequence[Row]) -> list[Path]:
         m = confusion(rows, band)
         written.append(
             write_csv(
-                out_dir / f"confusion_{band}.csv",
+                out_dir / confusion_file(band),
                 ["ideal \\ chosen", *(action_title(c) if c != OTHER else OTHER for c in m.cols)],
                 [[action_title(a), *counts] for a, counts in zip(m.rows, m.counts, strict=True)],
             )
@@ -353,8 +400,7 @@ def write_paper_tables(out_dir: Path, rows: Sequence[Row]) -> list[Path]:
             [[s.band, t, s.crashes[t]] for s in summaries for t in types],
         )
     )
-    scenario_table(rows).to_csv(out_dir / "scenarios.csv", index=False)
-    written.append(out_dir / "scenarios.csv")
+    written.append(write_frame(out_dir / "scenarios.csv", scenario_table(rows)))
     return written
 
 
