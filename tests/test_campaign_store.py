@@ -298,3 +298,18 @@ def test_out_that_is_a_file_is_refused_with_one_line(
         line = one_line_error(capsys.readouterr().err)
         assert str(not_a_folder) in line
     assert not_a_folder.read_text() == "mine\n"
+
+
+@pytest.mark.slow
+def test_workers_are_capped_at_the_episodes_and_warned_above_the_cores(spec_file: Path, tmp_path: Path) -> None:
+    spec = tmp_path / "two.toml"
+    spec.write_text(spec_file.read_text().replace('configs = "all"', 'configs = ["FTFT"]'))
+    one_core = min(os.sched_getaffinity(0))
+    done = subprocess.run(
+        cli_command("campaign", str(spec), "--out", str(tmp_path / "out"), "--workers", "1000"),
+        capture_output=True, text=True, timeout=300, check=False,
+        preexec_fn=lambda: os.sched_setaffinity(0, {one_core}),  # this campaign may use one core
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert "warning: --workers 1000 starts 2 worker processes on 1 core;" in done.stderr
+    assert "on 2 local workers" in done.stdout

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import logging
 import os
 import signal
 import sys
@@ -12,6 +13,8 @@ from types import FrameType
 
 from ego_sim.paths import CAMPAIGNS_DIR, REPORTS_DIR
 from ego_sim.policy import sandbox
+
+log = logging.getLogger(__name__)
 
 EXIT_EPISODES_FAILED = 1
 """Exit status of a campaign that wrote everything but in which episodes failed (a user error is 2, Ctrl-C 130)."""
@@ -61,6 +64,23 @@ def _failed_in(episodes_csv: Path) -> int:
         return 0
 
 
+def _workers(requested: int | None, episodes: int) -> int:
+    """Worker processes for a campaign of ``episodes``: no more than it has episodes; a warning above the cores."""
+    cores = _cores()
+    if requested is None:
+        return min(cores, episodes)
+    workers = min(requested, episodes) if requested >= 1 else requested  # below 1: the executor refuses it
+    if workers > cores:
+        log.warning(
+            "--workers %d starts %d worker processes on %d core%s; they share them, and every episode runs slower",
+            requested,
+            workers,
+            cores,
+            "s" if cores > 1 else "",
+        )
+    return workers
+
+
 def _terminate(signum: int, frame: FrameType | None) -> None:
     raise KeyboardInterrupt
 
@@ -76,7 +96,7 @@ def main(args: argparse.Namespace) -> int:
     limits = sandbox.from_args(args)
     spec = load_spec(args.spec)
     out = args.out if args.out is not None else REPORTS_DIR / spec.name
-    workers = args.workers if args.workers is not None else _cores()
+    workers = _workers(args.workers, spec.n_episodes)
     executor = make_executor(
         args.executor, workers=workers, scheduler=args.scheduler, episode_timeout_s=spec.episode_timeout_s
     )
