@@ -285,6 +285,23 @@ def test_a_refused_campaign_writes_nothing_in_the_folder(
         assert snapshot(out) == before, args
 
 
+def test_a_folder_of_an_earlier_version_is_reported_but_not_resumed(
+    reference: Path, spec_file: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "out"
+    shutil.copytree(reference, out)
+    for name in ("campaign.sqlite", LOCK_FILE, "report.html"):  # as earlier versions left a folder
+        (out / name).unlink()
+    before = snapshot(out)
+    assert cli.main(["campaign", str(spec_file), "--out", str(out), "--resume"]) == 2
+    assert "written by an earlier ego-sim" in one_line_error(capsys.readouterr().err)
+    assert snapshot(out) == before
+    assert cli.main(["report", str(out)]) == 0  # read with the strict reader
+    assert "Confusion, slow band" in capsys.readouterr().out
+    assert (out / "report.html").is_file()
+    assert not (out / "campaign.sqlite").exists()
+
+
 # ----------------------------------------------------------------------------- the command's own checks
 
 

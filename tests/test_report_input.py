@@ -7,6 +7,7 @@ reaches the terminal with its control characters.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 from collections.abc import Callable
 from pathlib import Path
@@ -50,6 +51,18 @@ def _lines(path: Path) -> list[bytes]:
     return path.read_bytes().splitlines(keepends=True)
 
 
+def _set(folder: Path, row: int, **values: str) -> None:
+    """Set cells of one row of ``folder``'s episodes.csv (0 = the first row after the header)."""
+    path = folder / "episodes.csv"
+    with path.open(newline="", encoding="utf-8") as f:
+        rows = list(csv.DictReader(f))
+    rows[row] |= values
+    with path.open("w", newline="", encoding="utf-8") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+
+
 BAD: dict[str, Callable[[Path], None]] = {
     "binary": lambda d: (d / "episodes.csv").write_bytes(bytes(range(256)) * 8),
     "not UTF-8": lambda d: (d / "episodes.csv").write_bytes(b"episode_id,status\n\xff\xfe,ok\n"),
@@ -69,6 +82,12 @@ BAD: dict[str, Callable[[Path], None]] = {
     "a band with an escape": lambda d: (d / "episodes.csv").write_bytes(
         (d / "episodes.csv").read_bytes().replace(b",slow,", b",\x1b[31mslow,", 1)
     ),
+    "a number that is text": lambda d: _set(d, 0, sim_time_s="three"),
+    "a number no episode gives": lambda d: _set(d, 1, distance_m="1e308"),
+    "a negative count": lambda d: _set(d, 0, decisions="-2"),
+    "a count that is not whole": lambda d: _set(d, 2, hard_brakes="1.5"),
+    "more agreeing than decisions": lambda d: _set(d, 1, decisions="3", decisions_agreeing="4"),
+    "a density of zero": lambda d: _set(d, 0, kind="density", density_veh_per_km_per_lane="0"),
     "policy not JSON": lambda d: (d / "policy.json").write_text('{"rows": ['),
     "policy not UTF-8": lambda d: (d / "policy.json").write_bytes(b'{"rules": "\xff"}'),
     "policy rows not a list": lambda d: (d / "policy.json").write_text('{"rows": 5}'),
@@ -132,3 +151,15 @@ def test_control_characters_from_data_are_escaped_on_the_terminal(
     assert "1 episodes failed" in out
     assert not any(c in out for c in "\x1b\x07\r\u202e")
     assert "FTFT-slow-\\x1b]0;pwned\\x07: boom \\x1b[2J\\x1b[31mred\\u202e" in out
+
+
+@pytest.mark.parametrize("value", ["nan", "-inf", "0", "-5", "1e-320", "1e-300", "-1e11"])
+@pytest.mark.parametrize("kind", ["paper", "density"])
+def test_odd_numbers_are_shown_not_a_traceback(kind: str, value: str, tmp_path: Path) -> None:
+    identity = {"episode_id", "status", "kind", "band", "density_veh_per_km_per_lane"}
+    rows = [dict(result(i), kind=kind, density_veh_per_km_per_lane="1e11" if i else "5") for i in range(3)]
+    numbers = [f.name for f in dataclasses.fields(EpisodeResult) if f.type in ("float", "float | None")]
+    rows[1] |= {c: value for c in numbers if c not in identity}
+    legacy_folder(tmp_path, rows)
+    assert cli.main(["report", str(tmp_path)]) == 0
+    assert (tmp_path / "report.html").is_file()

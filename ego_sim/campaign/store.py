@@ -33,7 +33,9 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import dataclasses
 import fcntl
+import functools
 import hashlib
 import io
 import json
@@ -49,7 +51,7 @@ from typing import IO, Any, get_args
 
 from ego_sim.campaign.worker import Row, columns
 from ego_sim.errors import UserError
-from ego_sim.spec import ScenarioKind
+from ego_sim.spec import EpisodeResult, ScenarioKind
 
 STORE_FILE = "campaign.sqlite"
 LOCK_FILE = "campaign.lock"
@@ -562,16 +564,51 @@ def check_row(row: Mapping[str, str], where: str) -> None:
             raise UserError(f"{key} {_brief(row.get(key))} is not one of {', '.join(allowed)}", where=where)
     if not BAND_NAME.fullmatch(row.get("band") or ""):
         raise UserError(f"band {_brief(row.get('band'))} is not a band name (letters, digits, '_')", where=where)
-    if row["kind"] == "density" and not _is_finite(row.get("density_veh_per_km_per_lane")):
+    for key in numeric_columns():
+        text = row.get(key) or ""
+        if text and not _is_number(text):
+            raise UserError(f"{key} {_brief(text)} is not a number (of magnitude below {MAX_MAGNITUDE:g})", where=where)
+    for key in count_columns():
+        text = row.get(key) or ""
+        if text and not (_is_number(text) and float(text) >= 0 and float(text).is_integer()):
+            raise UserError(f"{key} {_brief(text)} is not a count (a whole number >= 0)", where=where)
+    for part, whole in COUNTED_AMONG.items():
+        if float(row.get(part) or 0) > float(row.get(whole) or 0):
+            raise UserError(f"{part} {row.get(part)} is more than {whole} {row.get(whole) or 0}", where=where)
+    if row["kind"] == "density" and not 0 < float(row.get("density_veh_per_km_per_lane") or 0) < MAX_MAGNITUDE:
         value = _brief(row.get("density_veh_per_km_per_lane"))
-        raise UserError(f"density_veh_per_km_per_lane {value} is not a number", where=where)
+        raise UserError(f"density_veh_per_km_per_lane {value} is not a density > 0", where=where)
 
 
-def _is_finite(text: str | None) -> bool:
+# Counts, seconds, metres, shares: no episode gives a magnitude near this. Beyond it a value
+# comes from a crafted file, and the report's sums and scales of it overflow.
+MAX_MAGNITUDE = 1e12
+
+
+# A count that is a part of another count of the same episode.
+COUNTED_AMONG: dict[str, str] = {"decisions_agreeing": "decisions"}
+
+
+@functools.cache
+def numeric_columns() -> tuple[str, ...]:
+    """The result fields that hold a number or nothing (from :class:`~ego_sim.spec.EpisodeResult`)."""
+    numeric = ("float", "int", "float | None", "int | None")
+    return tuple(f.name for f in dataclasses.fields(EpisodeResult) if f.type in numeric)
+
+
+@functools.cache
+def count_columns() -> tuple[str, ...]:
+    """The result fields that hold a whole number (counts, seeds, a lane index)."""
+    return tuple(f.name for f in dataclasses.fields(EpisodeResult) if f.type in ("int", "int | None"))
+
+
+def _is_number(text: str) -> bool:
+    """A number the report can use; nan and inf count as missing, as the report reads them."""
     try:
-        return math.isfinite(float(text or "nan"))
+        number = float(text)
     except ValueError:
         return False
+    return not math.isfinite(number) or abs(number) < MAX_MAGNITUDE
 
 
 def read_folder(folder: Path) -> FolderData:

@@ -656,6 +656,8 @@ DENSITY_ID_COLUMNS: tuple[str, ...] = (
 
 def _metric_value(metric: DensityMetric, row: Row) -> float | int | None:
     value = metric.value(row)
+    if value is not None and not math.isfinite(value):  # a ratio over a vanishing distance or time
+        return None
     if value is not None and metric.unit == "count" and value.is_integer():
         return int(value)
     return _round(value, 5)
