@@ -64,14 +64,17 @@ POLICY_JSON = "policy.json"
 EXPORTS: tuple[tuple[str, str], ...] = ((SPEC_TOML, "spec_toml"), (CAMPAIGN_JSON, "campaign"), (POLICY_JSON, "policy"))
 
 SCHEMA_VERSION = 1
+# Rows are JSON objects of about 1.3 kB: ordinary rowid tables keep them 2.5 times smaller than
+# WITHOUT ROWID ones (SQLite advises those for rows under a twentieth of a page), measured on
+# paper_quick's 64 episodes (120 kB against 315 kB).
 _SCHEMA = """
-CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL) WITHOUT ROWID;
+CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS episodes (
     episode_id TEXT PRIMARY KEY,
     position INTEGER NOT NULL,
     status TEXT NOT NULL CHECK (status IN ('ok', 'failed')),
     row TEXT NOT NULL
-) WITHOUT ROWID;
+);
 CREATE INDEX IF NOT EXISTS episodes_in_order ON episodes (position, episode_id);
 """
 
@@ -291,11 +294,18 @@ def _connect(db: Path) -> sqlite3.Connection:
 
 
 def _create(db: Path) -> sqlite3.Connection:
-    conn = sqlite3.connect(db, isolation_level=None)
-    conn.execute("PRAGMA journal_mode = WAL")
-    conn.executescript(_SCHEMA)
-    conn.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
-    return conn
+    """A new, empty store, built beside ``db`` and renamed into place: no one sees half a store."""
+    tmp = db.with_name(db.name + ".tmp")
+    for suffix in ("", "-wal", "-shm"):
+        Path(f"{tmp}{suffix}").unlink(missing_ok=True)
+    conn = sqlite3.connect(tmp, isolation_level=None)
+    try:
+        conn.execute("PRAGMA journal_mode = WAL")  # kept in the file
+        conn.executescript(_SCHEMA + f"PRAGMA user_version = {SCHEMA_VERSION};")
+    finally:
+        conn.close()  # the last connection: the log is folded into the file and removed
+    os.replace(tmp, db)
+    return _connect(db)
 
 
 @contextlib.contextmanager
@@ -423,11 +433,6 @@ class CampaignStore:
                 hint="pass --overwrite to start afresh, or another --out",
             )
 
-    @property
-    def resuming(self) -> bool:
-        """True when the folder's episodes are kept (a resume of the same campaign)."""
-        return not self._reset
-
     def stored_policy(self) -> str | None:
         """The policy (``policy.json`` text) stored with the episodes being resumed, if any."""
         if self._reset or self._conn is None:
@@ -479,9 +484,9 @@ class CampaignStore:
         self._writer = csv.DictWriter(self._live, fieldnames=columns(), restval="", extrasaction="ignore")
 
     def ids(self) -> set[str]:
-        """Episode ids in the store."""
-        if self._conn is None or self._reset:
-            return set()
+        """Episode ids in the store (once :meth:`start` has run)."""
+        if self._conn is None or self._live is None:
+            raise RuntimeError("the store is not started")
         return {r[0] for r in self._conn.execute("SELECT episode_id FROM episodes")}
 
     def add(self, position: int, row: Row) -> None:
