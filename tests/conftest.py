@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import csv
 import json
-from collections.abc import Callable, Sequence
+import os
+import subprocess
+import sys
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 import pytest
@@ -76,3 +79,49 @@ def without_wall_clock(path: Path) -> list[dict[str, str]]:
 def episodes_of() -> Callable[[Path], list[dict[str, str]]]:
     """:func:`without_wall_clock`, for test modules."""
     return without_wall_clock
+
+
+def spawned_children(parent: int) -> list[int]:
+    """Pids of the campaign worker processes started by ``parent``."""
+    pids = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            ppid = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            cmdline = (entry / "cmdline").read_bytes()
+        except (OSError, IndexError, ValueError):
+            continue
+        if ppid == parent and b"executors import serve" in cmdline:
+            pids.append(int(entry.name))
+    return pids
+
+
+@pytest.fixture
+def worker_pids() -> Callable[[int], list[int]]:
+    """:func:`spawned_children`, for test modules."""
+    return spawned_children
+
+
+StartCampaign = Callable[..., "subprocess.Popen[str]"]
+
+
+@pytest.fixture
+def start_campaign() -> Iterator[StartCampaign]:
+    """Start ``ego-sim campaign ARGS`` as a process of its own; one still running at the test's end is killed."""
+    started: list[subprocess.Popen[str]] = []
+
+    def start(*args: str) -> subprocess.Popen[str]:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "ego_sim", "campaign", *args],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+            env={**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")},
+        )  # fmt: skip
+        started.append(proc)
+        return proc
+
+    yield start
+    for proc in started:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()

@@ -36,6 +36,8 @@ REQUIRED_COLUMNS = (
 )  # fmt: skip
 
 Episodes = Callable[[Path], list[dict[str, str]]]
+WorkerPids = Callable[[int], list[int]]
+StartCampaign = Callable[..., "subprocess.Popen[str]"]
 
 
 @pytest.mark.slow
@@ -73,22 +75,6 @@ def test_dask_local_cluster_gives_the_same_episodes(
     assert episodes_of(tmp_path / "episodes.csv") == episodes_of(reference / "episodes.csv")
 
 
-def _worker_pids(parent: int) -> list[int]:
-    """Pids of the campaign worker processes started by ``parent``."""
-    pids = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            ppid = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
-            cmdline = (entry / "cmdline").read_bytes()
-        except (OSError, IndexError, ValueError):
-            continue
-        if ppid == parent and b"executors import serve" in cmdline:
-            pids.append(int(entry.name))
-    return pids
-
-
 def _wait_for_rows(out: Path, n: int, proc: subprocess.Popen[str], timeout_s: float = 60.0) -> None:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
@@ -106,27 +92,25 @@ def _cli(*args: str) -> list[str]:
 
 @pytest.mark.slow
 def test_killed_worker_ctrl_c_and_resume(
-    reference: Path, spec_file: Path, tmp_path: Path, episodes_of: Episodes
+    reference: Path,
+    spec_file: Path,
+    tmp_path: Path,
+    episodes_of: Episodes,
+    worker_pids: WorkerPids,
+    start_campaign: StartCampaign,
 ) -> None:
     out = tmp_path / "out"
     csv_path = out / "episodes.csv"
-    proc = subprocess.Popen(
-        _cli(str(spec_file), "--workers", "1", "--out", str(out)), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-        text=True, env={**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")},
-    )  # fmt: skip
-    try:
-        _wait_for_rows(out, 1, proc)
-        # The runner hands the worker its next episode before writing a row, so the worker
-        # dies holding an episode.
-        (worker,) = _worker_pids(proc.pid)
-        os.kill(worker, signal.SIGKILL)
-        _wait_for_rows(out, 3, proc)  # the campaign goes on with a new worker
-        replacement = _worker_pids(proc.pid)
-        proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
+    proc = start_campaign(str(spec_file), "--workers", "1", "--out", str(out))
+    _wait_for_rows(out, 1, proc)
+    # The runner hands the worker its next episode before writing a row, so the worker
+    # dies holding an episode.
+    (worker,) = worker_pids(proc.pid)
+    os.kill(worker, signal.SIGKILL)
+    _wait_for_rows(out, 3, proc)  # the campaign goes on with a new worker
+    replacement = worker_pids(proc.pid)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
     assert "interrupted" in err
     assert "--resume" in err

@@ -28,6 +28,8 @@ from ego_sim.paths import DEFAULT_RULES
 from ego_sim.spec import EpisodeSpec
 
 Episodes = Callable[[Path], list[dict[str, str]]]
+WorkerPids = Callable[[int], list[int]]
+StartCampaign = Callable[..., "subprocess.Popen[str]"]
 
 LOCK_FILE = "campaign.lock"  # the lock's pid line is the lock, not the folder's data
 
@@ -48,14 +50,6 @@ def cli_command(*args: str) -> list[str]:
     return [sys.executable, "-m", "ego_sim", *args]
 
 
-def start_campaign(spec: Path, out: Path, *args: str) -> subprocess.Popen[str]:
-    return subprocess.Popen(
-        cli_command("campaign", str(spec), "--out", str(out), *args),
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        env={**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")},
-    )  # fmt: skip
-
-
 def wait_for_rows(path: Path, n: int, proc: subprocess.Popen[str], timeout_s: float = 90.0) -> None:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
@@ -65,22 +59,6 @@ def wait_for_rows(path: Path, n: int, proc: subprocess.Popen[str], timeout_s: fl
             pytest.fail(f"campaign ended early with status {proc.returncode}: {proc.communicate()[1]}")
         time.sleep(0.02)
     pytest.fail(f"{path} did not reach {n} rows")
-
-
-def worker_pids(parent: int) -> list[int]:
-    """Pids of the multiprocessing-spawned children of ``parent``."""
-    pids = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            ppid = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
-            cmdline = (entry / "cmdline").read_bytes()
-        except (OSError, IndexError, ValueError):
-            continue
-        if ppid == parent and b"spawn_main" in cmdline:
-            pids.append(int(entry.name))
-    return pids
 
 
 @dataclass
@@ -125,7 +103,12 @@ def test_resume_never_counts_a_duplicate_row(
 
 @pytest.mark.slow
 def test_a_cut_last_line_never_corrupts_a_resume(
-    reference: Path, spec_file: Path, tmp_path: Path, episodes_of: Episodes
+    reference: Path,
+    spec_file: Path,
+    tmp_path: Path,
+    episodes_of: Episodes,
+    worker_pids: WorkerPids,
+    start_campaign: StartCampaign,
 ) -> None:
     """SIGKILL of the parent, a row cut short at the end of episodes.csv, a Ctrl-C, then a resume:
     the same episodes as the uninterrupted reference, none lost, none glued to a cut line."""
@@ -137,15 +120,11 @@ def test_a_cut_last_line_never_corrupts_a_resume(
     )
     out = tmp_path / "out"
     csv_path = out / "episodes.csv"
-    proc = start_campaign(spec, out, "--workers", "1")
-    try:
-        wait_for_rows(csv_path, 1, proc)
-        workers = worker_pids(proc.pid)
-        proc.kill()
-        proc.communicate(timeout=30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
+    proc = start_campaign(str(spec), "--out", str(out), "--workers", "1")
+    wait_for_rows(csv_path, 1, proc)
+    workers = worker_pids(proc.pid)
+    proc.kill()
+    proc.communicate(timeout=30)
     deadline = time.monotonic() + 60  # an orphaned worker ends when it finds its parent gone
     while any(Path(f"/proc/{pid}").exists() for pid in workers) and time.monotonic() < deadline:
         time.sleep(0.05)
@@ -169,28 +148,24 @@ def test_a_cut_last_line_never_corrupts_a_resume(
 
 @pytest.mark.slow
 def test_a_second_campaign_into_a_running_one_is_refused_with_its_pid(
-    spec_file: Path, tmp_path: Path, episodes_of: Episodes
+    spec_file: Path, tmp_path: Path, episodes_of: Episodes, start_campaign: StartCampaign
 ) -> None:
     out = tmp_path / "out"
-    proc = start_campaign(spec_file, out, "--workers", "1")
-    try:
-        wait_for_rows(out / "episodes.csv", 1, proc)
-        for extra in ([], ["--resume"], ["--overwrite"]):
-            other = subprocess.run(
-                cli_command("campaign", str(spec_file), "--out", str(out), "--workers", "1", *extra),
-                capture_output=True, text=True, timeout=120, check=False,
-            )  # fmt: skip
-            assert other.returncode == 2, (extra, other.stderr)
-            line = one_line_error(other.stderr)
-            assert f"in use by pid {proc.pid} (ego-sim campaign)" in line, line
-        report = subprocess.run(cli_command("report", str(out)), capture_output=True, text=True, timeout=120)
-        assert report.returncode == 2
-        assert f"pid {proc.pid}" in one_line_error(report.stderr)
-        proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
+    proc = start_campaign(str(spec_file), "--out", str(out), "--workers", "1")
+    wait_for_rows(out / "episodes.csv", 1, proc)
+    for extra in ([], ["--resume"], ["--overwrite"]):
+        other = subprocess.run(
+            cli_command("campaign", str(spec_file), "--out", str(out), "--workers", "1", *extra),
+            capture_output=True, text=True, timeout=120, check=False,
+        )  # fmt: skip
+        assert other.returncode == 2, (extra, other.stderr)
+        line = one_line_error(other.stderr)
+        assert f"in use by pid {proc.pid} (ego-sim campaign)" in line, line
+    report = subprocess.run(cli_command("report", str(out)), capture_output=True, text=True, timeout=120)
+    assert report.returncode == 2
+    assert f"pid {proc.pid}" in one_line_error(report.stderr)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
     rows = episodes_of(out / "episodes.csv")
     assert 1 <= len(rows) <= 32  # the first campaign's, each once
