@@ -150,12 +150,14 @@ def test_a_cut_last_line_never_corrupts_a_resume(
 def test_a_second_campaign_into_a_running_one_is_refused_with_its_pid(
     spec_file: Path, tmp_path: Path, episodes_of: Episodes, start_campaign: StartCampaign
 ) -> None:
+    long = tmp_path / "tiny.toml"  # the same campaign, with episodes long enough to still run while others try
+    long.write_text(spec_file.read_text().replace("duration_s = 3.0", "duration_s = 60.0"))
     out = tmp_path / "out"
-    proc = start_campaign(str(spec_file), "--out", str(out), "--workers", "1")
+    proc = start_campaign(str(long), "--out", str(out), "--workers", "1")
     wait_for_rows(out / "episodes.csv", 1, proc)
     for extra in ([], ["--resume"], ["--overwrite"]):
         other = subprocess.run(
-            cli_command("campaign", str(spec_file), "--out", str(out), "--workers", "1", *extra),
+            cli_command("campaign", str(long), "--out", str(out), "--workers", "1", *extra),
             capture_output=True, text=True, timeout=120, check=False,
         )  # fmt: skip
         assert other.returncode == 2, (extra, other.stderr)
