@@ -8,8 +8,9 @@ Files in the output folder::
     campaign.json      the resolved spec (name, kind, perception, ...) for the report
     policy.json        the policy solved once from the spec's rules file, with its Q-values
     episodes.csv       one row per episode, exported from the store
-    confusion_<band>.csv, bands.csv, crashes.csv      paper campaigns
-    density_summary.csv                               density campaigns
+    confusion_<band>.csv, bands.csv, crashes.csv, scenarios.csv      paper campaigns
+    density_summary.csv                                              density campaigns
+    agreement.csv, disagreement_causes.csv, safety.csv, worst_episodes.csv
     report.html        the self-contained report
 
 Every check (the folder's lock, its episodes, the spec, rules and road they were run with, the
