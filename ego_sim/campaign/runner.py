@@ -11,6 +11,8 @@ Files in the output folder::
     confusion_<band>.csv, bands.csv, crashes.csv, scenarios.csv      paper campaigns
     density_summary.csv                                              density campaigns
     agreement.csv, disagreement_causes.csv, safety.csv, worst_episodes.csv
+    sweep_<field>.csv                                                swept episode parameters
+    policies.csv, policies_by_scenario.csv                           campaigns comparing policies
     report.html        the self-contained report
 
 Every check (the folder's lock, its episodes, the spec, rules and road they were run with, the
