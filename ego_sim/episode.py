@@ -32,7 +32,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Protocol
 
-from ego_sim import seeding, vtypes
+from ego_sim import seeding, states, vtypes
 from ego_sim.clock import Rate
 from ego_sim.control import behavior
 from ego_sim.control.behavior import Command
@@ -42,14 +42,25 @@ from ego_sim.errors import EpisodeError, UserError
 from ego_sim.observe import GroundTruthObserver, Observation, Observer, surroundings
 from ego_sim.record import Recorder
 from ego_sim.regions import RegionGeometry
-from ego_sim.scenario import paper_scenario
+from ego_sim.rulebook import Rulebook
+from ego_sim.scenario import ego_start, paper_scenario
 from ego_sim.scenarios import Director
-from ego_sim.spec import EpisodeResult, EpisodeSpec, check_spec, default_net
+from ego_sim.spec import (
+    BUILTIN_POLICIES,
+    EpisodeResult,
+    EpisodeSpec,
+    LaneRules,
+    check_spec,
+    default_net,
+    flag_or_name,
+    road_net,
+)
 from ego_sim.traffic.flows import EgoStart
 from ego_sim.types import CameraSpec, Controls, EgoPose, LidarSpec, Occupancy, RoadGeometry, Surroundings
+from ego_sim.vocabulary import PAPER
 
 if TYPE_CHECKING:
-    from ego_sim.policy import Limits, Policy
+    from ego_sim.policy import Limits
     from ego_sim.sensors.camera import Camera
     from ego_sim.traffic import Traffic
     from ego_sim.video import VideoRecorder
@@ -84,53 +95,68 @@ class Stage:
     RECORD = "record"
 
 
-_POLICIES: dict[tuple[str, float, float], Policy] = {}
+_RULEBOOKS: dict[tuple[object, ...], Rulebook] = {}
 
 
-def _policy(rules: Path, gamma: float, limits: Limits | None = None) -> Policy:
-    """The policy solved from ``rules`` with discount ``gamma``, once per process (campaign workers reuse
-    it), refused unless the simulator can drive it (:func:`check_policy`). ``limits``: solve it in a
+def rules_by_lane(rules: Path | LaneRules) -> dict[int | None, Path]:
+    """An episode's ``rules`` field as the rulebook reads it: ``{None: FILE}`` or ``{lane: FILE}``."""
+    return {None: Path(rules)} if isinstance(rules, Path | str) else {lane: Path(f) for lane, f in rules}
+
+
+def rulebook_of(spec: EpisodeSpec, limits: Limits | None = None) -> Rulebook:
+    """The models of ``spec``'s road, solved once per process (campaign workers reuse them) and refused
+    unless the simulator can drive them (:func:`ego_sim.rulebook.load`). ``limits``: solve each in a
     limited child process."""
-    from ego_sim.policy import solve
-
-    path = Path(rules)
-    key = (str(path.resolve()), path.stat().st_mtime if path.exists() else 0.0, gamma)
-    if key not in _POLICIES:
-        policy = solve(path, gamma=gamma, limits=limits)
-        check_policy(policy, path)
-        _POLICIES[key] = policy
-    return _POLICIES[key]
+    # --policy FILE drives instead of --rules; a built-in's episodes still name --rules (a state's vocabulary).
+    files = rules_by_lane(spec.rules if spec.policy is None or spec.policy in BUILTIN_POLICIES else Path(spec.policy))
+    vocab = None if spec.vocabulary is None else Path(spec.vocabulary)
+    return _rulebook(files, vocab, spec.lanes, spec.gamma, limits)
 
 
-def episode_policy(spec: EpisodeSpec, limits: Limits | None = None) -> PolicyLookup:
-    """The policy an episode drives with: a built-in (``spec.policy``), or solved from ``spec.policy`` when
-    that is a rules file, else from ``spec.rules``. The ``sumo`` built-in has none (SUMO drives)."""
+def _rulebook(
+    files: dict[int | None, Path], vocab: Path | None, n_lanes: int, gamma: float, limits: Limits | None
+) -> Rulebook:
+    from ego_sim import rulebook
+
+    # The path as given too: the models and their messages name the files as the user wrote them.
+    stamp = tuple(
+        (lane, str(f), str(f.resolve()), f.stat().st_mtime if f.exists() else 0.0) for lane, f in files.items()
+    )
+    vocab_stamp = None if vocab is None else (str(vocab.resolve()), vocab.stat().st_mtime if vocab.exists() else 0.0)
+    beside = tuple(
+        (f.with_suffix(".toml").stat().st_mtime if f.with_suffix(".toml").exists() else 0.0) for f in files.values()
+    )
+    key = (stamp, vocab_stamp, beside, n_lanes, gamma)
+    if key not in _RULEBOOKS:
+        _RULEBOOKS[key] = rulebook.load(
+            files, n_lanes, vocabulary=vocab, gamma=gamma, limits=limits, where=flag_or_name("rules")
+        )
+    return _RULEBOOKS[key]
+
+
+def reference_rulebook(spec: EpisodeSpec, limits: Limits | None = None) -> Rulebook | None:
+    """The model every decision is scored against (``spec.reference``, its vocabulary beside it), or None."""
+    if spec.reference is None:
+        return None
+    return _rulebook({None: Path(spec.reference)}, None, spec.lanes, spec.gamma, limits)
+
+
+def builtin_policy(spec: EpisodeSpec) -> PolicyLookup | None:
+    """The built-in comparison policy an episode drives with (``spec.policy``), or None when a rules file
+    decides. The ``sumo`` built-in answers nothing (SUMO drives)."""
     from ego_sim.policy import builtin
 
     if spec.policy in builtin.CONSTANT:
         return builtin.constant(spec.policy)
     if spec.policy == "sumo":
         return builtin.ConstantPolicy("sumo", "")
-    return _policy(Path(spec.policy or spec.rules), spec.gamma, limits)
+    return None
 
 
 class PolicyLookup(Protocol):
-    """What an episode asks of a policy: its action in a state (a solved :class:`Policy` or a built-in)."""
+    """What an episode asks of a built-in policy: its action on the paper's fluents."""
 
     def action(self, fluents: Mapping[str, bool]) -> str: ...
-
-
-def check_policy(policy: Policy, rules: Path) -> None:
-    """Refuse a policy this simulator cannot drive: fluents other than the ones it perceives, or an
-    action no behavior carries out. Called before any episode runs."""
-    from ego_sim.policy import check_executable
-
-    perceived = list(Occupancy().fluents())
-    if sorted(policy.fluents) != sorted(perceived):
-        other = next((f for f in policy.fluents if f not in perceived), None)
-        problem = f"fluent {other!r} is not one the simulator perceives" if other else "declares only some fluents"
-        raise UserError(problem, where=rules, hint=f"declare exactly the fluents {', '.join(perceived)}")
-    check_executable(policy.actions, behavior.BEHAVIORS, where=rules)
 
 
 class _Timer:
@@ -160,9 +186,11 @@ def run_episode(
     spec = check_spec(spec)
     wall0 = time.perf_counter()
     result = EpisodeResult.of(spec)
-    policy = episode_policy(spec, limits)
+    builtin = builtin_policy(spec)
+    # A built-in decides on the paper's fluents; a state scene is still placed from the rules file's vocabulary.
+    book = rulebook_of(spec, limits) if builtin is None or spec.kind == "state" else None
     try:
-        _Episode(spec, policy, result).run(progress)
+        _Episode(spec, book, builtin, result).run(progress)
     except UserError:
         raise
     except EpisodeError as exc:
@@ -188,9 +216,12 @@ class _Parts:
 
 
 class _Episode:
-    def __init__(self, spec: EpisodeSpec, policy: PolicyLookup, result: EpisodeResult) -> None:
+    def __init__(
+        self, spec: EpisodeSpec, book: Rulebook | None, builtin: PolicyLookup | None, result: EpisodeResult
+    ) -> None:
         self.spec = spec
-        self.policy = policy
+        self.book, self.builtin = book, builtin
+        self._builtin_decide = None if builtin is None else behavior.paper_decider(builtin.action)
         self.result = result
         self.geometry = RegionGeometry()
         self.camera_spec = CameraSpec(rate_hz=spec.camera_hz, noise_std_frac=spec.camera_noise_std_frac)
@@ -217,6 +248,12 @@ class _Episode:
             lane_change_duration_s=lc_s,
         ) as traffic:  # fmt: skip
             road = traffic.road
+            if road.n_lanes != spec.lanes:
+                raise UserError(
+                    f"the net has {road.n_lanes} lanes, the episode asks for {spec.lanes}",
+                    where=flag_or_name("lanes"),
+                    hint="give --lanes the net's number of lanes",
+                )
             start, scenario_ids = self._populate(traffic, road)
             car = CarParams(length_m=self.ego.length_m, width_m=self.ego.width_m)
             world = World(road, ego_start=start, camera=self.camera_spec, lidar=self.lidar_spec, car=car)
@@ -232,12 +269,17 @@ class _Episode:
                     ego_length_m=self.ego.length_m, other_length_m=self.car.length_m,
                 )  # fmt: skip
             else:
-                driver = behavior.Driver(self.policy.action, config, n_lanes=road.n_lanes, guards=spec.guards == "on")
-            reference = None if spec.reference is None else _policy(spec.reference, spec.gamma).action
+                driver = behavior.Driver(
+                    self._decide, config, n_lanes=road.n_lanes, target_lane=spec.lane, guards=spec.guards == "on"
+                )
+            reference_book = reference_rulebook(spec)
+            reference = None if reference_book is None else lambda s: reference_book.decide(s)[0]
             recorder = Recorder(
                 self.result, road, self.geometry, sensors=spec.perception == "sensors", trace_path=spec.trace_path,
-                start=start, first_behavior=driver.behavior, scenario_ids=scenario_ids, policy=self.policy.action,
-                until=spec.until, reference=reference, ideal_from_truth=spec.kind == "scenarios",
+                start=start, first_behavior=driver.behavior, scenario_ids=scenario_ids,
+                policy=lambda s: self._decide(s)[0], until=spec.until, reference=reference,
+                ideal_from_truth=spec.kind == "scenarios",
+                model_state=self._model_state if spec.kind == "state" and self.builtin is None else None,
             )  # fmt: skip
             keeper = LaneKeeper(
                 self.camera_spec, road.lane_width_m, world.car.wheelbase_m, n_lanes=road.n_lanes,
@@ -261,14 +303,17 @@ class _Episode:
         timings.update({f"perception.{k}": round(v, 6) for k, v in observer.timings_s.items()})
         self.result.timings_s = timings
 
-    def _net(self, ensure_net: Callable[[], Path]) -> Path:
-        """The net the episode drives on: ``net``, or a road of ``road_length_m`` built from the sources."""
+    def _net(self, ensure_net: Callable[..., Path]) -> Path:
+        """The net the episode drives on: ``net`` (for the project's road, the one of ``lanes`` lanes), or a
+        road of ``road_length_m`` built from the sources."""
         from ego_sim.traffic.net import road_of_length
 
         spec = self.spec
         if spec.road_length_m is not None:
-            return road_of_length(spec.road_length_m)
-        return ensure_net() if Path(spec.net).resolve() == default_net().resolve() else Path(spec.net)
+            return road_of_length(spec.road_length_m, lanes=spec.lanes)
+        if Path(spec.net).resolve() == default_net().resolve():
+            return ensure_net(net_dir=Path(spec.net).parent, lanes=spec.lanes)
+        return road_net(spec)
 
     def _loop(self, p: _Parts, progress: Callable[[float], None] | None) -> tuple[float, EgoPose]:
         """The step loop (the paper's Fig. 1); returns the time reached [s] and the ego's last pose."""
@@ -335,20 +380,28 @@ class _Episode:
         spec = self.spec
         if spec.kind == "scenarios":
             return self._populate_library(traffic, road)
-        if spec.kind == "paper":
-            config = spec.config or ""
-            scenario = paper_scenario(
-                config, spec.band, road, seeding.stream(spec.seed, "scenario"), geometry=self.geometry,
-                first_decision_s=FIRST_DECISION_S, ego_type=self.ego, placement=spec.placement,
-            )  # fmt: skip
-            self.result.ideal_action = self.policy.action(Occupancy.from_config(config).fluents())
+        if spec.kind in ("paper", "state"):
+            rng = seeding.stream(spec.seed, "scenario")
+            vocabulary = PAPER if self.book is None else self.book.model(spec.lane).vocabulary
+            state = self._state()
+            if spec.kind == "paper" and spec.lane == 0 and vocabulary.fluents == PAPER.fluents:
+                scenario = paper_scenario(
+                    spec.config or "", spec.band, road, rng, geometry=self.geometry,
+                    first_decision_s=FIRST_DECISION_S, ego_type=self.ego, placement=spec.placement,
+                )  # fmt: skip
+            else:
+                scenario = states.place(
+                    vocabulary, state, spec.band, road, rng, lane=spec.lane,
+                    first_decision_s=FIRST_DECISION_S, ego_type=self.ego, where=flag_or_name("state"),
+                )  # fmt: skip
+            self.result.ideal_action = self._ideal(state)
+            self.result.placed_state = states.state_text(state)
             traffic.add_ego(scenario.ego_start)
             for car in scenario.cars:
                 traffic.add_car(car.id, lane=car.lane, x_m=car.x_m, speed_mps=car.speed_mps, keep_lane=True)
             return scenario.ego_start, {car.id for car in scenario.cars}
         cruise = spec.band.ego_cruise_mps
-        x_m = road.x_start_m + DENSITY_EGO_START_M
-        start = EgoPose(x_m, road.lane_center_y_m[0], 0.0, cruise, 0.0, self.ego.length_m, self.ego.width_m)
+        start = ego_start(road, spec.lane, road.x_start_m + DENSITY_EGO_START_M, cruise, self.ego)
         traffic.add_ego(start)
         density = float(spec.density_veh_per_km_per_lane or 0.0)
         # Until its first decision the ego holds steady motion, blind to the car ahead: it starts no faster
@@ -363,8 +416,7 @@ class _Episode:
 
         spec = self.spec
         kind = scenarios.get(spec.scenario or "")
-        x_m, cruise = road.x_start_m + EGO_START_M, spec.band.ego_cruise_mps
-        start = EgoPose(x_m, road.lane_center_y_m[0], 0.0, cruise, 0.0, self.ego.length_m, self.ego.width_m)
+        start = ego_start(road, 0, road.x_start_m + EGO_START_M, spec.band.ego_cruise_mps, self.ego)
         rng = seeding.stream(spec.seed, "scenario")
         plan = kind.build(scenarios.ranges_for(kind.name, spec.params), spec.band, road, start, rng)
         traffic.add_ego(start)
@@ -372,6 +424,51 @@ class _Episode:
             traffic.add_car(car.id, lane=car.lane, x_m=car.x_m, speed_mps=car.speed_mps, keep_lane=True)
         self.director = plan.director
         return start, {car.id for car in plan.cars}
+
+    def _decide(self, s: Surroundings) -> tuple[str, str]:
+        """The driving policy's action in ``s`` and its manoeuvre: a built-in on the paper's fluents
+        (:func:`behavior.paper_decider`), else the rulebook's model of the lane."""
+        if self._builtin_decide is not None:
+            return self._builtin_decide(s)
+        assert self.book is not None  # run_episode loads one whenever no built-in drives
+        return self.book.decide(s)
+
+    def _ideal(self, state: Mapping[str, bool]) -> str:
+        """The driving policy's action in the placed state."""
+        if self.builtin is not None:
+            return self.builtin.action(state)
+        assert self.book is not None
+        return self.book.model(self.spec.lane).action(state)
+
+    def _model_state(self, s: Surroundings) -> dict[str, bool]:
+        """The fluents of the model deciding in the lane of ``s``, from its tracks."""
+        assert self.book is not None
+        return self.book.state(s.tracks, s.lane, s.offset_in_lane_m, s.lane_width_m)
+
+    def _state(self) -> dict[str, bool]:
+        """The deciding model's state the scenario places, every fluent in the rules file's order (a
+        built-in's: the paper's).
+
+        ``--config`` is the paper vocabulary's shortcut: it names the regions N, NW, SW, W."""
+        spec = self.spec
+        model = None if self.book is None else self.book.model(spec.lane)
+        vocabulary = PAPER if model is None else model.vocabulary
+        if spec.kind == "paper":
+            given = Occupancy.from_config(spec.config or "").fluents()
+            names = {f.name for f in vocabulary.region_fluents}
+            if set(given) != names:
+                raise UserError(
+                    f"--config names the paper's regions, but {model.rules if model else 'the model'} has other "
+                    "fluents",
+                    where=flag_or_name("config"),
+                    hint="give its state with --state fluent=T/F,...",
+                )
+        else:
+            given = dict(spec.state or ())
+        return states.complete(
+            vocabulary, given, lane=spec.lane, n_lanes=spec.lanes,
+            order=list(given) if model is None else model.policy.fluents, where=flag_or_name("state"),
+        )  # fmt: skip
 
     def _video(self, world: World, observer: Observer, road: RoadGeometry) -> VideoRecorder | None:
         if self.spec.video_path is None:

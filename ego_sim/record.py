@@ -124,15 +124,18 @@ class Recorder:
         start: EgoPose,
         first_behavior: str,
         scenario_ids: Iterable[str] = (),
-        policy: Callable[[Mapping[str, bool]], str] | None = None,
+        policy: Callable[[Surroundings], str] | None = None,
         until: str = "duration",
-        reference: Callable[[Mapping[str, bool]], str] | None = None,
+        reference: Callable[[Surroundings], str] | None = None,
         ideal_from_truth: bool = False,
+        model_state: Callable[[Surroundings], Mapping[str, bool]] | None = None,
     ) -> None:
-        """``policy``: the episode's policy, every decision is scored against its action on the true state;
+        """``policy``: the episode's policy on given surroundings (its rules file's own fluents, whatever its
+        vocabulary), every decision is scored against its action on the true surroundings;
         ``reference``: another policy every decision is scored against, on the true state; ``ideal_from_truth``:
         the ideal action is the policy's action on the true state at the first decision (library scenarios,
-        whose scene is not built to match a configuration)."""
+        whose scene is not built to match a configuration); ``model_state``: the deciding model's fluents on
+        given surroundings (sensors: scored perceived against true, ``state_accuracy``)."""
         self.reference, self.ideal_from_truth = reference, ideal_from_truth
         self.result = result
         self.scenario_ids = frozenset(scenario_ids)
@@ -154,6 +157,8 @@ class Recorder:
         self._motion = MotionMeter(0.0, start.speed_mps)
         self._occ_hits = [0] * len(CONFIG_REGIONS)
         self._occ_decisions = 0
+        self.model_state = model_state
+        self._state_hits, self._state_total = 0, 0
         self._lane_sq, self._lane_n = 0.0, 0
         self._last_manoeuvre_s = -math.inf
         self._sumo_collisions = 0
@@ -183,9 +188,10 @@ class Recorder:
             return
         r = self.result
         self._policy_state = s.occupancy.config()
-        true_occupancy = true_surroundings(pose, vehicles, self.road, self.geometry).occupancy
+        true_s = true_surroundings(pose, vehicles, self.road, self.geometry)
+        true_occupancy = true_s.occupancy
         truth = true_occupancy.config()
-        true_action = self.policy(true_occupancy.fluents()) if self.policy is not None else ""
+        true_action = self.policy(true_s) if self.policy is not None else ""
         if not r.chosen_action:  # the first decision is the episode's chosen action
             if self.ideal_from_truth:
                 r.ideal_action = true_action
@@ -193,7 +199,7 @@ class Recorder:
             r.correct = action == r.ideal_action
             self._following_since = t
         if self.reference is not None:
-            wanted = self.reference(true_occupancy.fluents())
+            wanted = self.reference(true_s)
             r.reference_action = r.reference_action or wanted
             r.reference_decisions += 1
             r.reference_agreeing += action == wanted
@@ -218,6 +224,11 @@ class Recorder:
             self._occ_decisions += 1
             for i, (a, b) in enumerate(zip(truth, self._policy_state, strict=True)):
                 self._occ_hits[i] += a == b
+            if self.model_state is not None:  # the deciding model's own fluents, perceived against true
+                perceived = self.model_state(s)
+                true = self.model_state(true_s)
+                self._state_hits += sum(perceived[k] == v for k, v in true.items())
+                self._state_total += len(true)
 
     def step(
         self,
@@ -332,6 +343,7 @@ class Recorder:
                 r.occupancy_accuracy = sum(self._occ_hits) / (len(CONFIG_REGIONS) * n)
                 for region, hits in zip(CONFIG_REGIONS, self._occ_hits, strict=True):
                     setattr(r, f"occupancy_accuracy_{region}", hits / n)
+            r.state_accuracy = self._state_hits / self._state_total if self._state_total else None
             r.lane_offset_rms_m = math.sqrt(self._lane_sq / self._lane_n) if self._lane_n else None
             r.velocity_rmse_mps = velocity_rmse_mps
         if self.trace_path is not None:

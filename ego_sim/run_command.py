@@ -1,4 +1,4 @@
-"""``ego-sim run``: play one of the paper's scenarios and print its summary."""
+"""``ego-sim run``: play one scenario (a paper configuration, or a model's state) and print its summary."""
 
 from __future__ import annotations
 
@@ -66,7 +66,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         elif input_type(name) is Path:
             options["metavar"] = "DIR" if p.output == "dir" else "FILE"
         if name == "config":
-            options["help"] = f"{p.help}; one of the codes below (a paper scene unless --scenario or --density)"
+            options["help"] = (
+                f"{p.help}; one of the codes below (a paper scene unless --scenario, --state or --density)"
+            )
+        elif name == "state":
+            options["help"] = f"{p.help} (instead of --config)"
         elif name == "params":
             options.update(action=_Append, default=(), metavar="K=V", help=f"{p.help}. {_scenario_params()}")
         elif default is not None:
@@ -77,15 +81,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def spec_from_args(args: argparse.Namespace) -> EpisodeSpec:
-    """The episode the flags describe: a scenario (``--config``), or a density episode (``--density``)."""
+    """The episode the flags describe: a scenario (``--config``), a state (``--state``), or a density
+    episode (``--density``)."""
     values = {name: getattr(args, name) for name, f in spec_fields().items() if param(f).flag is not None}
     density = values.get("density_veh_per_km_per_lane") is not None
-    if density and (values.get("config") is not None or values.get("scenario")):
+    state = values.get("state") is not None
+    if density and (values.get("config") is not None or values.get("scenario") or state):
         raise UserError("a run plays a scene or a traffic density, not both", where="--density")
-    kind: ScenarioKind = "density" if density else "scenarios" if values.get("scenario") else "paper"
+    if state and values.get("config") is not None:
+        raise UserError("give either --config or --state, not both", where="--state")
+    kind: ScenarioKind = (
+        "density" if density else "scenarios" if values.get("scenario") else "state" if state else "paper"
+    )
     if kind == "paper" and values.get("config") is None:
         raise UserError(
-            "give a paper scene (--config FTFT) or a library scenario (--scenario NAME)",
+            "give a paper scene (--config FTFT), a state (--state free_N=F,...) or a library scenario "
+            "(--scenario NAME)",
             where="run",
             hint="or a traffic density (--density 30)",
         )
@@ -120,6 +131,9 @@ def summary_json(r: EpisodeResult) -> dict[str, object]:
         "scenario": r.parameters.get("scenario"),
         "policy": r.parameters.get("policy"),
         "event_time_s": r.event_time_s,
+        "lane": r.parameters.get("lane", 0),
+        "lanes": r.parameters.get("lanes", 2),
+        "state": {k: v == "T" for k, _, v in (p.partition("=") for p in r.placed_state.split(",") if p)},
         "band": r.band,
         "density_veh_per_km_per_lane": r.density_veh_per_km_per_lane,
         "seed": r.seed,
@@ -138,6 +152,7 @@ def summary_json(r: EpisodeResult) -> dict[str, object]:
         "overtakes_completed": r.overtakes_completed,
         "occupancy_accuracy": r.occupancy_accuracy,
         **{f"occupancy_accuracy_{k}": getattr(r, f"occupancy_accuracy_{k}") for k in CONFIG_REGIONS},
+        "state_accuracy": r.state_accuracy,
         "velocity_rmse_mps": r.velocity_rmse_mps,
         "lane_offset_rms_m": r.lane_offset_rms_m,
         "decisions": r.decisions,
@@ -171,6 +186,11 @@ def summary_text(r: EpisodeResult) -> str:
     verdict = f"  [{'executes its policy' if r.correct else 'does NOT execute its policy'}]" if r.ideal_action else ""
     lines = [
         f"scenario       {what} ({r.band} band, seed {r.seed}, {r.perception})",
+        *(
+            [f"state          {r.placed_state} (lane {r.parameters.get('lane')} of {r.parameters.get('lanes')})"]
+            if r.kind == "state"
+            else []
+        ),
         f"ideal action   {r.ideal_action or '(none: not a paper scene)'}",
         f"chosen action  {r.chosen_action or '(no decision)'}{verdict}",
         f"crash          {crash}",

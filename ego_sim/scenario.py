@@ -46,6 +46,19 @@ class Scenario:
     cars: tuple[ScenarioCar, ...]
 
 
+def ego_start(road: RoadGeometry, lane: int, x_m: float, cruise_mps: float, ego_type: vtypes.VehicleType) -> EgoPose:
+    """The ego at ``x_m`` [m] on the centre line of ``lane``, heading along the road at ``cruise_mps`` [m/s]."""
+    return EgoPose(
+        x_m=x_m,
+        y_m=road.lane_center_y_m[lane],
+        heading_rad=0.0,
+        speed_mps=cruise_mps,
+        yaw_rate_radps=0.0,
+        length_m=ego_type.length_m,
+        width_m=ego_type.width_m,
+    )
+
+
 def paper_scenario(
     config: str,
     band: Band,
@@ -80,15 +93,7 @@ def paper_scenario(
     low, high = band.speed_mps
     cruise = band.ego_cruise_mps
     x0 = road.x_start_m + ego_start_x_m
-    ego = EgoPose(
-        x_m=x0,
-        y_m=road.lane_center_y_m[0],
-        heading_rad=0.0,
-        speed_mps=cruise,
-        yaw_rate_radps=0.0,
-        length_m=ego_type.length_m,
-        width_m=ego_type.width_m,
-    )
+    ego = ego_start(road, 0, x0, cruise, ego_type)
     if placement == "uniform":
         return Scenario(config, band, ego, cruise, _uniform(config, band, x0, rng, geometry, first_decision_s, ego))
     cars = []

@@ -32,7 +32,7 @@ from ego_sim.vtypes import VTYPE_FILE
 
 PerceptionMode = Literal["sensors", "ground_truth"]
 EpisodeEnd = Literal["duration", "manoeuvre_done"]
-ScenarioKind = Literal["paper", "density", "scenarios"]
+ScenarioKind = Literal["paper", "density", "scenarios", "state"]
 Placement = Literal["centre", "uniform"]
 Guards = Literal["on", "off"]
 
@@ -42,6 +42,12 @@ BUILTIN_POLICIES: dict[str, str] = {
     "sumo": "SUMO's own car-following (Krauss) and lane-change (LC2013) models drive; the MuJoCo car follows",
 }
 """Comparison policies selectable wherever a rules file is (``--policy NAME``)."""
+
+LaneRules = tuple[tuple[int, Path], ...]
+"""Rules files per lane: ``((0, right.pl), (1, left.pl))`` (``--rules 0=right.pl,1=left.pl``)."""
+
+State = tuple[tuple[str, bool], ...]
+"""A model's state: (fluent, value) pairs (``--state free_N=F,free_W=T``)."""
 
 BANDS: dict[str, Band] = {
     # The paper's speed bands for the other cars (Sect. 5). The ego's cruise speed is faster than
@@ -57,6 +63,15 @@ def default_net() -> Path:
     """The project's road, ``sumo_net/road.net.xml``; ``ego_sim.traffic.ensure_net`` rebuilds it from its
     sources when it is stale or missing (in the user's cache for an installed package)."""
     return paths.SUMO_NET_DIR / NET_FILE
+
+
+def road_net(spec: EpisodeSpec) -> Path:
+    """The net an episode drives on: ``spec.net``, or for the project's road the one with ``spec.lanes`` lanes."""
+    from ego_sim.traffic.net import net_path
+
+    if Path(spec.net).resolve() == default_net().resolve():
+        return net_path(Path(spec.net).parent, lanes=spec.lanes)
+    return Path(spec.net)
 
 
 SUMO_MIN_STEP_S = 0.001
@@ -119,7 +134,8 @@ class EpisodeSpec:
     kind: ScenarioKind = field(
         default="paper",
         metadata=_p(
-            "paper: one of the 16 scenarios; density: SUMO flows on both lanes; scenarios: the scenario library",
+            "paper: one of the 16 scenarios; density: SUMO flows on every lane; scenarios: the scenario library; "
+            "state: cars placed from a state",
             sweep=False,
         ),
     )
@@ -154,6 +170,15 @@ class EpisodeSpec:
             flag="--placement",
         ),
     )
+    state: State | None = field(
+        default=None,
+        metadata=_p(
+            "scenario from a state: fluent=T/F for every region fluent of the lane's model (kind state)",
+            flag="--state",
+        ),
+    )
+    lanes: int = field(default=2, metadata=_p("lanes of the road, 2 or 3 (chooses the net)", flag="--lanes"))
+    lane: int = field(default=0, metadata=_p("the ego's starting lane, 0 = the rightmost", flag="--lane", at_least=0))
     band: Band = field(
         default=BANDS["slow"],
         metadata=_p(
@@ -187,9 +212,21 @@ class EpisodeSpec:
             at_least=0,
         ),
     )
-    rules: Path = field(
+    rules: Path | LaneRules = field(
         default_factory=lambda: paths.DEFAULT_RULES,
-        metadata=_p("MDP-ProbLog program the policy is solved from", flag="--rules", file="rules file"),
+        metadata=_p(
+            "MDP-ProbLog program the policy is solved from, or LANE=FILE pairs (one per lane)",
+            flag="--rules",
+            file="rules file",
+        ),
+    )
+    vocabulary: Path | None = field(
+        default=None,
+        metadata=_p(
+            "what the rules file's fluents and actions mean (default: X.toml beside X.pl, else the paper's)",
+            flag="--vocabulary",
+            file="vocabulary file",
+        ),
     )
     policy: str | None = field(
         default=None,
@@ -415,6 +452,52 @@ def _check_path(name: str, value: Any, where: str, search: Sequence[Path]) -> Pa
     return found.resolve() if search else found
 
 
+def check_state(value: Any, where: str = "--state") -> State:
+    """A state: ``"free_N=F,free_W=T"`` (a flag), a ``{fluent = bool}`` table (TOML), or (name, bool) pairs."""
+    from ego_sim.states import parse_state
+
+    if isinstance(value, str):
+        return tuple(parse_state(value, where).items())
+    if isinstance(value, Mapping):
+        pairs = list(value.items())
+    elif isinstance(value, tuple | list):
+        pairs = [tuple(p) for p in value]
+    else:
+        raise UserError(f"must be a table of fluent = true/false, got {show(value)}", where=where)
+    out: list[tuple[str, bool]] = []
+    for pair in pairs:
+        if len(pair) != 2 or not isinstance(pair[0], str) or not isinstance(pair[1], bool):
+            raise UserError(
+                f"{pair!r} is not fluent = true/false", where=where, hint="write e.g. {free_N = false, free_W = true}"
+            )
+        out.append((pair[0], pair[1]))
+    return tuple(out)
+
+
+def _check_rules(value: Any, where: str, search: Sequence[Path]) -> Path | LaneRules:
+    """One rules file, or LANE=FILE pairs (``"0=a.pl,1=b.pl"``, a TOML table ``{0 = "a.pl"}`` or pairs)."""
+    from ego_sim.rulebook import parse_rules
+
+    if isinstance(value, str) and "=" in value:
+        pairs: list[tuple[Any, Any]] = [(k, v) for k, v in parse_rules(value, where).items()]
+    elif isinstance(value, Mapping):
+        pairs = list(value.items())
+    elif isinstance(value, tuple | list):
+        pairs = [tuple(p) for p in value]
+    else:
+        return _check_path("rules", value, where, search)  # type: ignore[return-value]
+    out: list[tuple[int, Path]] = []
+    for lane, file in pairs:
+        text = str(lane)
+        if not text.isdigit():
+            raise UserError(f"{text!r} is not a lane number", where=where, hint="lanes are 0 (rightmost), 1, 2")
+        checked = _check_path("rules", file, f"{where}.{text}" if isinstance(value, Mapping) else where, search)
+        out.append((int(text), checked))  # type: ignore[arg-type]
+    if len({lane for lane, _ in out}) != len(out):
+        raise UserError("a lane is given two rules files", where=where, hint="give each lane one file")
+    return tuple(sorted(out))
+
+
 def check_field(
     name: str,
     value: Any,
@@ -448,6 +531,14 @@ def check_field(
         if not isinstance(value, str):
             raise UserError(f"must be a scenario name, got {show(value)}", where=where)
         return scenarios.get(value, where).name
+    if name == "rules":
+        return _check_rules(value, where, search)
+    if name == "state":
+        return None if value is None else check_state(value, where)
+    if name == "lanes":
+        from ego_sim.traffic.net import check_lanes
+
+        return check_lanes(check_number(value, where, integer=True), where)
     if value is None and _optional(name):
         return None
     allowed = choices(name)
@@ -509,13 +600,27 @@ def policy_name(spec: EpisodeSpec) -> str:
     """The policy an episode drives with, as tables name it: a built-in's name or the rules file's stem."""
     if spec.policy in BUILTIN_POLICIES:
         return str(spec.policy)
-    return Path(spec.policy or spec.rules).stem
+    if spec.policy is not None:
+        return Path(spec.policy).stem
+    if isinstance(spec.rules, tuple):  # LANE=FILE pairs: every file once
+        return "+".join(dict.fromkeys(Path(f).stem for _, f in spec.rules))
+    return Path(spec.rules).stem
 
 
 def check_relations(spec: EpisodeSpec, where: Callable[[str], str] = flag_or_name) -> None:
     """The checks between fields: what the kind needs, the step against the duration and the rates."""
     if spec.kind == "paper" and spec.config is None:
         raise UserError("a paper episode needs a scenario code", where=where("config"))
+    if spec.kind == "state" and spec.state is None:
+        raise UserError("a state episode needs a state", where=where("state"), hint="give fluent=T/F pairs")
+    if spec.kind != "state" and spec.state is not None:
+        raise UserError("a state is only for a state episode", where=where("state"), hint="leave out the config")
+    if spec.lane >= spec.lanes:
+        raise UserError(
+            f"lane {spec.lane} does not exist on a {spec.lanes}-lane road",
+            where=where("lane"),
+            hint=f"lanes are numbered 0 (rightmost) to {spec.lanes - 1}",
+        )
     if spec.kind == "density" and spec.density_veh_per_km_per_lane is None:
         raise UserError("a density episode needs a density", where=where("density_veh_per_km_per_lane"))
     if spec.kind == "scenarios" and spec.scenario is None:
@@ -606,6 +711,28 @@ def _same(value: object, default: object) -> bool:
 
 
 IDENTITY = ("kind", "seed", "config", "band", "density_veh_per_km_per_lane", "perception")
+
+
+def state_letters(state: State) -> str:
+    """A state as its fluents' values in order, ``T``/``F`` (the ``config`` column of a state episode)."""
+    return "".join("T" if v else "F" for _, v in state)
+
+
+def _cell(spec: EpisodeSpec) -> str:
+    if spec.kind == "paper":
+        return spec.config or ""
+    return state_letters(spec.state or ()) if spec.kind == "state" else ""
+
+
+def field_text(value: Any) -> Any:
+    """A parameter as an ``episodes.csv`` cell: paths and LANE=FILE pairs as text, a state as fluent=T/F pairs."""
+    if isinstance(value, Path):
+        return str(value)
+    if isinstance(value, tuple) and value and isinstance(value[0], tuple):
+        return ",".join(f"{k}={('T' if v else 'F') if isinstance(v, bool) else v}" for k, v in value)
+    return value
+
+
 """The spec fields an :class:`EpisodeResult` holds as its own first fields (the CSV's first columns)."""
 
 
@@ -618,7 +745,7 @@ def parameter_columns(spec: EpisodeSpec) -> dict[str, object]:
     for name, f in spec_fields().items():
         if name not in IDENTITY and param(f).output is None:
             value = getattr(spec, name)
-            out[name] = str(value) if isinstance(value, Path) else value
+            out[name] = field_text(value)
     out["policy"] = policy_name(spec)
     out["params"] = ";".join(f"{k}={lo:g}" if lo == hi else f"{k}={lo:g}:{hi:g}" for k, lo, hi in spec.params)
     return out
@@ -669,6 +796,10 @@ class EpisodeResult:
         max_decel_mps2, hard_brakes, max_jerk_mps3: from the ego's MuJoCo speed every step
             (``ego_sim.safety.MotionMeter``): its largest deceleration [m/s^2], the number of
             hard-braking events (beyond 4 m/s^2) and its largest absolute jerk [m/s^3].
+        state_accuracy: sensors only: the share of the deciding model's fluents perception got
+            right at the policy's decisions, against ground truth (None for a paper or density episode).
+        placed_state: the state the scenario placed, ``fluent=T/F`` in the deciding rules
+            file's fluent order (in_lane fluents included); "" for density episodes.
     """
 
     kind: str
@@ -736,8 +867,10 @@ class EpisodeResult:
     occupancy_accuracy_SW: float | None = None
     occupancy_accuracy_W: float | None = None
     velocity_rmse_mps: float | None = None
+    state_accuracy: float | None = None
     lane_offset_rms_m: float | None = None
     end_lane: int = 0
+    placed_state: str = ""
     end_offset_m: float = 0.0
     timeline: list[tuple[float, str]] = field(default_factory=list)
     labels: dict[str, str] = field(default_factory=dict)
@@ -749,7 +882,7 @@ class EpisodeResult:
         return cls(
             kind=spec.kind,
             seed=spec.seed,
-            config=(spec.config or "") if spec.kind == "paper" else "",
+            config=_cell(spec),
             band=spec.band.name,
             density_veh_per_km_per_lane=(
                 None if spec.kind == "paper" else float(spec.density_veh_per_km_per_lane or 0.0)

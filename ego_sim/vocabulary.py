@@ -135,7 +135,7 @@ class Vocabulary:
 
     @property
     def name(self) -> str:
-        return "built-in paper vocabulary" if self.source is None else str(self.source)
+        return "the built-in paper vocabulary" if self.source is None else str(self.source)
 
     def fluent(self, name: str) -> Fluent:
         for f in self.fluents:
@@ -197,6 +197,30 @@ def lane_exists(fluent: RegionFluent, ego_lane: int, n_lanes: int) -> bool:
     return 0 <= ego_lane + fluent.lane_offset < n_lanes
 
 
+def region_hits(
+    fluent: RegionFluent,
+    x_m: npt.ArrayLike,
+    y_m: npt.ArrayLike,
+    vx_mps: npt.ArrayLike,
+    *,
+    ego_lane: int,
+    n_lanes: int,
+    lane_width_m: float,
+) -> npt.NDArray[np.bool_]:
+    """Which cars count for a region fluent: in the region (on a lane that exists) and, for ``slower``
+    and ``closing``, at such a speed. Arguments as :func:`region_holds`."""
+    x = np.asarray(x_m, dtype=np.float64).reshape(-1)
+    vx = np.asarray(vx_mps, dtype=np.float64).reshape(-1)
+    inside = in_region(fluent, x, np.asarray(y_m, dtype=np.float64).reshape(-1), lane_width_m)
+    if not lane_exists(fluent, ego_lane, n_lanes):
+        return np.zeros_like(inside)
+    if fluent.by_mps is not None:  # slower
+        return inside & (vx <= -fluent.by_mps)
+    if fluent.ttc_s is not None:  # closing
+        return inside & closing_within(x, vx, fluent.ttc_s)
+    return inside
+
+
 def region_holds(
     fluent: RegionFluent,
     x_m: npt.ArrayLike,
@@ -216,20 +240,13 @@ def region_holds(
         ego_lane: the lane the ego is in (0 = rightmost); n_lanes: lanes on the road.
         lane_width_m: lane width [m].
     """
-    x = np.asarray(x_m, dtype=np.float64).reshape(-1)
-    vx = np.asarray(vx_mps, dtype=np.float64).reshape(-1)
-    inside = in_region(fluent, x, np.asarray(y_m, dtype=np.float64).reshape(-1), lane_width_m)
-    if not lane_exists(fluent, ego_lane, n_lanes):
-        inside = np.zeros_like(inside)
-    if fluent.holds == "free":
-        return not bool(inside.any())
-    if fluent.holds == "occupied":
-        return bool(inside.any())
-    if fluent.by_mps is not None:  # slower
-        return bool((inside & (vx <= -fluent.by_mps)).any())
-    if fluent.ttc_s is not None:  # closing
-        return bool((inside & closing_within(x, vx, fluent.ttc_s)).any())
-    raise ValueError(f"{fluent.name}: unknown holds {fluent.holds!r}")
+    hits = region_hits(fluent, x_m, y_m, vx_mps, ego_lane=ego_lane, n_lanes=n_lanes, lane_width_m=lane_width_m)
+    return holds_given(fluent, bool(hits.any()))
+
+
+def holds_given(fluent: RegionFluent, any_car: bool) -> bool:
+    """The fluent's value when some car counts for it (``any_car``, see :func:`region_hits`) or none does."""
+    return not any_car if fluent.holds == "free" else any_car
 
 
 def closing_within(x_m: npt.ArrayLike, vx_mps: npt.ArrayLike, ttc_s: float) -> npt.NDArray[np.bool_]:

@@ -10,7 +10,7 @@ import pytest
 
 from ego_sim import regions
 from ego_sim.control import behavior
-from ego_sim.control.behavior import Driver, DriverConfig
+from ego_sim.control.behavior import Driver, DriverConfig, paper_decider
 from ego_sim.paths import DEFAULT_RULES
 from ego_sim.policy import Policy, solve
 from ego_sim.types import Occupancy, Surroundings, Track
@@ -34,7 +34,7 @@ CLOSING = Track(id=2, x_m=-15.0, y_m=LANE_M, vx_mps=7.0, vy_mps=0.0, age_s=2.0)
 
 
 def test_overtake_starts_when_the_left_lane_is_safe(policy: Policy) -> None:
-    d = Driver(policy.action, DriverConfig(cruise_mps=EGO_MPS))
+    d = Driver(paper_decider(policy.action), DriverConfig(cruise_mps=EGO_MPS))
     s = _around([LEADER], free_N=False)  # FTTT: Table 1 says overtake
     assert d.decide(s) == behavior.OVERTAKE
     command = d.step(s, 0.05)
@@ -43,7 +43,7 @@ def test_overtake_starts_when_the_left_lane_is_safe(policy: Policy) -> None:
 
 
 def test_overtake_waits_in_lane_for_a_car_closing_behind_left(policy: Policy) -> None:
-    d = Driver(policy.action, DriverConfig(cruise_mps=EGO_MPS))
+    d = Driver(paper_decider(policy.action), DriverConfig(cruise_mps=EGO_MPS))
     waiting = _around([LEADER, CLOSING], free_N=False, free_SW=False)  # FTFT: Table 1 says overtake
     for _ in range(5):  # decisions at 10 Hz, steps at 20 Hz
         assert d.decide(waiting) == behavior.OVERTAKE
@@ -64,7 +64,7 @@ def test_overtake_waits_in_lane_for_a_car_closing_behind_left(policy: Policy) ->
 
 
 def test_policy_calls_a_waiting_overtake_off(policy: Policy) -> None:
-    d = Driver(policy.action, DriverConfig(cruise_mps=EGO_MPS))
+    d = Driver(paper_decider(policy.action), DriverConfig(cruise_mps=EGO_MPS))
     d.decide(_around([LEADER, CLOSING], free_N=False, free_SW=False))
     d.step(_around([LEADER, CLOSING], free_N=False, free_SW=False), 0.05)
     assert d.phase == "prepare"
@@ -75,7 +75,7 @@ def test_policy_calls_a_waiting_overtake_off(policy: Policy) -> None:
 
 def _crossing(policy: Policy) -> Driver:
     """A driver that has just started to change to the left lane behind LEADER (FTTT)."""
-    d = Driver(policy.action, DriverConfig(cruise_mps=EGO_MPS))
+    d = Driver(paper_decider(policy.action), DriverConfig(cruise_mps=EGO_MPS))
     s = _around([LEADER], free_N=False)
     d.decide(s)
     d.step(s, 0.05)
@@ -96,7 +96,7 @@ def test_abort_when_the_left_lane_fills_while_crossing(policy: Policy) -> None:
 
 
 def test_the_policy_is_not_consulted_while_changing_lanes(policy: Policy) -> None:
-    d = Driver(policy.action, DriverConfig(cruise_mps=EGO_MPS))
+    d = Driver(paper_decider(policy.action), DriverConfig(cruise_mps=EGO_MPS))
     s = _around([LEADER], free_N=False)
     d.decide(s)
     d.step(s, 0.05)
@@ -105,9 +105,9 @@ def test_the_policy_is_not_consulted_while_changing_lanes(policy: Policy) -> Non
 
 
 def test_an_action_no_behavior_carries_out_is_not_driven_as_keep_distance() -> None:
-    """(ego_sim.episode.check_policy refuses such a policy before an episode starts; tests/test_policy_sandbox.py.)"""
-    d = Driver(lambda state: "dance", DriverConfig(cruise_mps=EGO_MPS))
-    with pytest.raises(ValueError, match="'dance', which no behavior carries out"):
+    """(ego_sim.rulebook.load refuses such a policy before an episode starts; tests/test_policy_sandbox.py.)"""
+    d = Driver(paper_decider(lambda state: "dance"), DriverConfig(cruise_mps=EGO_MPS))
+    with pytest.raises(ValueError, match="'dance' \\('dance'\\), which no behavior carries out"):
         d.decide(_around([LEADER], free_N=False))
     assert (d.behavior, d.phase) == (behavior.STEADY, "lane_follow")
 
@@ -123,7 +123,7 @@ def test_a_same_speed_car_on_the_w_sw_border_does_not_make_the_ego_start_and_abo
     # A left-lane car at the ego's speed drifting +-0.2 m about the W/SW border (6 m behind), 5 s of
     # decisions at 10 Hz and steps at 20 Hz: before the start margin, it started and aborted about once a
     # second (the border case of issue 9).
-    d = Driver(policy.action, DriverConfig(cruise_mps=EGO_MPS))
+    d = Driver(paper_decider(policy.action), DriverConfig(cruise_mps=EGO_MPS))
     for k in range(50):
         border = Track(id=4, x_m=-6.0 + 0.2 * (-1) ** k, y_m=LANE_M, vx_mps=0.0, vy_mps=0.0, age_s=2.0)
         s = _seen([LEADER, border])
@@ -152,10 +152,93 @@ def test_the_crossing_does_not_accelerate_towards_a_slower_car_ahead_left(policy
     # (more than the 17 m keep-distance gap, so the change goes on) sets the speed while crossing.
     far_leader = dataclasses.replace(LEADER, x_m=60.0)
     ahead_left = Track(id=6, x_m=29.5, y_m=LANE_M, vx_mps=-4.0, vy_mps=0.0, age_s=2.0)
-    d = Driver(policy.action, DriverConfig(cruise_mps=EGO_MPS + 3.0))
+    d = Driver(paper_decider(policy.action), DriverConfig(cruise_mps=EGO_MPS + 3.0))
     s = _around([far_leader, ahead_left], free_N=False)
     d.decide(s)
     speeds = [d.step(_around([far_leader, ahead_left], offset_m=0.5, free_N=False), 0.05).speed_mps for _ in range(10)]
     assert d.phase == "change_left"
     # Gap law on the car ahead-left: 9 + 0.6 * (25 - 17) = 13.8 m/s, above the ego's 13 but below the cruise.
     assert max(speeds) <= 13.8 + 1e-9
+
+
+def _fixed(action: str, manoeuvre: str) -> behavior.Decide:
+    """A policy that always answers the same."""
+    return lambda s: (action, manoeuvre)
+
+
+def test_change_right_from_the_middle_lane_of_three() -> None:
+    d = Driver(_fixed("go_right", "change_right"), DriverConfig(cruise_mps=EGO_MPS), n_lanes=3, target_lane=1)
+    assert d.decide(_around([], lane=1)) == "go_right"
+    command = d.step(_around([], lane=1), 0.05)
+    assert (command.behavior, command.phase, command.target_lane) == ("change_right", "change_right", 0)
+    d.step(_around([], lane=0, offset_m=0.1), 0.05)  # arrived, centred: lane-following in the new lane
+    assert (d.phase, d.behavior, d.target_lane) == ("lane_follow", behavior.STEADY, 0)
+    assert d.counters.overtakes_started == 0
+
+
+def test_change_right_waits_for_the_right_lane_and_aborts_when_it_fills() -> None:
+    d = Driver(_fixed("go_right", "change_right"), DriverConfig(cruise_mps=EGO_MPS), n_lanes=3, target_lane=1)
+    beside = Track(id=3, x_m=1.0, y_m=-LANE_M, vx_mps=0.0, vy_mps=0.0, age_s=1.0)
+    d.decide(_around([beside], lane=1, free_E=False))
+    assert (d.phase, d.target_lane) == ("prepare", 1)  # a car beside on the right: wait
+    closing = Track(id=4, x_m=-15.0, y_m=-LANE_M, vx_mps=7.0, vy_mps=0.0, age_s=1.0)
+    d.decide(_around([closing], lane=1, free_SE=False))
+    assert d.phase == "prepare"  # one closing in from behind on the right: wait
+    d.decide(_around([], lane=1))
+    assert (d.phase, d.target_lane) == ("change_right", 0)
+    command = d.step(_around([beside], lane=1, offset_m=-1.0, free_E=False), 0.05)
+    assert (command.phase, command.target_lane) == ("change_left", 1)  # back to the middle lane
+    d.step(_around([beside], lane=1, free_E=False), 0.05)
+    assert d.phase == "lane_follow"
+
+
+def test_change_left_from_the_middle_lane_and_none_beyond_the_leftmost() -> None:
+    d = Driver(_fixed("go_left", "change_left"), DriverConfig(cruise_mps=EGO_MPS), n_lanes=3, target_lane=1)
+    d.decide(_around([], lane=1))
+    assert (d.phase, d.target_lane) == ("change_left", 2)
+    d.step(_around([], lane=2), 0.05)
+    assert (d.phase, d.target_lane) == ("lane_follow", 2)
+    d.decide(_around([], lane=2))  # there is no lane on the left of the leftmost: keep a safe gap
+    assert (d.behavior, d.phase, d.target_lane) == (behavior.KEEP, "lane_follow", 2)
+
+
+def test_overtaking_from_the_middle_lane_comes_back_to_it() -> None:
+    d = Driver(_fixed("overtaking", "overtaking"), DriverConfig(cruise_mps=EGO_MPS), n_lanes=3, target_lane=1)
+    d.decide(_around([LEADER], lane=1, free_N=False))
+    assert (d.phase, d.target_lane) == ("change_left", 2)
+    d.step(_around([], lane=2), 0.05)
+    assert d.phase == "pass"
+    passed = Track(id=1, x_m=-30.0, y_m=-LANE_M, vx_mps=-6.0, vy_mps=0.0, age_s=3.0)
+    command = d.step(_around([passed], lane=2), 0.05)
+    assert (command.phase, command.target_lane) == ("change_right", 1)
+    d.step(_around([], lane=1), 0.05)
+    assert (d.phase, d.target_lane, d.counters.overtakes_completed) == ("lane_follow", 1, 1)
+
+
+@pytest.mark.parametrize(("lane", "side", "target"), [(0, "change_left", 1), (1, "change_right", 0)])
+def test_change_lane_goes_to_the_other_lane_of_two(lane: int, side: str, target: int) -> None:
+    d = Driver(_fixed("change_lane", "change_lane"), DriverConfig(cruise_mps=EGO_MPS), target_lane=lane)
+    assert d.decide(_around([], lane=lane)) == "change_lane"
+    assert (d.behavior, d.phase, d.target_lane) == (side, side, target)
+
+
+def test_change_right_needs_the_start_margin_beside_too() -> None:
+    # A right-lane car level with the ego, 7 m behind: outside the E region (free_E), inside the 8 m start
+    # margin. The mirror of the W/SW border case: wait, then go once it has dropped beyond the margin.
+    d = Driver(_fixed("go_right", "change_right"), DriverConfig(cruise_mps=EGO_MPS), n_lanes=3, target_lane=1)
+    level = Track(id=3, x_m=-7.0, y_m=-LANE_M, vx_mps=0.0, vy_mps=0.0, age_s=1.0)
+    d.decide(_around([level], lane=1))
+    assert (d.phase, d.target_lane) == ("prepare", 1)
+    d.decide(_around([dataclasses.replace(level, x_m=-8.5)], lane=1))
+    assert (d.phase, d.target_lane) == ("change_right", 0)
+
+
+def test_without_guards_a_change_right_starts_at_once_and_never_aborts() -> None:
+    d = Driver(
+        _fixed("go_right", "change_right"), DriverConfig(cruise_mps=EGO_MPS), n_lanes=3, target_lane=1, guards=False
+    )
+    beside = Track(id=3, x_m=1.0, y_m=-LANE_M, vx_mps=0.0, vy_mps=0.0, age_s=1.0)
+    d.decide(_around([beside], lane=1, free_E=False))
+    assert (d.phase, d.target_lane) == ("change_right", 0)  # guards on, it would wait (test above)
+    d.step(_around([beside], lane=1, offset_m=-1.0, free_E=False), 0.05)
+    assert (d.phase, d.target_lane) == ("change_right", 0)

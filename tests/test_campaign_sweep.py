@@ -13,7 +13,7 @@ from ego_sim.campaign.executors import LocalExecutor
 from ego_sim.campaign.runner import run_campaign
 from ego_sim.campaign.spec import load_spec
 from ego_sim.campaign.store import read_episodes_csv
-from ego_sim.episode import _policy, run_episode
+from ego_sim.episode import rulebook_of, run_episode
 from ego_sim.errors import UserError
 from ego_sim.paths import DEFAULT_RULES
 from ego_sim.spec import EpisodeSpec
@@ -76,9 +76,12 @@ def test_a_campaign_sweeps_gamma_and_lidar_noise(tmp_path: Path) -> None:
 
 
 def test_the_policy_cache_keys_on_gamma() -> None:
-    assert _policy(DEFAULT_RULES, 0.5).gamma == 0.5
-    assert _policy(DEFAULT_RULES, 0.9).gamma == 0.9
-    assert _policy(DEFAULT_RULES, 0.5) is _policy(DEFAULT_RULES, 0.5)
+    def policy(gamma: float) -> object:
+        return rulebook_of(EpisodeSpec(rules=DEFAULT_RULES, gamma=gamma)).model(0).policy
+
+    assert policy(0.5).gamma == 0.5  # type: ignore[attr-defined]
+    assert policy(0.9).gamma == 0.9  # type: ignore[attr-defined]
+    assert policy(0.5) is policy(0.5)
 
 
 def _rules(tmp_path: Path, after: str, line: str) -> Path:
@@ -90,10 +93,10 @@ def _rules(tmp_path: Path, after: str, line: str) -> Path:
 
 def test_a_fluent_the_simulator_does_not_perceive_is_refused(tmp_path: Path) -> None:
     rules = _rules(tmp_path, "state_fluent(free_W).", "state_fluent(free_E).\n0.5::free_E(1) :- free_E(0).")
-    with pytest.raises(UserError, match="fluent 'free_E' is not one the simulator perceives"):
+    with pytest.raises(UserError, match="state fluent free_E has no meaning in the built-in paper vocabulary"):
         run_episode(EpisodeSpec(config="FTFT", rules=rules))
     spec = tmp_path / "c.toml"
     spec.write_text(f'name = "c"\nrules = "{rules}"\nconfigs = ["FTFT"]\n')
-    with pytest.raises(UserError, match="fluent 'free_E' is not one the simulator perceives"):
+    with pytest.raises(UserError, match="state fluent free_E has no meaning in the built-in paper vocabulary"):
         run_campaign(load_spec(spec), tmp_path / "out", LocalExecutor(workers=1), progress=None)
     assert not (tmp_path / "out" / "episodes.csv").exists()

@@ -380,13 +380,14 @@ def test_policy_command_solves_an_undrivable_program_but_warns(
 def test_run_refuses_an_action_no_manoeuvre_executes(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
     path = _rules(tmp_path, DANCE)
     line = _fails(capsys, "run", "--config", "FTFT", "--perception", "ground_truth", "--rules", str(path))
-    assert f"{path}: action dance: the car executes only steady_motion, keep_distance, overtaking" in line
+    # The vocabulary (the built-in paper one here) names the manoeuvres the car executes.
+    assert f"{path}:66: action dance has no manoeuvre in the built-in paper vocabulary" in line
 
 
 def test_campaign_refuses_an_action_no_manoeuvre_executes(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
     spec = _campaign(tmp_path, _rules(tmp_path, DANCE))
     out = tmp_path / "out"
     line = _fails(capsys, "campaign", str(spec), "--out", str(out), "--workers", "1")
-    assert "action dance: the car executes only" in line
+    assert "action dance has no manoeuvre in the built-in paper vocabulary" in line
     assert not (out / "episodes.csv").exists()
     assert not (out / "policy.json").exists()

@@ -291,3 +291,20 @@ def test_the_paper_vocabulary_reproduces_todays_regions(ego_lane: int) -> None:
         ).fluents()
         got = voc.evaluate(voc.PAPER, xy[:, 0], xy[:, 1], np.zeros(n), ego_lane=ego_lane, n_lanes=2, lane_width_m=W)
         assert got == truth
+
+
+def test_policy_command_reads_the_vocabulary(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    from ego_sim.cli import main as cli_main
+
+    assert cli_main(["policy", str(RULES_DIR / "lanes_2.pl"), "--format", "csv"]) == 0
+    assert capsys.readouterr().err == ""  # lanes_2.toml beside it defines every word
+    assert cli_main(["policy", str(RULES_DIR / "lanes_2.pl"), "--vocabulary", str(RULES_DIR / "driving.toml")]) == 0
+    err = capsys.readouterr().err
+    assert err.startswith("ego-sim policy: warning: ")
+    assert "cruise" in err
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[fluents.free_NE]\nlane = "up"\nholds = "free"\nfrom_m = 0\nto_m = 1\n')
+    assert cli_main(["policy", str(RULES_DIR / "lanes_2.pl"), "--vocabulary", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1
+    assert f"{bad}:2: fluent free_NE: unknown lane 'up'" in err

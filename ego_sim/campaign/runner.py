@@ -13,6 +13,7 @@ Files in the output folder::
     agreement.csv, disagreement_causes.csv, safety.csv, worst_episodes.csv
     sweep_<field>.csv                                                swept episode parameters
     policies.csv, policies_by_scenario.csv                           campaigns comparing policies
+    states.csv                                                       state campaigns (per lane, state, band)
     report.html        the self-contained report
 
 Every check (the folder's lock, its episodes, the spec, rules and road they were run with, the
@@ -22,13 +23,14 @@ rules file's policy) passes before the first of these files is written.
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
 import logging
 import sys
 import threading
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -36,9 +38,10 @@ from ego_sim.campaign.executors import Executor
 from ego_sim.campaign.outputs import film_failures, sumo_outputs, videos_up_front
 from ego_sim.campaign.spec import CELL, CampaignSpec, expand, label
 from ego_sim.campaign.store import CampaignStore, Fingerprint, fingerprint, stored_rows
-from ego_sim.policy import DEFAULT_GAMMA, Limits, Policy
+from ego_sim.policy import Limits
 from ego_sim.provenance import provenance
-from ego_sim.spec import BUILTIN_POLICIES, EpisodeSpec, campaign_fields
+from ego_sim.rulebook import Rulebook
+from ego_sim.spec import BUILTIN_POLICIES, EpisodeSpec, campaign_fields, road_net
 from ego_sim.types import Band
 
 log = logging.getLogger(__name__)
@@ -241,10 +244,17 @@ def _without(value: Any, keys: frozenset[str]) -> Any:
 
 
 def policy_files(spec: CampaignSpec) -> list[Path]:
-    """Every rules file the campaign's episodes solve: its rules, and the policies and references
-    given as files (not the built-in policies), each once."""
-    files = [*spec.values("rules"), *(Path(f) for f in (*spec.values("policy"), *spec.values("reference")) if f)]
-    return list(dict.fromkeys(f for f in files if str(f) not in BUILTIN_POLICIES))
+    """Every file the campaign's models are read from: its rules (each file of LANE=FILE pairs), the
+    policies and references given as files (not the built-in policies), and their vocabularies (given,
+    or beside a rules file), each once."""
+    from ego_sim.episode import rules_by_lane
+
+    rules = [f for r in spec.values("rules") for f in rules_by_lane(r).values()]
+    files = [*rules, *(Path(f) for f in (*spec.values("policy"), *spec.values("reference")) if f)]
+    files = [f for f in files if str(f) not in BUILTIN_POLICIES]
+    vocabularies = [Path(v) for v in spec.values("vocabulary") if v is not None]
+    vocabularies += [f.with_suffix(".toml") for f in files if f.with_suffix(".toml").exists()]
+    return list(dict.fromkeys([*files, *vocabularies]))
 
 
 def campaign_fingerprint(spec: CampaignSpec) -> Fingerprint:
@@ -258,38 +268,62 @@ _EPISODE_OUTPUTS = ("trace_path", "sumo_output_dir", "video_path", "rules", "net
 
 def episodes_fingerprint(episodes: Sequence[EpisodeSpec]) -> Fingerprint:
     """The fingerprint of episodes run without a campaign spec: every episode's own fields, hashed."""
+    from ego_sim.episode import rules_by_lane
+
     records = [{k: v for k, v in asdict(e).items() if k not in _EPISODE_OUTPUTS} for e in episodes]
     text = json.dumps(records, sort_keys=True, default=str)
     return fingerprint(
         {"episodes": len(records), "episodes_sha256": hashlib.sha256(text.encode()).hexdigest()},
-        [e.rules for e in episodes],
+        [f for e in episodes for f in rules_by_lane(e.rules).values()],
         [e.net for e in episodes],
     )
 
 
-def solve_policy(rules: Path, limits: Limits, gamma: float = DEFAULT_GAMMA) -> Policy:
-    """Solve ``rules`` with discount ``gamma`` under ``limits`` in a child process, refused unless the
-    simulator can drive it (:func:`ego_sim.episode.check_policy`)."""
-    from ego_sim.episode import check_policy
-    from ego_sim.policy import solve
+def solve_models(spec: CampaignSpec, limits: Limits) -> list[Rulebook]:
+    """Solve, under ``limits`` in child processes, the models of every combination of the campaign's
+    rules files (``rules``, or ``policy`` when that is a rules file), references, vocabularies, roads and
+    discounts, each refused unless the simulator can drive it
+    (:func:`ego_sim.episode.rulebook_of`)."""
+    from ego_sim.episode import reference_rulebook, rulebook_of
 
-    policy = solve(rules, gamma=gamma, limits=limits)
-    check_policy(policy, rules)
-    return policy
+    out, references = [], []
+    for rules, policy, reference, vocabulary, lanes, gamma in itertools.product(
+        spec.values("rules"), spec.values("policy"), spec.values("reference"), spec.values("vocabulary"),
+        spec.values("lanes"), spec.values("gamma"),
+    ):  # fmt: skip
+        episode = replace(
+            spec.template, rules=rules, policy=policy, reference=reference, vocabulary=vocabulary, lanes=lanes,
+            gamma=gamma,
+        )  # fmt: skip
+        out.append(rulebook_of(episode, limits))
+        references.append(reference_rulebook(episode, limits))
+    return out
 
 
-def policy_json(rules: Path, policy: Policy | None = None) -> str:
-    """The text of ``policy.json`` (the report's policy table) for the policy solved from ``rules``
-    (solved here, under the default limits, if not given)."""
-    if policy is None:
-        policy = solve_policy(rules, Limits())
-    record = {
-        "rules": str(rules),
-        "gamma": policy.gamma,
-        "fluents": list(policy.fluents),
-        "actions": list(policy.actions),
-        "rows": policy.rows(),
-    }
+def policy_json(book: Rulebook | Path) -> str:
+    """The text of ``policy.json`` (the report's policy tables): every rules file's policy of ``book``,
+    the first model's at the top level, as a one-file campaign has it, and every model under ``models``
+    with the lanes it decides in. A rules file alone is solved here (two-lane road, default limits)."""
+    if not isinstance(book, Rulebook):
+        from ego_sim import rulebook
+
+        book = rulebook.load({None: Path(book)}, 2, limits=Limits())
+    records = []
+    for model in book.distinct():
+        policy = model.policy
+        records.append(
+            {
+                "rules": str(model.rules),
+                "vocabulary": model.vocabulary.name,
+                "lanes": [k for k, m in enumerate(book.models) if m is model],
+                "gamma": policy.gamma,
+                "fluents": list(policy.fluents),
+                "actions": list(policy.actions),
+                "manoeuvres": dict(model.vocabulary.actions),
+                "rows": policy.rows(),
+            }
+        )
+    record = {**records[0], "models": records}
     return json.dumps(record, indent=1, sort_keys=True, default=str) + "\n"
 
 
@@ -329,13 +363,15 @@ def run_campaign(
         # the solver rejects, one that outgrows the limits or one the simulator cannot drive stops the campaign
         # before any episode runs and before the folder is written; the workers then solve in-process. The
         # report shows the first one's policy (a resume keeps the one stored with its episodes).
-        policies = [solve_policy(r, limits, g) for r in policy_files(spec) for g in spec.values("gamma")]
-        policy = store.stored_policy() or policy_json(spec.values("rules")[0], policies[0])
+        books = solve_models(spec, limits)
+        policy = store.stored_policy() or policy_json(books[0])
         try:
             source = spec.path.read_text(encoding="utf-8")
         except OSError:
             source = ""
-        record = {**spec_record(spec), "provenance": provenance(rules=spec.values("rules")[0], road=spec.template.net)}
+        # The first model's rules file (of LANE=FILE pairs, the first lane's) and the net of the template's road.
+        first = books[0].distinct()[0].rules
+        record = {**spec_record(spec), "provenance": provenance(rules=first, road=road_net(spec.template))}
         store.start(
             campaign=json.dumps(record, indent=1) + "\n",
             spec_toml=source,

@@ -60,6 +60,7 @@ from ego_sim.spec import (
     ALL_CONFIGS,
     BANDS,
     EpisodeSpec,
+    State,
     campaign_fields,
     check_field,
     check_number,
@@ -67,6 +68,7 @@ from ego_sim.spec import (
     param,
     show,
     spec_fields,
+    state_letters,
 )
 from ego_sim.types import Band
 
@@ -86,10 +88,11 @@ ALIASES = {
     "densities_veh_per_km_per_lane": "density_veh_per_km_per_lane",
     "scenarios": "scenario",
     "policies": "policy",
+    "states": "state",
 }
 """Plural spellings of fields (``bands`` only as a list: as tables it defines bands)."""
 
-CELL = {"paper": "config", "density": "density_veh_per_km_per_lane", "scenarios": "scenario"}
+CELL = {"paper": "config", "density": "density_veh_per_km_per_lane", "scenarios": "scenario", "state": "state"}
 """The field whose values are a campaign kind's cells; the cell and the band always name an episode."""
 
 MAX_EPISODES = 10_000_000
@@ -133,6 +136,8 @@ class CampaignSpec:
     description: str = ""
     sumo_output: str = "none"
     video: str = "failures"
+    unplaceable: frozenset[tuple[int, str, State]] = frozenset()
+    """(lane, band, state) combinations of a ``states = "all"`` campaign that cannot be placed: not run."""
 
     @property
     def kind(self) -> str:
@@ -144,6 +149,8 @@ class CampaignSpec:
 
     @property
     def n_episodes(self) -> int:
+        if self.unplaceable:
+            return len(expand(self))
         return math.prod(len(values) for _, values in self.sweep) * self.repetitions
 
 
@@ -252,6 +259,8 @@ def parse_spec(data: dict[str, Any], *, path: Path, text: str = "") -> CampaignS
             return scenarios.names()
         if field == "params" and isinstance(raw, dict):
             return check_field(field, raw, where=r.where(key), bands=bands, search=search)
+        if field == "state" and raw == "all":
+            return "all"  # every placeable state: below, once the road and the rules are known
         if not isinstance(raw, list):
             return check_field(field, raw, where=r.where(key), bands=bands, search=search)
         if not param(spec_fields()[field]).sweep:
@@ -274,6 +283,7 @@ def parse_spec(data: dict[str, Any], *, path: Path, text: str = "") -> CampaignS
             problem = {
                 "density": "only a density campaign has densities",
                 "scenarios": "only a scenarios campaign has library scenarios",
+                "state": "only a state campaign has states",
                 "paper": f"a {kind} campaign has no paper scenarios",
             }[other_kind]
             hint = f"remove {keys[other_cell]!r}" if other_kind == "paper" else f"kind = {other_kind!r}"
@@ -284,6 +294,16 @@ def parse_spec(data: dict[str, Any], *, path: Path, text: str = "") -> CampaignS
         from ego_sim import scenarios
 
         given[cell] = scenarios.names()
+    if kind == "state" and cell not in given:
+        raise UserError(
+            "missing required key 'states'", where=str(path), hint='give states = "all" or a list of {fluent = bool}'
+        )
+    unplaceable: frozenset[tuple[int, str, State]] = frozenset()
+    if kind == "state":
+        listed = given["state"]
+        if listed != "all" and listed and listed[0] and isinstance(listed[0][0], str):
+            listed = (listed,)  # one state table, not a list of them
+        given["state"], unplaceable = _placeable_states(r, keys, given, bands, None if listed == "all" else listed)
     axes = {
         "band": _as_tuple(given.pop("band", tuple(bands.values()))),
         cell: _as_tuple(given.pop(cell, ALL_CONFIGS)),
@@ -322,6 +342,7 @@ def parse_spec(data: dict[str, Any], *, path: Path, text: str = "") -> CampaignS
         description=r.string("description", ""),
         sumo_output=_outputs(r, "sumo_output", "none"),
         video=_outputs(r, "video", "failures"),
+        unplaceable=unplaceable,
     )
     if spec.n_episodes > MAX_EPISODES:
         raise r.fail(
@@ -333,8 +354,9 @@ def parse_spec(data: dict[str, Any], *, path: Path, text: str = "") -> CampaignS
 
 
 def _swept(field: str, value: Any) -> bool:
-    """A field given several values (the scenario parameters are one value: a tuple of ranges)."""
-    return isinstance(value, tuple) and field != "params"
+    """A field given several values (the scenario parameters are one value: a tuple of ranges; so is a
+    ``[rules]`` table of one file per lane)."""
+    return isinstance(value, tuple) and field != "params" and not (field == "rules" and _is_lane_rules(value))
 
 
 def _outputs(r: _Reader, key: str, default: str) -> str:
@@ -371,6 +393,76 @@ def _keys(r: _Reader, fields: set[str]) -> dict[str, str]:
             raise r.fail(key, f"give either {keys[field]!r} or {key!r}, not both")
         keys[field] = key
     return keys
+
+
+def _is_lane_rules(value: Any) -> bool:
+    """A ``[rules]`` table (one file per lane) is one value, not a sweep of files."""
+    return bool(value) and all(isinstance(v, tuple) and len(v) == 2 and isinstance(v[0], int) for v in value)
+
+
+def _placeable_states(
+    r: _Reader, keys: dict[str, str], given: dict[str, Any], bands: dict[str, Band], listed: tuple[State, ...] | None
+) -> tuple[tuple[State, ...], frozenset[tuple[int, str, State]]]:
+    """The states of a state campaign, and the (lane, band, state) combinations that cannot be placed (a car
+    asked for beyond the road's edge, a fluent the lane's model does not have, ...): those are not run.
+
+    ``listed``: the spec's list of states, or None for ``states = "all"``: every combination of the region
+    fluents of each lane's model. A listed state that can be placed nowhere is refused."""
+    import numpy as np
+
+    from ego_sim import states as placing
+    from ego_sim import vocabulary as voc
+    from ego_sim.episode import rules_by_lane
+    from ego_sim.traffic.net import net_path, read_road
+
+    for field in ("rules", "vocabulary", "lanes", "net"):
+        if isinstance(given.get(field), tuple) and not (field == "rules" and _is_lane_rules(given[field])):
+            raise r.fail(keys[field], "cannot be swept in a state campaign", hint="give one value")
+    default = EpisodeSpec()
+    rules = rules_by_lane(given.get("rules", default.rules))
+    n_lanes = given.get("lanes", default.lanes)
+    lanes = _as_tuple(given.get("lane", default.lane))
+    band_values = _as_tuple(given.get("band", tuple(bands.values())))
+    road = read_road(net_path(lanes=n_lanes))
+    all_states: list[State] = []
+    placeable: set[tuple[int, str, State]] = set()
+    for lane in lanes:
+        file = rules.get(lane, rules.get(None))
+        if file is None:
+            raise r.fail(keys.get("rules", "rules"), f"no rules file for lane {lane}")
+        vocabulary = voc.for_rules(file, given.get("vocabulary"))
+        names = [f.name for f in vocabulary.region_fluents]
+        candidates = listed or [
+            tuple(zip(names, bits, strict=True)) for bits in itertools.product((True, False), repeat=len(names))
+        ]
+        for state in candidates:
+            if state not in all_states:
+                all_states.append(state)
+            for band in band_values:
+                try:
+                    full = placing.complete(vocabulary, dict(state), lane=lane, n_lanes=n_lanes)
+                    placing.place(vocabulary, full, band, road, np.random.default_rng(0), lane=lane)
+                except UserError:
+                    continue
+                placeable.add((lane, band.name, state))
+    unplaceable = frozenset(
+        (lane, band.name, state)
+        for lane in lanes
+        for band in band_values
+        for state in all_states
+        if (lane, band.name, state) not in placeable
+    )
+    for i, state in enumerate(listed or ()):
+        if not any(state == p[2] for p in placeable):
+            lane, band = lanes[0], band_values[0]
+            try:  # the placement's own words for why
+                file = rules.get(lane, rules.get(None))
+                vocabulary = voc.for_rules(file, given.get("vocabulary"))  # type: ignore[arg-type]
+                full = placing.complete(vocabulary, dict(state), lane=lane, n_lanes=n_lanes, where=keys["state"])
+                placing.place(vocabulary, full, band, road, np.random.default_rng(0), lane=lane, where=keys["state"])
+            except UserError as exc:
+                raise r.fail(f"{keys['state']}[{i}]", f"can be placed in no lane: {exc.message}") from None
+    return tuple(s for s in all_states if any(s == p[2] for p in placeable)), unplaceable
 
 
 def _as_tuple(value: Any) -> tuple[Any, ...]:
@@ -418,7 +510,7 @@ def _relation_combinations(sweep: tuple[tuple[str, tuple[Any, ...]], ...]) -> It
 def _check_ids(r: _Reader, keys: dict[str, str], sweep: tuple[tuple[str, tuple[Any, ...]], ...]) -> None:
     """Two values of a swept field must not name an episode alike (0.1 and 0.10000001, a/x.net.xml and b/x.net.xml)."""
     for field, values in sweep:
-        texts = [id_text(v) for v in values]
+        texts = [repr(v) if field == "state" else id_text(v) for v in values]
         for i, text in enumerate(texts):
             if text in texts[:i]:
                 raise r.fail(
@@ -453,6 +545,8 @@ def episode_id(cell: str, band: str, repetition: int, swept: tuple[str, ...] = (
 
 
 def _cell_text(kind: str, value: Any) -> str:
+    if kind == "state":
+        return state_letters(value)
     return f"d{value:g}" if kind == "density" else str(value)
 
 
@@ -471,6 +565,8 @@ def expand(spec: CampaignSpec) -> list[EpisodeSpec]:
         seeded = tuple(t for (f, _), t in zip(others, swept, strict=True) if f not in SAME_SEEDS)
         changes = {"band": band, cell_field: cell, **{f: v for (f, _), v in zip(others, combination, strict=True)}}
         cell_text = _cell_text(spec.kind, cell)
+        if (changes.get("lane", spec.template.lane), band.name, cell) in spec.unplaceable:
+            continue
         for rep in range(spec.repetitions):
             seed = (
                 spec.seeds[rep] if spec.seeds else derive_seed(spec.seed, spec.kind, cell_text, band.name, *seeded, rep)

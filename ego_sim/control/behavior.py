@@ -1,33 +1,44 @@
 """The behavior finite-state machine and the longitudinal controller.
 
-The policy picks one of the paper's three behaviors; this module carries it
-out. Behaviors and their manoeuvre phases:
+The policy picks an action; the rules file's vocabulary maps it to one of the
+manoeuvres of :mod:`ego_sim.vocabulary`; this module carries it out.
+Manoeuvres and their phases:
 
 * ``steady_motion``: follow the current lane at the cruise speed.
 * ``keep_distance``: follow the current lane behind the car ahead at a safe
   gap (constant time-gap law), whatever its speed.
-* ``overtaking``: a manoeuvre in four phases: ``prepare``, keeping distance
-  in the right lane until a decision finds the left lane safe to enter (free
-  beside the ego with a margin, nobody behind in it closing in within 3 s,
-  nobody ahead in it nearer than the keep-distance gap), as a driver waits
-  for a gap before indicating; ``change_left`` to the left lane; ``pass`` the
-  slower car; ``change_right`` back to the right lane once it is clear
-  behind. It aborts back to the right lane if, while the ego is still
-  crossing, the left lane fills up beside it, a car closes in from behind, or
-  a car ahead in it comes nearer than the keep-distance gap. While crossing,
-  the speed law keeps its gap to the nearest car ahead in either lane.
+* ``overtaking``: the paper's manoeuvre in four phases: ``prepare``, keeping
+  distance in the lane until a decision finds the lane on the left safe to
+  enter (free beside the ego with a margin, nobody behind in it closing in
+  within 3 s, nobody ahead in it nearer than the keep-distance gap), as a
+  driver waits for a gap before indicating; ``change_left`` to that lane;
+  ``pass`` the slower car; ``change_right`` back to the lane it came from once
+  that is clear behind. It aborts back to its lane if, while the ego is still
+  crossing, the lane on the left fills up beside it, a car closes in from
+  behind, or a car ahead in it comes nearer than the keep-distance gap. While
+  crossing, the speed law keeps its gap to the nearest car ahead in either
+  lane.
+* ``change_left`` / ``change_right``: one lane to that side, with the same
+  ``prepare`` wait, the same safety checks (mirrored for the right) and the
+  same abort; then lane-following in the new lane.
+* ``change_lane``: on a two-lane road, ``change_left`` from the right lane and
+  ``change_right`` from the left lane.
 
-  Starting needs a margin that aborting does not (hysteresis): a car level
-  with the ego's lane change, on the border of the W region, would otherwise
-  start and abort the manoeuvre at every decision as it drifts across.
+Starting a lane change needs a margin that aborting does not (hysteresis): a
+car level with the ego's lane change, on the border of the W (or E) region,
+would otherwise start and abort the manoeuvre at every decision as it drifts
+across.
 
-The policy is consulted only while lane-following in the right lane, which
-includes ``prepare`` (the ego is still in its lane; the policy may call the
-overtake off when the scene changes). From ``change_left`` on the decision is
-made: the paper's policy has no state for "in the left lane". An overtake
-counts as *started* when the ego starts to change lanes, *aborted* when it
-turns back before reaching the left lane, *completed* when it is back in the
-right lane after passing.
+A manoeuvre toward a side with no lane keeps a safe gap instead, as does an
+action with no manoeuvre.
+
+The policy is consulted while lane-following, in any lane, which includes
+``prepare`` (the ego is still in its lane; the policy may call the change off
+when the scene changes). Once the ego crosses, the decision is made: the
+paper's policy has no state for "in the left lane". An overtake counts as
+*started* when the ego starts to change lanes, *aborted* when it turns back
+before reaching the lane on the left, *completed* when it is back in its lane
+after passing.
 
 Perceived cars arrive as :class:`~ego_sim.types.Track` records in the ego
 frame (x forward, y left; velocities relative to the ego) whether they come
@@ -41,16 +52,30 @@ from dataclasses import dataclass, field
 
 from ego_sim import vtypes
 from ego_sim.types import Surroundings, Track
+from ego_sim.vocabulary import CHANGE_LANE, CHANGE_LEFT, CHANGE_RIGHT, KEEP, OVERTAKE, STEADY
 
-STEADY = "steady_motion"
-KEEP = "keep_distance"
-OVERTAKE = "overtaking"
-BEHAVIORS = (STEADY, KEEP, OVERTAKE)
+BEHAVIORS = (STEADY, KEEP, OVERTAKE, CHANGE_LEFT, CHANGE_RIGHT)
 
 LANE_FOLLOWING = ("lane_follow", "prepare")
 """Phases in which the ego follows its lane (no lane change under way)."""
 
 PolicyLookup = Callable[[Mapping[str, bool]], str]
+
+Decide = Callable[[Surroundings], tuple[str, str]]
+"""What to do in the surroundings: (the rules file's action, the manoeuvre it maps to)."""
+
+_SIDE = {OVERTAKE: 1, CHANGE_LEFT: 1, CHANGE_RIGHT: -1}
+_CROSSING = {1: "change_left", -1: "change_right"}
+
+
+def paper_decider(lookup: PolicyLookup) -> Decide:
+    """The paper's policy on the paper's four regions: its actions are the manoeuvres of the same name."""
+
+    def decide(s: Surroundings) -> tuple[str, str]:
+        action = lookup(s.occupancy.fluents())
+        return action, action
+
+    return decide
 
 
 @dataclass(frozen=True, slots=True)
@@ -116,15 +141,17 @@ class Driver:
     """The behavior FSM. Call :meth:`step` every co-simulation step.
 
     Args:
-        policy: maps the four fluents to an action name (``Policy.action``).
+        policy: the decision in the surroundings: (action, manoeuvre); see
+            :func:`paper_decider` and :class:`ego_sim.rulebook.Rulebook`.
         config: behavior parameters.
         n_lanes: lanes on the road.
-        guards: False: carry out the policy's action without the FSM's own safety checks (an overtake
-            changes lanes at once, whatever is beside or closing from behind, and never aborts), so a
-            campaign tests the policy itself. The return to the right lane still waits until it is clear.
+        target_lane: the lane the ego starts in (0 = right).
+        guards: False: carry out the policy's action without the FSM's own safety checks (a lane change
+            starts at once, whatever is beside or closing from behind, and never aborts), so a campaign
+            tests the policy itself. The return from an overtake still waits until its lane is clear.
     """
 
-    policy: PolicyLookup
+    policy: Decide
     config: DriverConfig
     n_lanes: int = 2
     guards: bool = True
@@ -134,28 +161,35 @@ class Driver:
     counters: Counters = field(default_factory=Counters)
     last_decision: str | None = None
     _speed_cmd_mps: float | None = None
+    _side: int = 0  # the side of the lane change under way: +1 left, -1 right
+    _outbound: bool = False  # crossing away from the lane the manoeuvre started in
 
     def decide(self, s: Surroundings) -> str | None:
-        """Consult the policy if the FSM is lane-following in the right lane; return the action or None."""
-        if self.phase not in LANE_FOLLOWING or s.lane != 0:
+        """Consult the policy if the FSM is lane-following; return the action or None."""
+        if self.phase not in LANE_FOLLOWING:
             return None
-        action = self.policy(s.occupancy.fluents())
+        action, manoeuvre = self.policy(s)
         self.counters.decisions += 1
         self.last_decision = action
-        if action not in BEHAVIORS:
-            # ego_sim.episode.check_policy refuses such a policy before an episode starts.
-            raise ValueError(f"the policy answered {action!r}, which no behavior carries out")
-        if action == OVERTAKE and self.n_lanes > 1:
-            self.behavior = OVERTAKE
+        if manoeuvre == CHANGE_LANE:
+            manoeuvre = CHANGE_LEFT if s.lane == 0 else CHANGE_RIGHT
+        if manoeuvre not in BEHAVIORS:
+            # The rulebook and ego_sim.episode.check_policy refuse such a policy before an episode starts.
+            raise ValueError(f"the policy answered {action!r} ({manoeuvre!r}), which no behavior carries out")
+        side = _SIDE.get(manoeuvre, 0)
+        if side and 0 <= s.lane + side < self.n_lanes:
+            self.behavior, self._side = manoeuvre, side
             if not self.guards or (
-                s.occupancy.free_W and self._closing_ok(s) and self._left_lane_open(s, starting=True)
+                _side_free(s, side) and self._closing_ok(s, side) and self._side_lane_open(s, side, starting=True)
             ):
-                self.phase, self.target_lane = "change_left", s.lane + 1
-                self.counters.overtakes_started += 1
+                self.phase, self.target_lane, self._outbound = _CROSSING[side], s.lane + side, True
+                if manoeuvre == OVERTAKE:
+                    self.counters.overtakes_started += 1
             else:
                 self.phase = "prepare"
-        else:  # keep distance, steady motion, or an overtake on a one-lane road (it keeps a safe gap)
-            self.behavior, self.phase = (KEEP if action == OVERTAKE else action), "lane_follow"
+        else:
+            # No manoeuvre, or a lane change toward a side with no lane: keep a safe gap.
+            self.behavior, self.phase = (manoeuvre if manoeuvre in (KEEP, STEADY) else KEEP), "lane_follow"
         return action
 
     def step(self, s: Surroundings, dt_s: float) -> Command:
@@ -165,33 +199,41 @@ class Driver:
 
     def _advance_phase(self, s: Surroundings) -> None:
         settled = s.lane == self.target_lane and abs(s.offset_in_lane_m) < self.config.settle_offset_m
-        if self.phase == "change_left":
+        side = self._side
+        if self.phase in _CROSSING.values() and self._outbound:
             if s.lane == self.target_lane:
                 if settled:
+                    self._outbound = False
+                if settled and self.behavior == OVERTAKE:
                     self.phase = "pass"
+                elif settled:
+                    self.phase, self.behavior = "lane_follow", KEEP if not s.occupancy.free_N else STEADY
             elif self.guards and (
-                not s.occupancy.free_W or not self._closing_ok(s) or not self._left_lane_open(s, starting=False)
+                not _side_free(s, side)
+                or not self._closing_ok(s, side)
+                or not self._side_lane_open(s, side, starting=False)
             ):
                 # The target lane filled up beside, just behind or just ahead of us before we crossed: go back.
-                self.phase, self.target_lane = "change_right", s.lane
-                self.counters.overtakes_aborted += 1
+                self.phase, self.target_lane, self._outbound = _CROSSING[-side], s.lane, False
+                if self.behavior == OVERTAKE:
+                    self.counters.overtakes_aborted += 1
         elif self.phase == "pass":
-            if self._right_lane_clear(s):
-                self.phase, self.target_lane = "change_right", s.lane - 1
-        elif self.phase == "change_right" and settled:
+            if self._lane_clear(s, -side):
+                self.phase, self.target_lane = _CROSSING[-side], s.lane - side
+        elif self.phase in _CROSSING.values() and settled:
             if self.counters.overtakes_aborted + self.counters.overtakes_completed < self.counters.overtakes_started:
                 self.counters.overtakes_completed += 1
             self.phase, self.behavior = "lane_follow", KEEP if not s.occupancy.free_N else STEADY
 
-    def _right_lane_clear(self, s: Surroundings) -> bool:
-        """The lane to the right can be merged into: nobody close behind or closing in from behind, and
-        the nearest car ahead far enough that the ego would not have to brake hard behind it."""
-        if s.lane == 0:
+    def _lane_clear(self, s: Surroundings, side: int) -> bool:
+        """The lane on ``side`` (-1 right, +1 left) can be merged into: nobody close behind or closing in
+        from behind, and the nearest car ahead far enough that the ego would not have to brake hard behind it."""
+        if not 0 <= s.lane + side < self.n_lanes:
             return True
         cfg, half = self.config, s.lane_width_m / 2
         for t in s.tracks:
             y_rel = t.y_m + s.offset_in_lane_m  # relative to our lane's centre
-            if not -3 * half < y_rel <= -half:
+            if not _in_side_lane(y_rel, half, side):
                 continue
             if t.x_m < 0.0:
                 gap_m = -t.x_m - (cfg.other_length_m + cfg.ego_length_m) / 2
@@ -205,24 +247,24 @@ class Driver:
                     return False
         return True
 
-    def _closing_ok(self, s: Surroundings, horizon_s: float = 3.0) -> bool:
-        """No car behind in the lane to the left would reach the ego within ``horizon_s`` [s]."""
+    def _closing_ok(self, s: Surroundings, side: int = 1, horizon_s: float = 3.0) -> bool:
+        """No car behind in the lane on ``side`` (+1 left, -1 right) would reach the ego within ``horizon_s`` [s]."""
         half = s.lane_width_m / 2
         centres_m = (self.config.other_length_m + self.config.ego_length_m) / 2
         for t in s.tracks:
-            if t.x_m < 0.0 and half <= t.y_m + s.offset_in_lane_m < 3 * half and t.vx_mps > 0.0:
+            if t.x_m < 0.0 and _in_side_lane(t.y_m + s.offset_in_lane_m, half, side) and t.vx_mps > 0.0:
                 gap_m = -t.x_m - centres_m
                 if gap_m < t.vx_mps * horizon_s:
                     return False
         return True
 
-    def _left_lane_open(self, s: Surroundings, *, starting: bool) -> bool:
-        """The lane to the left has room: when ``starting``, no car level with the ego within
-        ``start_clearance_m``; always, no car ahead in it nearer than the keep-distance gap unless
-        it pulls away."""
+    def _side_lane_open(self, s: Surroundings, side: int, *, starting: bool) -> bool:
+        """The lane on ``side`` (+1 left, -1 right) has room: when ``starting``, no car level with the
+        ego within ``start_clearance_m``; always, no car ahead in it nearer than the keep-distance gap
+        unless it pulls away."""
         cfg, half = self.config, s.lane_width_m / 2
         for t in s.tracks:
-            if not half <= t.y_m + s.offset_in_lane_m < 3 * half:
+            if not _in_side_lane(t.y_m + s.offset_in_lane_m, half, side):
                 continue
             if starting and abs(t.x_m) <= cfg.start_clearance_m:
                 return False
@@ -242,7 +284,7 @@ class Driver:
         cfg = self.config
         target = cfg.cruise_mps
         leaders = [_leader(s)]
-        if self.phase == "change_left" and self.target_lane != s.lane:
+        if self._outbound and self.phase in _CROSSING.values() and self.target_lane != s.lane:
             leaders.append(_leader(s, lanes_left=self.target_lane - s.lane))  # crossing: both lanes ahead
         if self.behavior in (KEEP, OVERTAKE) or self.phase != "lane_follow":
             for leader in leaders:
@@ -258,8 +300,21 @@ class Driver:
 
 
 def _leader(s: Surroundings, lanes_left: int = 0) -> Track | None:
-    """The nearest perceived car ahead in the ego's current lane, or in the lane ``lanes_left`` to its left."""
+    """The nearest perceived car ahead in the ego's current lane, or in the lane ``lanes_left`` to its left
+    (negative: to its right)."""
     half = s.lane_width_m / 2
     centre_m = lanes_left * s.lane_width_m
     ahead = [t for t in s.tracks if t.x_m > 0.0 and abs(t.y_m + s.offset_in_lane_m - centre_m) < half]
     return min(ahead, key=lambda t: t.x_m, default=None)
+
+
+def _in_side_lane(y_rel_m: float, half_m: float, side: int) -> bool:
+    """Whether a lateral position relative to the ego's lane centre is in the lane on ``side`` (+1 left, -1 right)."""
+    if side > 0:
+        return half_m <= y_rel_m < 3 * half_m
+    return -3 * half_m < y_rel_m <= -half_m
+
+
+def _side_free(s: Surroundings, side: int) -> bool:
+    """Nobody beside the ego in the lane on ``side`` (the paper's W region, or its mirror E)."""
+    return s.occupancy.free_W if side > 0 else s.occupancy.free_E

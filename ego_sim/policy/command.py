@@ -56,11 +56,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="let the rules file load other files or Python modules and use ProbLog's I/O built-ins",
     )
+    parser.add_argument(
+        "--vocabulary",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="what the fluents and actions mean in the simulator (default: X.toml beside X.pl, else the paper's)",
+    )
     sandbox.add_arguments(parser)
 
 
 def main(args: argparse.Namespace) -> int:
-    from ego_sim.control.behavior import BEHAVIORS
+    from ego_sim import vocabulary
     from ego_sim.errors import UserError
     from ego_sim.policy import check_executable, solve
 
@@ -71,8 +78,10 @@ def main(args: argparse.Namespace) -> int:
         allow_unsafe=args.allow_unsafe_rules,
         limits=sandbox.from_args(args),
     )
-    try:  # a policy may be solved and studied whatever its actions mean; driving by it is refused
-        check_executable(policy.actions, BEHAVIORS, where=args.rules)
+    words = vocabulary.for_rules(args.rules, args.vocabulary)  # a bad vocabulary file is refused
+    try:  # a policy may be solved and studied whatever its words mean; driving by it is refused
+        check_executable(policy.actions, words.action_names(), where=args.rules)
+        vocabulary.check_rules(words, args.rules, policy.fluents, policy.actions)
     except UserError as exc:
         print(f"ego-sim policy: warning: {exc.one_line()}; ego-sim run and campaign refuse it", file=sys.stderr)
     sys.stdout.write(render(policy, args.format))

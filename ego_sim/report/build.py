@@ -23,8 +23,10 @@ from ego_sim.report.tables import (
     density_summary_text,
     is_table_file,
     paper_summary_text,
+    state_summary_text,
     write_density_table,
     write_paper_tables,
+    write_state_table,
 )
 
 
@@ -98,6 +100,8 @@ def build_report(out_dir: Path, *, export: bool = True) -> BuiltReport:
     texts.append(safety_summary_text(rows))
     if compare.has_policies(rows):
         texts.append(compare.comparison_text(rows))
+    if any(r.get("kind") == "state" for r in rows):
+        texts.append(state_summary_text(rows))
     failed = [r for r in rows if r.get("status") != "ok"]
     if failed:
         lines = [f"{len(failed)} episodes failed:"]
@@ -114,6 +118,8 @@ def build_report(out_dir: Path, *, export: bool = True) -> BuiltReport:
         tables += write_paper_tables(out_dir, rows)
     if any(r.get("kind") == "density" for r in rows):
         tables.append(write_density_table(out_dir, rows))
+    if any(r.get("kind") == "state" for r in rows):
+        tables.append(write_state_table(out_dir, rows))
     tables += sweep.write_sweep_tables(out_dir, rows, campaign)
     tables += write_safety_tables(out_dir, rows)
     if compare.has_policies(rows):

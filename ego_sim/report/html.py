@@ -651,8 +651,16 @@ def _interval(value: float, low: object, high: object, fmt: str, scale: float = 
 
 
 def _policy(policy: dict[str, Any] | None) -> str:
+    """The policy table of every rules file of the campaign (one per lane model, ``policy.json``'s ``models``)."""
     if not policy or not policy.get("rows"):
         return '<h2>Policy</h2><p class="muted">No policy.json in this folder.</p>'
+    models = policy.get("models") or [policy]
+    if len(models) == 1:
+        return _policy_table(models[0], "policy")
+    return "".join(_policy_table(m, f"policy-{i}") for i, m in enumerate(models))
+
+
+def _policy_table(policy: dict[str, Any], table_id: str) -> str:
     fluents = [str(f) for f in policy.get("fluents") or sorted(policy["rows"][0].get("state", {}))]
     actions = [str(a) for a in policy.get("actions") or sorted(policy["rows"][0].get("q", {}))]
     actions.sort(key=lambda a: ACTIONS.index(a) if a in ACTIONS else len(ACTIONS))  # the paper's order
@@ -678,11 +686,17 @@ def _policy(policy: dict[str, Any] | None) -> str:
         lines.append(
             f"<tr>{cells}<td class=l><b>{_e(action_title(best))}</b></td><td>{_num(row.get('value'))}</td>{qs}</tr>"
         )
+    lanes = policy.get("lanes")
+    where = (
+        ""
+        if not lanes or table_id == "policy"
+        else f" (lane{'s' if len(lanes) > 1 else ''} {', '.join(map(str, lanes))})"
+    )
     return (
-        f'<h2>Policy</h2><p class="muted">Solved once from {_e(policy.get("rules", ""))}; '
-        "T = free, F = occupied; config is the paper's code (N, NW, SW, W); "
+        f'<h2>Policy{_e(where)}</h2><p class="muted">Solved once from {_e(policy.get("rules", ""))}; '
+        "T = the fluent holds (free), F = it does not; config is the paper's code (N, NW, SW, W); "
         "the highlighted Q-value is the chosen action.</p>"
-        f'<div class="wide"><table id="policy" class="sortable"><thead>{head}</thead>'
+        f'<div class="wide"><table id="{table_id}" class="sortable"><thead>{head}</thead>'
         f"<tbody>{''.join(lines)}</tbody></table></div>"
     )
 

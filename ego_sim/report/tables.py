@@ -88,6 +88,7 @@ TABLE_FILES: tuple[str, ...] = (
     "worst_episodes.csv",
     "policies.csv",
     "policies_by_scenario.csv",
+    "states.csv",
 )
 
 
@@ -450,6 +451,42 @@ def paper_summary_text(rows: Sequence[Row]) -> str:
             ours = "".join(f"{n:>14}" for n in m.counts[i]).ljust(len(m.cols) * 14)
             theirs = "".join(f"{n:>14}" for n in theirs_m[i]) if theirs_m else ""
             lines.append(f"  {action_title(a):<15}{ours:<53}{theirs}")
+    return "\n".join(lines)
+
+
+# ----------------------------------------------------------------------------- campaigns of a model's states
+
+
+def write_state_table(out_dir: Path, rows: Sequence[Row]) -> Path:
+    """``states.csv``: per lane, placed state and band, the episodes, the correct and the crashed ones."""
+    mine = _outcomes(rows, "state")
+    mine = mine.assign(lane=[r.get("lane", "") for r in rows if r.get("kind") == "state"])
+    mine = mine.assign(placed_state=[r.get("placed_state", "") for r in rows if r.get("kind") == "state"])
+    table = (
+        mine.groupby(["lane", "placed_state", "band"], sort=False)
+        .agg(ideal_action=("ideal_action", "max"), episodes=("ok", "size"), correct=("correct", "sum"),
+             crashes=("crashed", "sum"))
+        .reset_index()
+    )  # fmt: skip
+    header = ["lane", "state", "band", "ideal_action", "episodes", "correct", "crashes"]
+    body = table[["lane", "placed_state", "band", "ideal_action", "episodes", "correct", "crashes"]].values.tolist()
+    return write_csv(out_dir / "states.csv", header, body)
+
+
+def state_summary_text(rows: Sequence[Row]) -> str:
+    """Per band: episodes, correct (chosen = the policy's action in the placed state) and crashes."""
+    summaries = band_summaries(rows, kind="state")
+    if not summaries:
+        return ""
+    lines = ["Correct behavior and crashes per band (episodes placed from a state; [95% Wilson interval]):"]
+    lines.append(f"  {'band':<6}{'episodes':>9}{'failed':>8}  {'correct':<26}{'crashes':<22}crashed episodes")
+    for s in summaries:
+        correct = f"{s.correct} ({s.correct_share.percent()})" if s.ok else "–"
+        kinds = ", ".join(f"{t} {n}" for t, n in s.crashes.items() if n) or "none"
+        lines.append(
+            f"  {s.band:<6}{s.episodes:>9}{s.failed:>8}  {correct:<26}{f'{s.crash_total} ({kinds})':<22}"
+            f"{s.crash_share.percent()}"
+        )
     return "\n".join(lines)
 
 

@@ -179,8 +179,9 @@ ROADS_DIR = "roads"
 """The cache's subfolder of roads built to a length: ``<cache_dir()>/roads/<length>m/``."""
 
 
-def road_of_length(length_m: float, sources: Path | None = None) -> Path:
-    """A net of the road in ``sources`` (default ``sumo_net/``) made ``length_m`` [m] long, built once.
+def road_of_length(length_m: float, sources: Path | None = None, lanes: int = 2) -> Path:
+    """A net of the ``lanes``-lane road in ``sources`` (default ``sumo_net/``) made ``length_m`` [m] long,
+    built once.
 
     The road's far end node is moved to ``x = start + length_m``; the edge, lanes and vehicle types
     stay those of ``sources``. The net and its sources live in ``<cache_dir()>/roads/<length>m/``
@@ -204,7 +205,7 @@ def road_of_length(length_m: float, sources: Path | None = None) -> Path:
     folder.mkdir(parents=True, exist_ok=True)
     texts = {
         NODE_FILE: ET.tostring(tree.getroot(), encoding="unicode"),
-        EDGE_FILE: (sources / EDGE_FILE).read_text(encoding="utf-8"),
+        edge_file(lanes): (sources / edge_file(lanes)).read_text(encoding="utf-8"),
         VTYPE_FILE: (sources / VTYPE_FILE).read_text(encoding="utf-8"),
     }
     for name, text in texts.items():
@@ -214,7 +215,7 @@ def road_of_length(length_m: float, sources: Path | None = None) -> Path:
             with os.fdopen(fd, "w", encoding="utf-8") as f:
                 f.write(text)
             Path(tmp).replace(target)
-    return ensure_net(net_dir=folder)
+    return ensure_net(net_dir=folder, lanes=lanes)
 
 
 def read_road(net_path: Path) -> RoadGeometry:
