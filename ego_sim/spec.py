@@ -728,7 +728,7 @@ def field_text(value: Any) -> Any:
     """A parameter as an ``episodes.csv`` cell: paths and LANE=FILE pairs as text, a state as fluent=T/F pairs."""
     if isinstance(value, Path):
         return str(value)
-    if isinstance(value, tuple) and value and isinstance(value[0], tuple):
+    if isinstance(value, tuple) and value and all(isinstance(v, tuple) and len(v) == 2 for v in value):
         return ",".join(f"{k}={('T' if v else 'F') if isinstance(v, bool) else v}" for k, v in value)
     return value
 

@@ -33,7 +33,7 @@ def test_decision_agreement_and_fluent_confusion_on_a_hand_made_trace(policy: Po
     trace = tmp_path / "t.csv"
     rec = Recorder(
         result, road, RegionGeometry(), sensors=True, trace_path=trace, start=ego, first_behavior=behavior.STEADY,
-        policy=policy.action,
+        policy=lambda s: policy.action(s.occupancy.fluents()),  # the decision scored on the true surroundings
     )  # fmt: skip
 
     def seen(config: str) -> Surroundings:

@@ -11,7 +11,7 @@ import pytest
 from ego_sim import cli
 from ego_sim.campaign.spec import expand, load_spec
 from ego_sim.control import behavior
-from ego_sim.control.behavior import Driver, DriverConfig
+from ego_sim.control.behavior import Driver, DriverConfig, paper_decider
 from ego_sim.episode import run_episode
 from ego_sim.errors import UserError
 from ego_sim.paths import DEFAULT_RULES
@@ -49,7 +49,7 @@ def _around(tracks: list[Track], *, offset_m: float = 0.0, **free: bool) -> Surr
 
 @pytest.mark.parametrize("guards", [True, False])
 def test_without_guards_an_overtake_starts_at_once_and_never_aborts(policy: Policy, guards: bool) -> None:
-    d = Driver(policy.action, DriverConfig(cruise_mps=EGO_MPS), guards=guards)
+    d = Driver(paper_decider(policy.action), DriverConfig(cruise_mps=EGO_MPS), guards=guards)
     s = _around([LEADER, CLOSING], free_N=False, free_SW=False)  # FTFT: overtake, a car closing behind-left
     assert d.decide(s) == behavior.OVERTAKE
     assert d.step(s, 0.05).phase == ("prepare" if guards else "change_left")
