@@ -63,7 +63,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         allowed = tuple(BANDS) if name == "band" else choices(name)
         if allowed:  # shown, and checked by check_spec like every other value
             options["metavar"] = "{" + ",".join(allowed) + "}"
-        elif input_type(name) is Path:
+        elif input_type(name) is Path or name == "rules":  # rules: FILE, or LANE=FILE pairs
             options["metavar"] = "DIR" if p.output == "dir" else "FILE"
         if name == "config":
             options["help"] = (

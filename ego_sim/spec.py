@@ -687,9 +687,11 @@ def replay_command(spec: EpisodeSpec | Mapping[str, object]) -> str:
             continue
         if name == "policy" and isinstance(spec, Mapping) and value not in BUILTIN_POLICIES:
             continue  # the rules file's stem: the row's rules cell names the file
-        if name != "config" and _same(value, getattr(defaults, name)):
+        if name == "config" and values.get("kind") == "state":
+            continue  # a state episode's config cell is its state's letters; --state gives the state
+        if name != "config" and _same(field_text(value), getattr(defaults, name)):
             continue
-        words += [p.flag, str(value)]
+        words += [p.flag, str(field_text(value))]
     return shlex.join(words)
 
 
@@ -885,7 +887,7 @@ class EpisodeResult:
             config=_cell(spec),
             band=spec.band.name,
             density_veh_per_km_per_lane=(
-                None if spec.kind == "paper" else float(spec.density_veh_per_km_per_lane or 0.0)
+                None if spec.kind in ("paper", "state") else float(spec.density_veh_per_km_per_lane or 0.0)
             ),
             perception=spec.perception,
             parameters=parameter_columns(spec),
