@@ -42,21 +42,14 @@ from ego_sim.errors import EpisodeError, UserError
 from ego_sim.observe import GroundTruthObserver, Observation, Observer, surroundings
 from ego_sim.record import Recorder
 from ego_sim.regions import RegionGeometry
+from ego_sim.result import EpisodeResult
 from ego_sim.rulebook import Rulebook
 from ego_sim.scenario import ego_start, paper_scenario
 from ego_sim.scenarios import Director
-from ego_sim.spec import (
-    BUILTIN_POLICIES,
-    EpisodeResult,
-    EpisodeSpec,
-    LaneRules,
-    check_spec,
-    default_net,
-    flag_or_name,
-    road_net,
-)
+from ego_sim.spec import BUILTIN_POLICIES, EpisodeSpec, LaneRules, default_net, flag_or_name, road_net
 from ego_sim.traffic.flows import EgoStart
 from ego_sim.types import CameraSpec, Controls, EgoPose, LidarSpec, Occupancy, RoadGeometry, Surroundings
+from ego_sim.validate import check_spec
 from ego_sim.vocabulary import PAPER
 
 if TYPE_CHECKING:

@@ -7,7 +7,7 @@ times; see :mod:`ego_sim.safety`), writes a trace row when asked,
 and says whether the episode is over: the ego's first crash (a MuJoCo
 contact with another car), the ego off the road, or at the road's end. At
 each decision it scores perceived against true occupancy. :meth:`finish`
-fills the :class:`~ego_sim.spec.EpisodeResult`.
+fills the :class:`~ego_sim.result.EpisodeResult`.
 """
 
 from __future__ import annotations
@@ -22,8 +22,8 @@ from ego_sim.control import behavior
 from ego_sim.control.behavior import Command
 from ego_sim.observe import Observation, true_surroundings
 from ego_sim.regions import RegionGeometry
+from ego_sim.result import EpisodeResult
 from ego_sim.safety import MotionMeter, crash_kind, footprint_ttc
-from ego_sim.spec import EpisodeResult
 from ego_sim.types import (
     CONFIG_REGIONS,
     Contact,

@@ -12,19 +12,10 @@ from typing import Any
 
 from ego_sim.errors import UserError
 from ego_sim.policy import sandbox
-from ego_sim.spec import (
-    BANDS,
-    EpisodeResult,
-    EpisodeSpec,
-    ScenarioKind,
-    check_spec,
-    choices,
-    input_type,
-    param,
-    replay_command,
-    spec_fields,
-)
+from ego_sim.result import EpisodeResult
+from ego_sim.spec import BANDS, EpisodeSpec, ScenarioKind, choices, input_type, param, replay_command, spec_fields
 from ego_sim.types import CONFIG_REGIONS
+from ego_sim.validate import check_spec
 
 log = logging.getLogger(__name__)
 

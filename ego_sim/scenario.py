@@ -22,8 +22,8 @@ import numpy as np
 
 from ego_sim import vtypes
 from ego_sim.regions import RegionGeometry
-from ego_sim.spec import check_config
 from ego_sim.types import CONFIG_REGIONS, Band, EgoPose, RoadGeometry
+from ego_sim.validate import check_config
 
 
 @dataclass(frozen=True, slots=True)

@@ -1,13 +1,13 @@
-"""What one episode is asked to do (:class:`EpisodeSpec`) and what it reports (:class:`EpisodeResult`).
+"""What one episode is asked to do: :class:`EpisodeSpec`.
 
-These two records are the whole contract between the episode runner
-(``ego_sim.episode.run_episode``) and everything that drives many episodes
-(``ego_sim.campaign``) or prints one (``ego_sim.cli``).
+With :class:`ego_sim.result.EpisodeResult`, what it reports, it is the whole contract
+between the episode runner (``ego_sim.episode.run_episode``) and everything that drives
+many episodes (``ego_sim.campaign``) or prints one (``ego_sim.cli``).
 
 :class:`EpisodeSpec` is also the schema of an episode's parameters: each field
 carries a :class:`Param` (what it means, its range, its ``ego-sim run`` flag,
 whether a campaign may set and sweep it). The campaign spec reader, the
-``run`` command's flags, the one validator :func:`check_spec`, the campaign
+``run`` command's flags, the one validator :func:`ego_sim.validate.check_spec`, the campaign
 record and the columns of ``episodes.csv`` all read it from there, so a new
 episode parameter is one new field.
 """
@@ -15,19 +15,15 @@ episode parameter is one new field.
 from __future__ import annotations
 
 import functools
-import math
-import re
 import shlex
-from collections.abc import Callable, Mapping, Sequence
-from dataclasses import Field, dataclass, field, fields, replace
+from collections.abc import Mapping
+from dataclasses import Field, dataclass, field, fields
 from pathlib import Path
 from typing import Any, Literal, get_args, get_origin, get_type_hints
 
 from ego_sim import paths
-from ego_sim.clock import TIME_TOLERANCE_S
-from ego_sim.errors import UserError
 from ego_sim.policy import DEFAULT_GAMMA
-from ego_sim.types import CONFIG_REGIONS, Band, CameraSpec, CrashKind, LidarSpec
+from ego_sim.types import CONFIG_REGIONS, Band, CameraSpec, LidarSpec
 from ego_sim.vtypes import VTYPE_FILE
 
 PerceptionMode = Literal["sensors", "ground_truth"]
@@ -77,7 +73,6 @@ def road_net(spec: EpisodeSpec) -> Path:
 SUMO_MIN_STEP_S = 0.001
 """SUMO counts time in milliseconds: a shorter step length is zero to it [s]."""
 
-_CONFIG_RE = re.compile(f"[TF]{{{len(CONFIG_REGIONS)}}}")
 
 ALL_CONFIGS: tuple[str, ...] = tuple(
     "".join("T" if (i >> (len(CONFIG_REGIONS) - 1 - b)) & 1 else "F" for b in range(len(CONFIG_REGIONS)))
@@ -314,6 +309,8 @@ class EpisodeSpec:
 
     def __post_init__(self) -> None:
         if isinstance(self.band, str):  # a built-in band by name, as the CLI and a campaign spec write it
+            from ego_sim.validate import check_band
+
             object.__setattr__(self, "band", check_band(self.band, where="band"))
 
 
@@ -344,7 +341,7 @@ def choices(name: str) -> tuple[str, ...] | None:
     return get_args(kind) if get_origin(kind) is Literal else None
 
 
-def _optional(name: str) -> bool:
+def optional(name: str) -> bool:
     return type(None) in get_args(_types()[name])
 
 
@@ -352,248 +349,13 @@ def input_type(name: str) -> type:
     """What field ``name`` is written as on a command line: int, float, Path, or str (a name or a code)."""
     kind = _types()[name]
     args = [a for a in get_args(kind) if a is not type(None)]
-    base = args[0] if _optional(name) else kind
+    base = args[0] if optional(name) else kind
     return base if base in (int, float, Path) else str
 
 
 def flag_or_name(name: str) -> str:
     """Where ``ego-sim run`` sets field ``name`` (its flag), for messages."""
     return param(spec_fields()[name]).flag or name
-
-
-# ----------------------------------------------------------------------------- checking values
-
-
-def show(value: Any) -> str:
-    """A value as a message names it: ``a string 'x'``, ``a boolean true``, ``a list``."""
-    kinds = {bool: "a boolean", int: "an integer", float: "a number", str: "a string", list: "a list", dict: "a table"}
-    name = kinds.get(type(value), type(value).__name__)
-    text = {True: "true", False: "false"}[value] if isinstance(value, bool) else repr(value)
-    return f"{name} {text}" if len(text) <= 40 else name
-
-
-def check_number(
-    value: Any,
-    where: str,
-    *,
-    integer: bool = False,
-    at_least: float | None = None,
-    above: float | None = None,
-    below: float | None = None,
-    at_most: float | None = None,
-) -> Any:
-    """A finite number (an int if ``integer``) in the given range, else a one-line UserError at ``where``."""
-    if isinstance(value, bool) or not isinstance(value, int if integer else int | float):
-        raise UserError(f"must be {'an integer' if integer else 'a number'}, got {show(value)}", where=where)
-    number = value if integer else float(value)
-    if not math.isfinite(number):
-        raise UserError(f"must be finite, got {value}", where=where)
-    for bound, ok, sign in (
-        (at_least, lambda b: number >= b, ">="),
-        (above, lambda b: number > b, ">"),
-        (below, lambda b: number < b, "<"),
-        (at_most, lambda b: number <= b, "<="),
-    ):
-        if bound is not None and not ok(bound):
-            shown = str(int(bound)) if float(bound).is_integer() else f"{bound:g}"
-            raise UserError(f"must be {sign} {shown}, got {value}", where=where)
-    return number
-
-
-def check_config(config: Any, where: str = "--config") -> str:
-    """A paper scenario code: one letter T (free) or F (occupied) per region of :data:`CONFIG_REGIONS`."""
-    if not isinstance(config, str) or not _CONFIG_RE.fullmatch(config):
-        raise UserError(
-            f"unknown scenario {config!r}",
-            where=where,
-            hint=f"use {len(CONFIG_REGIONS)} letters T (free) or F (occupied) in the order "
-            f"{', '.join(CONFIG_REGIONS)}, e.g. FTFT",
-        )
-    return config
-
-
-def check_band(band: Any, where: str = "--band", bands: Mapping[str, Band] = BANDS) -> Band:
-    """A band by name (built-in, or in ``bands``), or a :class:`Band` whose numbers make sense."""
-    if isinstance(band, str):
-        if band not in bands:
-            raise UserError(f"unknown speed band {band!r}", where=where, hint=f"use one of: {', '.join(bands)}")
-        return bands[band]
-    if not isinstance(band, Band):
-        raise UserError(f"must be a band name, got {show(band)}", where=where)
-    low, high = band.speed_mps
-    check_number(low, f"{where}.speed_mps[0]", above=0)
-    check_number(high, f"{where}.speed_mps[1]", at_least=low)
-    cruise = check_number(band.ego_cruise_mps, f"{where}.ego_cruise_mps", above=0)
-    return Band(band.name, (float(low), float(high)), cruise)
-
-
-def _check_path(name: str, value: Any, where: str, search: Sequence[Path]) -> Path | None:
-    p = param(spec_fields()[name])
-    if value is None and _optional(name):
-        return None
-    if not isinstance(value, str | Path):
-        raise UserError(f"must be a string, got {show(value)}", where=where)
-    given = Path(value)
-    if p.output == "file" and given.is_dir():
-        raise UserError(f"{str(given)!r} is a folder", where=where, hint="give a file name")
-    if p.output == "dir" and given.exists() and not given.is_dir():
-        raise UserError(f"{str(given)!r} is a file", where=where, hint="give a folder")
-    if p.file is None:
-        return given
-    if name == "net" and given.resolve() == default_net().resolve():
-        return given  # ensure_net builds it when it is missing
-    candidates = [given] if given.is_absolute() or not search else [Path(d) / given for d in search]
-    found = next((c for c in candidates if c.is_file()), None)
-    if found is None:
-        looked = f" (looked for {' or '.join(map(str, candidates))})" if search else ""
-        raise UserError(f"{p.file} {str(value)!r} not found{looked}", where=where)
-    if name == "net" and not (found.parent / VTYPE_FILE).is_file():
-        raise UserError(f"the net needs its vehicle types in {VTYPE_FILE} beside it", where=where)
-    return found.resolve() if search else found
-
-
-def check_state(value: Any, where: str = "--state") -> State:
-    """A state: ``"free_N=F,free_W=T"`` (a flag), a ``{fluent = bool}`` table (TOML), or (name, bool) pairs."""
-    from ego_sim.states import parse_state
-
-    if isinstance(value, str):
-        return tuple(parse_state(value, where).items())
-    if isinstance(value, Mapping):
-        pairs = list(value.items())
-    elif isinstance(value, tuple | list):
-        pairs = [tuple(p) for p in value]
-    else:
-        raise UserError(f"must be a table of fluent = true/false, got {show(value)}", where=where)
-    out: list[tuple[str, bool]] = []
-    for pair in pairs:
-        if len(pair) != 2 or not isinstance(pair[0], str) or not isinstance(pair[1], bool):
-            raise UserError(
-                f"{pair!r} is not fluent = true/false", where=where, hint="write e.g. {free_N = false, free_W = true}"
-            )
-        out.append((pair[0], pair[1]))
-    return tuple(out)
-
-
-def _check_rules(value: Any, where: str, search: Sequence[Path]) -> Path | LaneRules:
-    """One rules file, or LANE=FILE pairs (``"0=a.pl,1=b.pl"``, a TOML table ``{0 = "a.pl"}`` or pairs)."""
-    from ego_sim.rulebook import parse_rules
-
-    if isinstance(value, str) and "=" in value:
-        pairs: list[tuple[Any, Any]] = [(k, v) for k, v in parse_rules(value, where).items()]
-    elif isinstance(value, Mapping):
-        pairs = list(value.items())
-    elif isinstance(value, tuple | list):
-        pairs = [tuple(p) for p in value]
-    else:
-        return _check_path("rules", value, where, search)  # type: ignore[return-value]
-    out: list[tuple[int, Path]] = []
-    for lane, file in pairs:
-        text = str(lane)
-        if not text.isdigit():
-            raise UserError(f"{text!r} is not a lane number", where=where, hint="lanes are 0 (rightmost), 1, 2")
-        checked = _check_path("rules", file, f"{where}.{text}" if isinstance(value, Mapping) else where, search)
-        out.append((int(text), checked))  # type: ignore[arg-type]
-    if len({lane for lane, _ in out}) != len(out):
-        raise UserError("a lane is given two rules files", where=where, hint="give each lane one file")
-    return tuple(sorted(out))
-
-
-def check_field(
-    name: str,
-    value: Any,
-    *,
-    where: str | None = None,
-    bands: Mapping[str, Band] = BANDS,
-    search: Sequence[Path] = (),
-) -> Any:
-    """Field ``name``'s value checked against the schema and made its type (a band name becomes the Band).
-
-    ``value`` may come from TOML, from a flag or from Python. ``search``: folders a relative
-    input file is looked for in (a campaign's folder, the repository); without it, the path as given.
-    Raises one-line :class:`UserError` at ``where`` (default: the ``run`` flag).
-    """
-    where = where or flag_or_name(name)
-    p = param(spec_fields()[name])
-    if name == "config":
-        return None if value is None else check_config(value, where)
-    if name == "band":
-        return check_band(value, where, bands)
-    if name == "params":
-        return check_params(value, where)
-    if name == "policy" and (value is None or value in BUILTIN_POLICIES):
-        return value
-    if name == "policy":
-        path = _check_path(name, value, where, search)
-        return None if path is None else str(path)
-    if name == "scenario" and value is not None:
-        from ego_sim import scenarios
-
-        if not isinstance(value, str):
-            raise UserError(f"must be a scenario name, got {show(value)}", where=where)
-        return scenarios.get(value, where).name
-    if name == "rules":
-        return _check_rules(value, where, search)
-    if name == "state":
-        return None if value is None else check_state(value, where)
-    if name == "lanes":
-        from ego_sim.traffic.net import check_lanes
-
-        return check_lanes(check_number(value, where, integer=True), where)
-    if value is None and _optional(name):
-        return None
-    allowed = choices(name)
-    if allowed is not None:
-        if value not in allowed:
-            raise UserError(f"must be one of {', '.join(map(repr, allowed))}, got {show(value)}", where=where)
-        return value
-    if input_type(name) is Path:
-        return _check_path(name, value, where, search)
-    bounds = {"at_least": p.at_least, "above": p.above, "below": p.below, "at_most": p.at_most}
-    return check_number(value, where, integer=input_type(name) is int, **bounds)
-
-
-def check_params(value: Any, where: str) -> tuple[tuple[str, float, float], ...]:
-    """Scenario parameters as (key, low, high): from ``k=v`` / ``k=low:high`` strings (``--param``), a TOML
-    table ``{k = v, k = [low, high], scenario = {k = ...}}``, or that tuple already."""
-    out: list[tuple[str, float, float]] = []
-
-    def one(key: str, raw: Any, at: str) -> None:
-        if isinstance(raw, dict):
-            for k, v in raw.items():
-                one(f"{key}.{k}", v, f"{at}.{k}")
-            return
-        if isinstance(raw, str):
-            try:
-                parts = [float(x) for x in raw.split(":")]
-            except ValueError:
-                raise UserError(f"{key}={raw!r} is not a number or low:high", where=where) from None
-        else:
-            parts = list(raw) if isinstance(raw, list | tuple) else [raw]
-        if len(parts) == 1:
-            parts = parts * 2
-        if len(parts) != 2:
-            raise UserError(f"{key} must be a number or [low, high], got {show(raw)}", where=at)
-        low = check_number(parts[0], at)
-        high = check_number(parts[1], at, at_least=low)
-        out.append((key, float(low), float(high)))
-
-    if isinstance(value, dict):
-        for k, v in value.items():
-            one(k, v, f"{where}.{k}")
-    elif isinstance(value, list | tuple):
-        for item in value:
-            if isinstance(item, str):
-                key, eq, raw = item.partition("=")
-                if not eq or not key:
-                    raise UserError(f"{item!r} is not k=v or k=low:high", where=where)
-                one(key.strip(), raw.strip(), where)
-            elif isinstance(item, tuple | list) and len(item) == 3 and isinstance(item[0], str):
-                one(item[0], list(item[1:]), where)
-            else:
-                raise UserError(f"must be k=v entries, got {show(item)}", where=where)
-    else:
-        raise UserError(f"must be a table of scenario parameters, got {show(value)}", where=where)
-    return tuple(out)
 
 
 def policy_name(spec: EpisodeSpec) -> str:
@@ -605,53 +367,6 @@ def policy_name(spec: EpisodeSpec) -> str:
     if isinstance(spec.rules, tuple):  # LANE=FILE pairs: every file once
         return "+".join(dict.fromkeys(Path(f).stem for _, f in spec.rules))
     return Path(spec.rules).stem
-
-
-def check_relations(spec: EpisodeSpec, where: Callable[[str], str] = flag_or_name) -> None:
-    """The checks between fields: what the kind needs, the step against the duration and the rates."""
-    if spec.kind == "paper" and spec.config is None:
-        raise UserError("a paper episode needs a scenario code", where=where("config"))
-    if spec.kind == "state" and spec.state is None:
-        raise UserError("a state episode needs a state", where=where("state"), hint="give fluent=T/F pairs")
-    if spec.kind != "state" and spec.state is not None:
-        raise UserError("a state is only for a state episode", where=where("state"), hint="leave out the config")
-    if spec.lane >= spec.lanes:
-        raise UserError(
-            f"lane {spec.lane} does not exist on a {spec.lanes}-lane road",
-            where=where("lane"),
-            hint=f"lanes are numbered 0 (rightmost) to {spec.lanes - 1}",
-        )
-    if spec.kind == "density" and spec.density_veh_per_km_per_lane is None:
-        raise UserError("a density episode needs a density", where=where("density_veh_per_km_per_lane"))
-    if spec.kind == "scenarios" and spec.scenario is None:
-        raise UserError("a scenarios episode needs a scenario", where=where("scenario"))
-    if spec.params:
-        from ego_sim import scenarios
-
-        scenarios.check_params(spec.params, spec.scenario, where("params"))
-    if spec.road_length_m is not None and Path(spec.net).resolve() != default_net().resolve():
-        raise UserError("a road length builds its own net: give it or a net, not both", where=where("road_length_m"))
-    step = spec.step_length_s
-    if step > spec.duration_s:
-        raise UserError(f"{step:g} s is longer than duration_s {spec.duration_s:g} s", where=where("step_length_s"))
-    for name, f in spec_fields().items():
-        what = param(f).per_step
-        rate_hz = getattr(spec, name)
-        if what is not None and rate_hz * step > 1.0 + TIME_TOLERANCE_S:
-            raise UserError(
-                f"{rate_hz:g} Hz is faster than one {what} per {step:g} s step",
-                where=where(name),
-                hint=f"lower {name} or step_length_s",
-            )
-
-
-def check_spec(spec: EpisodeSpec, where: Callable[[str], str] = flag_or_name) -> EpisodeSpec:
-    """The one validator of an episode (``ego-sim run``, campaigns, the Python API): every field, then
-    :func:`check_relations`. Returns the spec with each value in its type (ints made floats, ...)."""
-    checked = {name: check_field(name, getattr(spec, name), where=where(name)) for name in spec_fields()}
-    spec = replace(spec, **checked)
-    check_relations(spec, where)
-    return spec
 
 
 # ----------------------------------------------------------------------------- the command line of an episode
@@ -709,10 +424,11 @@ def _same(value: object, default: object) -> bool:
     return str(value) == str(default)
 
 
-# ----------------------------------------------------------------------------- the result
+# ----------------------------------------------------------------------------- the columns of an episode
 
 
 IDENTITY = ("kind", "seed", "config", "band", "density_veh_per_km_per_lane", "perception")
+"""The spec fields an :class:`~ego_sim.result.EpisodeResult` holds as its own first fields (the CSV's first columns)."""
 
 
 def state_letters(state: State) -> str:
@@ -720,7 +436,8 @@ def state_letters(state: State) -> str:
     return "".join("T" if v else "F" for _, v in state)
 
 
-def _cell(spec: EpisodeSpec) -> str:
+def cell_of(spec: EpisodeSpec) -> str:
+    """The ``config`` column of an episode: its scenario code, its state's letters, or empty."""
     if spec.kind == "paper":
         return spec.config or ""
     return state_letters(spec.state or ()) if spec.kind == "state" else ""
@@ -733,9 +450,6 @@ def field_text(value: Any) -> Any:
     if isinstance(value, tuple) and value and all(isinstance(v, tuple) and len(v) == 2 for v in value):
         return ",".join(f"{k}={('T' if v else 'F') if isinstance(v, bool) else v}" for k, v in value)
     return value
-
-
-"""The spec fields an :class:`EpisodeResult` holds as its own first fields (the CSV's first columns)."""
 
 
 def parameter_columns(spec: EpisodeSpec) -> dict[str, object]:
@@ -751,157 +465,3 @@ def parameter_columns(spec: EpisodeSpec) -> dict[str, object]:
     out["policy"] = policy_name(spec)
     out["params"] = ";".join(f"{k}={lo:g}" if lo == hi else f"{k}={lo:g}:{hi:g}" for k, lo, hi in spec.params)
     return out
-
-
-@dataclass(slots=True)
-class EpisodeResult:
-    """What an episode reports. ``as_row`` flattens it for ``episodes.csv``.
-
-    Attributes (units in the names):
-        kind, seed, config, band, density_veh_per_km_per_lane, perception: the spec's identity
-            (config "" for density episodes, density None for paper ones: an empty cell, band by name).
-        parameters: the spec's other parameters (:func:`parameter_columns`).
-        ideal_action: Table 1's action for the scenario, from the solved policy
-            ("" for density episodes).
-        chosen_action: the behavior the decision module committed to (see
-            ``ego_sim.episode`` for the definition).
-        correct: chosen_action == ideal_action: the car *executes its policy* (fidelity, not quality).
-            For a library scenario the ideal action is the policy's action on the true state at the first decision.
-        decisions: how often the policy was consulted; decisions_agreeing: at how many of them
-            its action on the perceived state was its action on the true state (the ego
-            executes its policy).
-        free_N_tp, free_N_fp, free_N_fn, free_N_tn (and for NW, SW, W): at the decisions, the
-            region's fluent perceived against true, "free" the positive: fp = perceived free
-            while occupied (the dangerous error), fn = perceived occupied while free.
-        disagreements_N (and NW, SW, W): the disagreeing decisions at which that region was
-            perceived wrong (its share of the causes; one decision can have several).
-        event_time_s: a library scenario's event (cut-in, braking, ...): when it began [s], None if never.
-        reference_action, reference_decisions, reference_agreeing: with ``reference``: its action on the
-            true state at the first decision, and at how many decisions the action taken was the reference's.
-        crash: None, or how the ego's first crash happened (:data:`~ego_sim.types.CrashKind`).
-        end_reason: "duration", "manoeuvre_done" (``until``), "crash", "off_road", "end_of_road",
-            "sumo: ...", or "error: ...".
-        occupancy_accuracy: sensors only: the share of the four regions perception got
-            right at the policy's decisions, against ground truth; ``occupancy_accuracy_N``
-            and its siblings: the same per region.
-        end_lane, end_offset_m: the ego's true lane at the end and its offset from that
-            lane's centre, left positive [m].
-        min_ttc_s, max_drac_mps2, min_pet_s, conflicts: SUMO's surrogate safety measures
-            from its SSM device on the ego twin (``ego_sim.traffic.ssm``; one lane at a time):
-            the smallest time to collision [s], the largest deceleration rate to avoid a
-            crash [m/s^2] and the smallest post-encroachment time [s] over the ego's SSM
-            conflicts (None: no conflict had one; SUMO's thresholds TTC < 3 s, DRAC > 3 m/s^2,
-            PET < 2 s make an encounter a conflict), and the number of conflicts.
-        min_ttc_footprint_s: ours (``ego_sim.safety.footprint_ttc``): the smallest time to
-            collision of the ego's footprint against every car whose path overlaps it (both
-            lanes during a lane change), every step, no threshold [s] (None: nobody closed in).
-        max_decel_mps2, hard_brakes, max_jerk_mps3: from the ego's MuJoCo speed every step
-            (``ego_sim.safety.MotionMeter``): its largest deceleration [m/s^2], the number of
-            hard-braking events (beyond 4 m/s^2) and its largest absolute jerk [m/s^3].
-        state_accuracy: sensors only: the share of the deciding model's fluents perception got
-            right at the policy's decisions, against ground truth (None for a paper or density episode).
-        placed_state: the state the scenario placed, ``fluent=T/F`` in the deciding rules
-            file's fluent order (in_lane fluents included); "" for density episodes.
-    """
-
-    kind: str
-    seed: int
-    config: str
-    band: str
-    density_veh_per_km_per_lane: float | None
-    perception: str
-    parameters: dict[str, object] = field(default_factory=dict)
-    ideal_action: str = ""
-    chosen_action: str = ""
-    correct: bool = False
-    crash: CrashKind | None = None
-    crash_time_s: float | None = None
-    crash_other: str = ""
-    end_reason: str = "duration"
-    sim_time_s: float = 0.0
-    wall_time_s: float = 0.0
-    distance_m: float = 0.0
-    mean_speed_mps: float = 0.0
-    steady_motion_time_s: float = 0.0
-    keep_distance_time_s: float = 0.0
-    overtaking_time_s: float = 0.0
-    overtakes_started: int = 0
-    overtakes_completed: int = 0
-    overtakes_aborted: int = 0
-    min_ttc_s: float | None = None
-    max_drac_mps2: float | None = None
-    min_pet_s: float | None = None
-    conflicts: int = 0
-    min_ttc_footprint_s: float | None = None
-    max_decel_mps2: float = 0.0
-    hard_brakes: int = 0
-    max_jerk_mps3: float = 0.0
-    event_time_s: float | None = None
-    reference_action: str = ""
-    reference_decisions: int = 0
-    reference_agreeing: int = 0
-    sumo_collisions: int = 0
-    decisions: int = 0
-    decisions_agreeing: int = 0
-    free_N_tp: int = 0
-    free_N_fp: int = 0
-    free_N_fn: int = 0
-    free_N_tn: int = 0
-    free_NW_tp: int = 0
-    free_NW_fp: int = 0
-    free_NW_fn: int = 0
-    free_NW_tn: int = 0
-    free_SW_tp: int = 0
-    free_SW_fp: int = 0
-    free_SW_fn: int = 0
-    free_SW_tn: int = 0
-    free_W_tp: int = 0
-    free_W_fp: int = 0
-    free_W_fn: int = 0
-    free_W_tn: int = 0
-    disagreements_N: int = 0
-    disagreements_NW: int = 0
-    disagreements_SW: int = 0
-    disagreements_W: int = 0
-    occupancy_accuracy: float | None = None
-    occupancy_accuracy_N: float | None = None
-    occupancy_accuracy_NW: float | None = None
-    occupancy_accuracy_SW: float | None = None
-    occupancy_accuracy_W: float | None = None
-    velocity_rmse_mps: float | None = None
-    state_accuracy: float | None = None
-    lane_offset_rms_m: float | None = None
-    end_lane: int = 0
-    placed_state: str = ""
-    end_offset_m: float = 0.0
-    timeline: list[tuple[float, str]] = field(default_factory=list)
-    labels: dict[str, str] = field(default_factory=dict)
-    timings_s: dict[str, float] = field(default_factory=dict)
-
-    @classmethod
-    def of(cls, spec: EpisodeSpec, **figures: Any) -> EpisodeResult:
-        """The result of episode ``spec`` before it ran (``figures``: fields to set now)."""
-        return cls(
-            kind=spec.kind,
-            seed=spec.seed,
-            config=_cell(spec),
-            band=spec.band.name,
-            density_veh_per_km_per_lane=(
-                None if spec.kind in ("paper", "state") else float(spec.density_veh_per_km_per_lane or 0.0)
-            ),
-            perception=spec.perception,
-            parameters=parameter_columns(spec),
-            labels=dict(spec.labels),
-            **figures,
-        )
-
-    def as_row(self) -> dict[str, object]:
-        """A flat dict of scalars (labels first, then the spec, then the figures), for CSV and JSON."""
-        row: dict[str, object] = dict(self.labels)
-        for f in fields(self):
-            if f.name == "parameters":
-                row.update(self.parameters)
-            elif f.name not in ("labels", "timeline", "timings_s"):
-                row[f.name] = getattr(self, f.name)
-        row["timeline"] = ";".join(f"{t:.2f}:{b}" for t, b in self.timeline)
-        return row

@@ -12,7 +12,7 @@ from ego_sim.paths import DEFAULT_RULES
 from ego_sim.policy import Policy, solve
 from ego_sim.record import DECISION_HEADER, Recorder, decision_trace_path
 from ego_sim.regions import RegionGeometry
-from ego_sim.spec import EpisodeResult
+from ego_sim.result import EpisodeResult
 from ego_sim.traffic.net import ensure_net, read_road
 from ego_sim.types import EgoPose, Occupancy, Surroundings, VehicleState
 

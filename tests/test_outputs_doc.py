@@ -10,8 +10,9 @@ import pytest
 from ego_sim.campaign.worker import columns, result_row
 from ego_sim.paths import REPO_ROOT
 from ego_sim.record import DECISION_HEADER, TRACE_HEADER, TRACE_SENSOR_HEADER
+from ego_sim.result import EpisodeResult
 from ego_sim.run_command import JSON_ONLY, summary_json
-from ego_sim.spec import EpisodeResult, EpisodeSpec
+from ego_sim.spec import EpisodeSpec
 
 DOC = REPO_ROOT / "docs" / "outputs.md"
 

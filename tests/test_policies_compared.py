@@ -17,8 +17,9 @@ from ego_sim.errors import UserError
 from ego_sim.paths import DEFAULT_RULES
 from ego_sim.policy import Policy, solve
 from ego_sim.report import compare
-from ego_sim.spec import EpisodeSpec, check_spec
+from ego_sim.spec import EpisodeSpec
 from ego_sim.types import Occupancy, Surroundings, Track
+from ego_sim.validate import check_spec
 
 CAMPAIGNS = Path(__file__).parents[1] / "campaigns"
 LANE_M, EGO_MPS = 3.2, 13.0

@@ -45,7 +45,8 @@ from ego_sim.report.tables import (
     scenario_table,
     timings,
 )
-from ego_sim.spec import EpisodeResult, EpisodeSpec
+from ego_sim.result import EpisodeResult
+from ego_sim.spec import EpisodeSpec
 
 IDEAL = {"TTTT": "steady_motion", "FFFF": "keep_distance", "FTTT": "overtaking"}
 

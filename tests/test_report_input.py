@@ -16,7 +16,8 @@ import pytest
 
 from ego_sim import cli
 from ego_sim.campaign.worker import Row, columns, failed_row, result_row
-from ego_sim.spec import EpisodeResult, EpisodeSpec
+from ego_sim.result import EpisodeResult
+from ego_sim.spec import EpisodeSpec
 
 
 def result(i: int, band: str = "slow") -> Row:

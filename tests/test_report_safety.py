@@ -13,7 +13,7 @@ from ego_sim.campaign.store import read_episodes_csv
 from ego_sim.report import safety, svg
 from ego_sim.report.build import build_report
 from ego_sim.report.stats import wilson
-from ego_sim.spec import EpisodeResult
+from ego_sim.result import EpisodeResult
 
 
 def scored(i: int, band: str, *, decisions: int, agreeing: int, **figures: object) -> EpisodeResult:

@@ -17,18 +17,10 @@ from ego_sim.errors import UserError
 from ego_sim.paths import SUMO_NET_DIR
 from ego_sim.regions import REGIONS
 from ego_sim.report.tables import CRASH_TYPES
-from ego_sim.spec import (
-    ALL_CONFIGS,
-    BANDS,
-    IDENTITY,
-    EpisodeResult,
-    EpisodeSpec,
-    check_spec,
-    param,
-    parameter_columns,
-    spec_fields,
-)  # fmt: skip
+from ego_sim.result import EpisodeResult
+from ego_sim.spec import ALL_CONFIGS, BANDS, IDENTITY, EpisodeSpec, param, parameter_columns, spec_fields
 from ego_sim.types import CONFIG_REGIONS, Band, CrashKind, Occupancy
+from ego_sim.validate import check_spec  # fmt: skip
 from ego_sim.world import CarParams
 
 # (ego-sim run flags, the same mistake as a campaign spec line, the problem both report)

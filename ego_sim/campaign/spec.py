@@ -56,21 +56,9 @@ from ego_sim import vtypes
 from ego_sim.errors import UserError
 from ego_sim.paths import data_root
 from ego_sim.seeding import derive_seed
-from ego_sim.spec import (
-    ALL_CONFIGS,
-    BANDS,
-    EpisodeSpec,
-    State,
-    campaign_fields,
-    check_field,
-    check_number,
-    check_relations,
-    param,
-    show,
-    spec_fields,
-    state_letters,
-)
+from ego_sim.spec import ALL_CONFIGS, BANDS, EpisodeSpec, State, campaign_fields, param, spec_fields, state_letters
 from ego_sim.types import Band
+from ego_sim.validate import check_field, check_number, check_relations, show
 
 log = logging.getLogger(__name__)
 
@@ -500,7 +488,7 @@ def _custom_bands(r: _Reader) -> tuple[Band, ...]:
 
 
 def _relation_combinations(sweep: tuple[tuple[str, tuple[Any, ...]], ...]) -> Iterator[dict[str, Any]]:
-    """Every combination of the swept fields :func:`~ego_sim.spec.check_relations` compares
+    """Every combination of the swept fields :func:`~ego_sim.validate.check_relations` compares
     (step, duration, rates); the cells and the band are never None, so they do not matter to it."""
     related = [(f, v) for f, v in sweep if f in ("step_length_s", "duration_s") or param(spec_fields()[f]).per_step]
     for combination in itertools.product(*(values for _, values in related)):

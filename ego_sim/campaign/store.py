@@ -51,7 +51,8 @@ from typing import IO, Any, get_args
 
 from ego_sim.campaign.worker import Row, columns
 from ego_sim.errors import UserError
-from ego_sim.spec import EpisodeResult, ScenarioKind
+from ego_sim.result import EpisodeResult
+from ego_sim.spec import ScenarioKind
 
 STORE_FILE = "campaign.sqlite"
 LOCK_FILE = "campaign.lock"
@@ -596,7 +597,7 @@ COUNTED_AMONG: dict[str, str] = {"decisions_agreeing": "decisions"}
 
 @functools.cache
 def numeric_columns() -> tuple[str, ...]:
-    """The result fields that hold a number or nothing (from :class:`~ego_sim.spec.EpisodeResult`)."""
+    """The result fields that hold a number or nothing (from :class:`~ego_sim.result.EpisodeResult`)."""
     numeric = ("float", "int", "float | None", "int | None")
     return tuple(f.name for f in dataclasses.fields(EpisodeResult) if f.type in numeric)
 

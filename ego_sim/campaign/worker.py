@@ -11,7 +11,8 @@ import threading
 import time
 import traceback
 
-from ego_sim.spec import EpisodeResult, EpisodeSpec
+from ego_sim.result import EpisodeResult
+from ego_sim.spec import EpisodeSpec
 
 Row = dict[str, object]
 
