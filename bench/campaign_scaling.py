@@ -31,10 +31,10 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
+from ego_sim.campaign.csvfile import read_episodes_csv
 from ego_sim.campaign.executors import LocalExecutor
 from ego_sim.campaign.runner import run_campaign, run_episodes
 from ego_sim.campaign.spec import expand, load_spec
-from ego_sim.campaign.store import read_episodes_csv
 from ego_sim.paths import CAMPAIGNS_DIR, DEFAULT_RULES
 
 SMALL = """

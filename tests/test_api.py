@@ -73,7 +73,7 @@ import json
 from pathlib import Path
 
 import ego_sim
-from ego_sim.campaign.store import read_episodes_csv
+from ego_sim.campaign.csvfile import read_episodes_csv
 
 with open("ran.txt", "a") as marker:
     marker.write("ran\\n")

@@ -20,10 +20,11 @@ from pathlib import Path
 
 import pytest
 
+from ego_sim.campaign.csvfile import read_episodes_csv
 from ego_sim.campaign.executors import DaskExecutor, LocalExecutor, make_executor
 from ego_sim.campaign.runner import run_campaign, run_episodes
 from ego_sim.campaign.spec import expand, load_spec
-from ego_sim.campaign.store import read_episodes_csv, stored_rows
+from ego_sim.campaign.store import stored_rows
 from ego_sim.campaign.worker import run_one
 from ego_sim.errors import UserError
 from ego_sim.paths import DEFAULT_RULES

@@ -9,10 +9,10 @@ from pathlib import Path
 
 import pytest
 
+from ego_sim.campaign.csvfile import read_episodes_csv
 from ego_sim.campaign.executors import LocalExecutor
 from ego_sim.campaign.runner import run_campaign
 from ego_sim.campaign.spec import load_spec
-from ego_sim.campaign.store import read_episodes_csv
 from ego_sim.episode import _policy, run_episode
 from ego_sim.errors import UserError
 from ego_sim.paths import DEFAULT_RULES

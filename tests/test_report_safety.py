@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 from test_report import paper_result, write_campaign
 
-from ego_sim.campaign.store import read_episodes_csv
+from ego_sim.campaign.csvfile import read_episodes_csv
 from ego_sim.report import safety, svg
 from ego_sim.report.build import build_report
 from ego_sim.report.stats import wilson

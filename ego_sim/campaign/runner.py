@@ -33,9 +33,10 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from ego_sim.campaign.executors import Executor
+from ego_sim.campaign.fingerprint import Fingerprint, fingerprint
 from ego_sim.campaign.outputs import film_failures, sumo_outputs, videos_up_front
 from ego_sim.campaign.spec import CELL, CampaignSpec, expand, label
-from ego_sim.campaign.store import CampaignStore, Fingerprint, fingerprint, stored_rows
+from ego_sim.campaign.store import CampaignStore, stored_rows
 from ego_sim.policy import DEFAULT_GAMMA, Limits, Policy
 from ego_sim.provenance import provenance
 from ego_sim.spec import BUILTIN_POLICIES, EpisodeSpec, campaign_fields

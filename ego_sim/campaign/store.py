@@ -25,33 +25,29 @@ One JSON file per episode (written and renamed) would be as safe for rows but no
 record beside them, and 10^7 files is a poor folder.
 
 Folders written by earlier versions hold only ``episodes.csv``: :func:`read_folder` reads it
-with a strict reader (one line naming the bad line; a duplicate or a cut row is never counted),
-and a campaign does not resume into one (nothing there says what produced it).
+with the strict reader of :mod:`ego_sim.campaign.csvfile` (one line naming the bad line; a
+duplicate or a cut row is never counted), and a campaign does not resume into one (nothing
+there says what produced it). What determines the episodes: :mod:`ego_sim.campaign.fingerprint`.
 """
 
 from __future__ import annotations
 
 import contextlib
 import csv
-import dataclasses
 import fcntl
-import functools
-import hashlib
-import io
 import json
-import math
 import os
-import re
 import sqlite3
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import IO, Any, get_args
+from typing import IO
 
+from ego_sim.campaign.csvfile import TextRow, atomic_file, brief, check_row, read_episodes_csv, write_text_atomic
+from ego_sim.campaign.fingerprint import Fingerprint
 from ego_sim.campaign.worker import Row, columns
 from ego_sim.errors import UserError
-from ego_sim.spec import EpisodeResult, ScenarioKind
 
 STORE_FILE = "campaign.sqlite"
 LOCK_FILE = "campaign.lock"
@@ -77,139 +73,6 @@ CREATE TABLE IF NOT EXISTS episodes (
 );
 CREATE INDEX IF NOT EXISTS episodes_in_order ON episodes (position, episode_id);
 """
-
-# What a file must have to be read as an episodes.csv, and the values the report builds on
-# (the band names files: confusion_<band>.csv).
-REQUIRED_COLUMNS: tuple[str, ...] = ("episode_id", "status", "kind", "band", "seed", "end_reason")
-STATUSES: tuple[str, ...] = ("ok", "failed")
-KINDS: tuple[str, ...] = get_args(ScenarioKind)
-BAND_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]*")
-"""A band's name, as campaign specs allow it (``ego_sim.campaign.spec``); the report names files with it."""
-
-TextRow = dict[str, str]
-
-
-# ----------------------------------------------------------------------------- files
-
-
-@contextlib.contextmanager
-def atomic_file(path: Path) -> Iterator[IO[str]]:
-    """Write ``path`` through a temporary file beside it, renamed over it once complete.
-
-    A reader sees the old file or the new one, never a part; a kill leaves the old one.
-    """
-    tmp = path.with_name(path.name + ".tmp")
-    try:
-        with tmp.open("w", newline="", encoding="utf-8") as f:
-            yield f
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
-def write_text_atomic(path: Path, text: str) -> None:
-    with atomic_file(path) as f:
-        f.write(text)
-
-
-def _brief(value: object) -> str:
-    """``repr`` (control characters escaped), cut to a length that fits in one line."""
-    text = repr(value)
-    return text if len(text) <= 40 else text[:37] + "..."
-
-
-# ----------------------------------------------------------------------------- fingerprint
-
-
-@dataclass(frozen=True, slots=True)
-class Fingerprint:
-    """What determines a folder's episodes; equal fingerprints give equal rows.
-
-    Attributes:
-        spec: the spec's episode-determining fields, nested tables flattened to dotted keys
-            (JSON values).
-        rules_sha256: content hash of the rules file(s).
-        road_sha256: content hash of the road (the files in ``sumo_net/``).
-    """
-
-    spec: dict[str, Any]
-    rules_sha256: str
-    road_sha256: str
-
-    @property
-    def spec_sha256(self) -> str:
-        return hashlib.sha256(json.dumps(self.spec, sort_keys=True).encode()).hexdigest()
-
-    def to_json(self) -> str:
-        return json.dumps(
-            {"spec": self.spec, "rules_sha256": self.rules_sha256, "road_sha256": self.road_sha256}, sort_keys=True
-        )
-
-    @classmethod
-    def from_json(cls, text: str) -> Fingerprint:
-        data = json.loads(text)
-        return cls(
-            spec=dict(data["spec"]), rules_sha256=str(data["rules_sha256"]), road_sha256=str(data["road_sha256"])
-        )
-
-    def differences(self, stored: Fingerprint) -> list[str]:
-        """What differs from ``stored`` (the folder's), in words: ``duration_s 3.0 there, 6.0 now``."""
-        out = []
-        for key in sorted(set(self.spec) | set(stored.spec)):
-            old, new = stored.spec.get(key, "(absent)"), self.spec.get(key, "(absent)")
-            if old != new:
-                out.append(f"{key} {_brief(old)} there, {_brief(new)} now")
-        if self.rules_sha256 != stored.rules_sha256:
-            out.append("the rules file's content")
-        if self.road_sha256 != stored.road_sha256:
-            out.append("the road (its net, vehicle types or sources)")
-        return out
-
-
-def fingerprint(record: Mapping[str, Any], rules: Iterable[Path], nets: Iterable[Path]) -> Fingerprint:
-    """The fingerprint of episodes made from ``record`` (episode-determining fields), the rules
-    files ``rules`` and the SUMO nets ``nets``."""
-    plain = json.loads(json.dumps(record, default=str))  # tuples, Paths and the like as JSON has them
-    return Fingerprint(
-        spec=_flatten(plain),
-        rules_sha256=files_sha256(sorted(set(rules))),
-        road_sha256=files_sha256(road_files(sorted(set(nets)))),
-    )
-
-
-def _flatten(record: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for key, value in record.items():
-        if isinstance(value, dict):
-            out.update(_flatten(value, f"{prefix}{key}."))
-        else:
-            out[f"{prefix}{key}"] = value
-    return out
-
-
-def road_files(nets: Iterable[Path]) -> tuple[Path, ...]:
-    """Every file the roads of ``nets`` are read from: each net, the vehicle types beside it, and the
-    plain-XML sources a stale net is rebuilt from (where there are any)."""
-    from ego_sim.traffic.net import EDGE_FILE, NODE_FILE, VTYPE_FILE
-
-    return tuple(
-        f for net in nets for f in (net.parent / NODE_FILE, net.parent / EDGE_FILE, net, net.parent / VTYPE_FILE)
-    )
-
-
-def files_sha256(files: Iterable[Path]) -> str:
-    """One hash over the names and contents of ``files`` (a missing file hashes as missing)."""
-    digest = hashlib.sha256()
-    for path in files:
-        try:
-            data = path.read_bytes()
-        except OSError:
-            data = b"(missing)"
-        digest.update(f"{path.name}\0{len(data)}\0".encode())
-        digest.update(data)
-    return digest.hexdigest()
 
 
 # ----------------------------------------------------------------------------- the lock
@@ -560,62 +423,6 @@ class FolderData:
         return f"{self.folder / STORE_FILE} ({name})" if self.stored else str(self.folder / name)
 
 
-def check_row(row: Mapping[str, str], where: str) -> None:
-    """Refuse a row whose identity the report cannot build on (the band names a file)."""
-    if not row.get("episode_id"):
-        raise UserError("has no episode_id", where=where)
-    for key, allowed in (("status", STATUSES), ("kind", KINDS)):
-        if row.get(key) not in allowed:
-            raise UserError(f"{key} {_brief(row.get(key))} is not one of {', '.join(allowed)}", where=where)
-    if not BAND_NAME.fullmatch(row.get("band") or ""):
-        raise UserError(f"band {_brief(row.get('band'))} is not a band name (letters, digits, '_')", where=where)
-    for key in numeric_columns():
-        text = row.get(key) or ""
-        if text and not _is_number(text):
-            raise UserError(f"{key} {_brief(text)} is not a number (of magnitude below {MAX_MAGNITUDE:g})", where=where)
-    for key in count_columns():
-        text = row.get(key) or ""
-        if text and not (_is_number(text) and float(text) >= 0 and float(text).is_integer()):
-            raise UserError(f"{key} {_brief(text)} is not a count (a whole number >= 0)", where=where)
-    for part, whole in COUNTED_AMONG.items():
-        if float(row.get(part) or 0) > float(row.get(whole) or 0):
-            raise UserError(f"{part} {row.get(part)} is more than {whole} {row.get(whole) or 0}", where=where)
-    if row["kind"] == "density" and not 0 < float(row.get("density_veh_per_km_per_lane") or 0) < MAX_MAGNITUDE:
-        value = _brief(row.get("density_veh_per_km_per_lane"))
-        raise UserError(f"density_veh_per_km_per_lane {value} is not a density > 0", where=where)
-
-
-# Counts, seconds, metres, shares: no episode gives a magnitude near this. Beyond it a value
-# comes from a crafted file, and the report's sums and scales of it overflow.
-MAX_MAGNITUDE = 1e12
-
-
-# A count that is a part of another count of the same episode.
-COUNTED_AMONG: dict[str, str] = {"decisions_agreeing": "decisions"}
-
-
-@functools.cache
-def numeric_columns() -> tuple[str, ...]:
-    """The result fields that hold a number or nothing (from :class:`~ego_sim.spec.EpisodeResult`)."""
-    numeric = ("float", "int", "float | None", "int | None")
-    return tuple(f.name for f in dataclasses.fields(EpisodeResult) if f.type in numeric)
-
-
-@functools.cache
-def count_columns() -> tuple[str, ...]:
-    """The result fields that hold a whole number (counts, seeds, a lane index)."""
-    return tuple(f.name for f in dataclasses.fields(EpisodeResult) if f.type in ("int", "int | None"))
-
-
-def _is_number(text: str) -> bool:
-    """A number the report can use; nan and inf count as missing, as the report reads them."""
-    try:
-        number = float(text)
-    except ValueError:
-        return False
-    return not math.isfinite(number) or abs(number) < MAX_MAGNITUDE
-
-
 def read_folder(folder: Path) -> FolderData:
     """The folder's episodes and records: from its store, or else from an earlier version's files.
 
@@ -630,7 +437,7 @@ def read_folder(folder: Path) -> FolderData:
             meta = _meta(conn)
             rows = []
             for episode_id, text in _stored_rows(conn):
-                where = f"{db}: episode {_brief(episode_id)}"
+                where = f"{db}: episode {brief(episode_id)}"
                 try:
                     row = json.loads(text)
                 except ValueError:
@@ -664,61 +471,6 @@ def _read_text(path: Path) -> str | None:
         return path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
         raise UserError(f"cannot read it: {exc}", where=path) from None
-
-
-def read_episodes_csv(path: Path) -> list[TextRow]:
-    """The rows of an ``episodes.csv``, strictly: every row complete, checked and there once.
-
-    Raises:
-        UserError: the file is empty, binary, not an episodes.csv, or a line is cut short, has
-            the wrong number of fields, a value the report cannot use, or an episode seen before.
-    """
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise UserError(f"cannot read it: {exc.strerror}", where=path) from None
-    if not data.strip():
-        raise UserError("is empty", where=path)
-    if b"\0" in data:
-        raise UserError(f"is binary, not a CSV (a NUL byte at offset {data.index(0)})", where=path)
-    try:
-        text = data.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise UserError(f"is not UTF-8 text (byte {exc.start})", where=path) from None
-    if not text.endswith("\n"):
-        raise UserError(
-            "the last line is cut short (no line end): a row is incomplete",
-            where=f"{path}:{text.count(chr(10)) + 1}",
-            hint="remove that line, or run the campaign again",
-        )
-    reader = csv.reader(io.StringIO(text, newline=""))
-    try:
-        header = next(reader)
-        missing = [c for c in REQUIRED_COLUMNS if c not in header]
-        if missing:
-            raise UserError(f"is not an episodes.csv (no column {', '.join(missing)})", where=f"{path}:1")
-        if len(set(header)) != len(header):
-            raise UserError("names a column twice", where=f"{path}:1")
-        rows: list[TextRow] = []
-        first: dict[str, int] = {}
-        for fields in reader:
-            where = f"{path}:{reader.line_num}"
-            if len(fields) != len(header):
-                raise UserError(f"has {len(fields)} fields where the header has {len(header)}", where=where)
-            row = dict(zip(header, fields, strict=True))
-            check_row(row, where)
-            episode = row["episode_id"]
-            if episode in first:
-                raise UserError(
-                    f"episode {_brief(episode)} is there twice (first on line {first[episode]})", where=where
-                )
-            first[episode] = reader.line_num
-            rows.append(row)
-    except csv.Error as exc:
-        raise UserError(f"is not a readable CSV ({exc})", where=f"{path}:{reader.line_num}") from None
-    if not rows:
-        raise UserError("holds no episodes (a header only)", where=path)
-    return rows
 
 
 def export_folder(folder: Path) -> None:
