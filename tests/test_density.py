@@ -14,7 +14,8 @@ from ego_sim.campaign.spec import load_spec
 from ego_sim.campaign.worker import result_row
 from ego_sim.episode import run_episode
 from ego_sim.report.build import build_report
-from ego_sim.report.tables import MIN_KM_FOR_RATE, RATE_NOTE, density_pooled, density_rows, density_summary_text
+from ego_sim.report.density import density_pooled, density_rows, density_summary_text
+from ego_sim.report.tables import MIN_KM_FOR_RATE, RATE_NOTE
 from ego_sim.spec import EpisodeResult, EpisodeSpec
 from ego_sim.traffic.flows import (
     SAFE_SPEED_MARGIN,

@@ -21,30 +21,29 @@ from pathlib import Path
 import pytest
 
 from ego_sim import cli
+from ego_sim.campaign.csvfile import read_episodes_csv
+from ego_sim.campaign.fingerprint import fingerprint
 from ego_sim.campaign.runner import policy_json
-from ego_sim.campaign.store import CampaignStore, fingerprint, read_episodes_csv
+from ego_sim.campaign.store import CampaignStore
 from ego_sim.campaign.worker import Row, failed_row, result_row
 from ego_sim.paths import DEFAULT_RULES
 from ego_sim.provenance import provenance
 from ego_sim.report.build import build_report
-from ego_sim.report.html import VIDEOS_DIR, render
+from ego_sim.report.density import DENSITY_METRICS, density_pooled, density_rows, density_summary_text
+from ego_sim.report.episodes import VIDEOS_DIR
+from ego_sim.report.html import render
+from ego_sim.report.perception import perception_table
 from ego_sim.report.stats import Share, poisson_score, wilson
 from ego_sim.report.svg import log_ticks, nice_ticks, value_ticks
 from ego_sim.report.tables import (
-    DENSITY_METRICS,
     PAPER_CONFUSION,
     band_summaries,
     confusion,
     confusion_file,
-    density_pooled,
-    density_rows,
-    density_summary_text,
-    outliers,
     paper_summary_text,
-    perception_table,
     scenario_table,
-    timings,
 )
+from ego_sim.report.timing import outliers, timings
 from ego_sim.spec import EpisodeResult, EpisodeSpec
 
 IDEAL = {"TTTT": "steady_motion", "FFFF": "keep_distance", "FTTT": "overtaking"}

@@ -92,7 +92,7 @@ def with_video(episodes: Sequence[EpisodeSpec], root: Path) -> list[EpisodeSpec]
 
 def videos_up_front(episodes: Sequence[EpisodeSpec], choice: str, out_dir: Path) -> Sequence[EpisodeSpec]:
     """The episodes of a campaign whose spec says ``video = choice``: ``"all"`` films them as they run."""
-    from ego_sim.report.html import VIDEOS_DIR  # the report's layout of the campaign folder
+    from ego_sim.report.episodes import VIDEOS_DIR  # the report's layout of the campaign folder
 
     return with_video(episodes, out_dir / VIDEOS_DIR) if choice == "all" else episodes
 
@@ -103,7 +103,7 @@ def film_failures(
     """Play again, filmed, every episode whose row in ``rows`` (episode id -> row) failed or crashed and
     that has no video yet; returns the videos written. A second play that does not reproduce its row is
     logged as a warning (its video is kept: it shows what happened the second time)."""
-    from ego_sim.report.html import VIDEOS_DIR
+    from ego_sim.report.episodes import VIDEOS_DIR
 
     root = out_dir / VIDEOS_DIR
     todo = [

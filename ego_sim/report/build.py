@@ -14,16 +14,16 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ego_sim.campaign.store import FolderData, export_folder, read_folder, write_text_atomic
+from ego_sim.campaign.csvfile import write_text_atomic
+from ego_sim.campaign.store import FolderData, export_folder, read_folder
 from ego_sim.errors import UserError
 from ego_sim.report import compare, sweep
+from ego_sim.report.density import density_summary_text, write_density_table
 from ego_sim.report.html import render
 from ego_sim.report.safety import safety_summary_text, write_safety_tables
 from ego_sim.report.tables import (
-    density_summary_text,
     is_table_file,
     paper_summary_text,
-    write_density_table,
     write_paper_tables,
 )
 

@@ -23,6 +23,8 @@ from pathlib import Path
 
 import pandas as pd
 
+from ego_sim.report import svg
+from ego_sim.report.cells import esc
 from ego_sim.report.stats import Share
 from ego_sim.report.tables import write_frame
 
@@ -144,3 +146,41 @@ RATE_TITLES = {
     "executes_policy": "first decision executes its policy",
     "agreement": "decisions agreeing with the policy on the true state",
 }
+
+
+def section(rows: Sequence[Row]) -> str:
+    """The policies side by side: a table best first, and per rate a plot per band with 95% intervals."""
+    df = comparison(rows)
+    head = "".join(f"<th>{esc(RATE_TITLES[n])}</th>" for n in RATES)
+    body = []
+    for r in df.itertuples(index=False):
+        cells = "".join(
+            f"<td>{esc(Share(int(getattr(r, n)), int(getattr(r, f'{n}_n'))).percent())}</td>" for n in RATES
+        )
+        body.append(f"<tr><td>{esc(r.policy)}</td><td>{r.episodes}</td>{cells}<td>{r.mean_distance_m:.0f}</td></tr>")
+    by_band = comparison(rows, ("band",))
+    policies = [str(p) for p in df["policy"]]
+    bands = list(dict.fromkeys(str(b) for b in by_band["band"]))
+    plots = []
+    for name in RATES:
+        values: dict[tuple[str, str], float | None] = {}
+        intervals: dict[tuple[str, str], tuple[float, float]] = {}
+        for r in by_band.itertuples(index=False):
+            n = int(getattr(r, f"{name}_n"))
+            values[(str(r.band), str(r.policy))] = None if n == 0 else round(float(getattr(r, f"{name}_rate")), 3)
+            if n:
+                intervals[(str(r.band), str(r.policy))] = (
+                    float(getattr(r, f"{name}_low")),
+                    float(getattr(r, f"{name}_high")),
+                )
+        title = f"{RATE_TITLES[name]} (share)"
+        plots.append(f"<figure>{svg.grouped_bars(bands, policies, values, title, intervals=intervals)}</figure>")
+    return (
+        "<h2>Policies side by side</h2>"
+        '<p class="muted">Every policy on the same scenarios and seeds, best first (fewer crashes, then fewer '
+        "conflicts, then more distance). Crashes and conflicts judge the policy (quality); the first decision "
+        "executing the policy judges the car (fidelity). Shares with their Wilson 95% intervals; per scenario "
+        "in policies_by_scenario.csv.</p>"
+        f"<table><tr><th>policy</th><th>episodes</th>{head}<th>mean distance [m]</th></tr>{''.join(body)}</table>"
+        + "".join(plots)
+    )

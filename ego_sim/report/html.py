@@ -1,56 +1,39 @@
 """``report.html``: one self-contained page (inline CSS, inline SVG, a few lines of inline JS).
 
 It opens offline: nothing is fetched (videos, when a campaign recorded them, are files in the
-campaign folder, linked by relative path). Every string that comes from a spec, a CSV, or a
-JSON file goes through :func:`html.escape` (:func:`_e`). The page fits a 700 px window
-without scrolling sideways: wide tables scroll inside their own box.
+campaign folder, linked by relative path: :mod:`ego_sim.report.episodes`). Every string that
+comes from a spec, a CSV, or a JSON file goes through :func:`html.escape`
+(:func:`ego_sim.report.cells.esc`). The page fits a 700 px window without scrolling sideways:
+wide tables scroll inside their own box. The page's shell, its header, the paper campaign's and
+the density sweep's sections and the policy are here; the other sections are in the modules of
+their tables.
 """
 
 from __future__ import annotations
 
-import math
-from collections.abc import Collection, Sequence
-from html import escape
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
-from urllib.parse import quote
 
 from ego_sim.provenance import KEYS as PROVENANCE_KEYS
-from ego_sim.report import compare, safety, svg, sweep
+from ego_sim.report import compare, episodes, perception, safety, svg, sweep, timing
+from ego_sim.report.cells import CI, pct, share_cell
+from ego_sim.report.cells import esc as _e
+from ego_sim.report.density import DENSITY_METRICS, density_pooled, density_rows
 from ego_sim.report.stats import Share
 from ego_sim.report.tables import (
     ACTIONS,
-    DENSITY_METRICS,
     OTHER,
-    OUTLIER_FACTOR,
     PAPER_CONFUSION,
-    PERCEPTION_REGIONS,
     RATE_NOTE,
-    UNTIMED,
     Row,
     action_title,
     band_summaries,
     bands_in,
     confusion,
-    density_pooled,
-    density_rows,
-    median_wall_s,
-    outliers,
-    perception_table,
     scenario_table,
-    stage_columns,
-    timings,
 )
-from ego_sim.spec import replay_command
 from ego_sim.types import CONFIG_REGIONS
-
-VIDEOS_DIR = "videos"
-"""A campaign folder's videos: ``videos/<episode_id>.mp4``, shown beside the episode's row."""
-
-
-def _e(value: object) -> str:
-    return escape("" if value is None else str(value), quote=True)
-
 
 _CSS = """
 :root{--fg:#1b1f24;--muted:#5b6570;--line:#dde1e6;--bg:#fff;--accent:#2166ac}
@@ -118,32 +101,6 @@ _JS = """
 })();
 """
 
-EPISODE_COLUMNS: tuple[str, ...] = (
-    "episode_id",
-    "config",
-    "density_veh_per_km_per_lane",
-    "band",
-    "repetition",
-    "seed",
-    "status",
-    "ideal_action",
-    "chosen_action",
-    "correct",
-    "crash",
-    "crash_time_s",
-    "end_reason",
-    "sim_time_s",
-    "wall_time_s",
-    "distance_m",
-    "mean_speed_mps",
-    "overtakes_started",
-    "min_ttc_s",
-    "occupancy_accuracy",
-    "velocity_rmse_mps",
-    "lane_offset_rms_m",
-    "error",
-)
-
 
 def render(
     rows: Sequence[Row], campaign: dict[str, Any], policy: dict[str, Any] | None, *, folder: Path | None = None
@@ -156,25 +113,20 @@ def render(
     if any(r.get("kind") == "density" for r in rows):
         body.append(_density(rows))
     body.append(sweep.section(rows, campaign))
-    body.append(_fidelity(rows))
-    body.append(_safety(rows))
+    body.append(safety.fidelity_section(rows))
+    body.append(safety.safety_section(rows))
     if compare.has_policies(rows):
-        body.append(_policies(rows))
-    body.append(_perception(rows))
+        body.append(compare.section(rows))
+    body.append(perception.section(rows))
     body.append(_policy(policy))
-    body.append(_speed(rows))
-    body.append(_episodes(rows, videos_in(folder) if folder is not None else set()))
+    body.append(timing.section(rows))
+    body.append(episodes.table(rows, episodes.videos_in(folder) if folder is not None else set()))
     return (
         '<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'
         '<meta name="viewport" content="width=device-width, initial-scale=1">'
         f"<title>{_e(name)} — ego-sim report</title><style>{_CSS}</style></head>"
         f"<body><main>{''.join(body)}</main><script>{_JS}</script></body></html>\n"
     )
-
-
-def videos_in(folder: Path) -> set[str]:
-    """The episode ids that have a video in ``folder/videos``."""
-    return {p.stem for p in (folder / VIDEOS_DIR).glob("*.mp4")}
 
 
 # ----------------------------------------------------------------------------- header
@@ -250,28 +202,12 @@ def _provenance(campaign: dict[str, Any]) -> str:
 # ----------------------------------------------------------------------------- paper campaign
 
 
-_CI = '<span class="nb">[95% CI]</span>'
-
-
-def _pct(x: float | None) -> str:
-    return "–" if x is None else f"{100 * x:.1f}%"
-
-
-def _share(share: Share) -> str:
-    """``92.5% [87.3–95.7]`` with the interval in small print; ``–`` without episodes."""
-    text = share.percent()
-    if "[" not in text:
-        return text
-    rate, _, rest = text.partition(" ")
-    return f'{rate} <span class="ci">{rest}</span>'
-
-
 def _paper(rows: Sequence[Row]) -> str:
     summaries = band_summaries(rows)
     head = (
         "<tr><th class=l>band</th><th>episodes</th><th>failed</th><th>correct</th>"
-        f"<th>correct rate {_CI}</th><th>paper rate</th><th>crashes</th>"
-        f"<th>crashed episodes {_CI}</th><th>crashes per 100 km {_CI}</th><th>paper crashes</th></tr>"
+        f"<th>correct rate {CI}</th><th>paper rate</th><th>crashes</th>"
+        f"<th>crashed episodes {CI}</th><th>crashes per 100 km {CI}</th><th>paper crashes</th></tr>"
     )
     body = []
     for s in summaries:
@@ -280,10 +216,10 @@ def _paper(rows: Sequence[Row]) -> str:
         km = "–" if per_km is None else _interval(per_km[0], per_km[1], per_km[2], ".2f")
         body.append(
             f'<tr><td class=l>{_e(s.band)}</td><td>{s.episodes}</td><td class="{"bad" if s.failed else ""}">'
-            f"{s.failed}</td><td>{s.correct if s.ok else '–'}</td><td><b>{_share(s.correct_share)}</b></td>"
-            f"<td>{_pct(s.paper_correct_rate)}</td>"
+            f"{s.failed}</td><td>{s.correct if s.ok else '–'}</td><td><b>{share_cell(s.correct_share)}</b></td>"
+            f"<td>{pct(s.paper_correct_rate)}</td>"
             f"<td><b>{s.crash_total if s.ok else '–'}</b>{f' ({_e(kinds)})' if kinds else ''}</td>"
-            f"<td>{_share(s.crash_share)}</td><td>{km}</td>"
+            f"<td>{share_cell(s.crash_share)}</td><td>{km}</td>"
             f"<td>{_e(s.paper_crashes if s.paper_crashes is not None else '–')}</td></tr>"
         )
     out = [
@@ -379,187 +315,6 @@ def _scenarios(rows: Sequence[Row]) -> str:
         "the redder a cell, the more episodes went wrong; hover for the rate and its 95% interval. "
         "Also in scenarios.csv.</p>"
         f'<figure id="scenarios">{grid}</figure>'
-    )
-
-
-# ----------------------------------------------------------------------------- fidelity and safety
-
-
-def _fig(x: float | None, fmt: str = ".2f") -> str:
-    return "–" if x is None else format(x, fmt)
-
-
-def _fidelity(rows: Sequence[Row]) -> str:
-    """Does the car execute its policy: first decision and every decision against the true state's action."""
-    table = safety.agreement_table(rows)
-    if not any(a.agreement.n for a in table):
-        return ""
-    head = (
-        f"<tr><th class=l>band</th><th class=l>scenario</th><th>episodes</th><th>first decision {_CI}</th>"
-        f"<th>decisions</th><th>agreeing {_CI}</th></tr>"
-    )
-    body = [
-        f'<tr class="{"total" if a.scenario == safety.ALL else ""}"><td class=l>{_e(a.band)}</td>'
-        f"<td class=l>{_e(a.scenario)}</td><td>{a.episodes}</td><td>{_share(a.first_correct)}</td>"
-        f"<td>{a.agreement.n}</td><td><b>{_share(a.agreement)}</b></td></tr>"
-        for a in table
-    ]
-    causes = safety.disagreement_causes(rows)
-    cause_rows = [
-        f"<tr><td class=l>{_e(c['band'])}</td><td class=l>{_e(c['region'])}</td><td>{c['with_region_wrong']} of "
-        f"{c['disagreements']}</td><td>{_pct(c['share'])}</td><td>{c['false_free']}</td>"  # type: ignore[arg-type]
-        f"<td>{c['false_occupied']}</td></tr>"
-        for c in causes
-    ]
-    return (
-        "<h2>Executes its policy: decision agreement</h2>"
-        '<p class="muted">Fidelity, not quality: at every decision, the action the policy gave on the '
-        "perceived state against the action it gives on the true state (ground truth). First decision: "
-        "the paper's correct. Disagreements are traced to the regions perceived wrong at them (one "
-        "decision can have several); false free = a car there perceived as none. Also in agreement.csv "
-        "and disagreement_causes.csv.</p>"
-        f'<div class="scroll"><table id="agreement"><thead>{head}</thead><tbody>{"".join(body)}</tbody></table></div>'
-        "<h3>Which regions' perception errors caused the disagreements</h3>"
-        '<div class="wide"><table id="causes"><thead><tr><th class=l>band</th><th class=l>region</th>'
-        "<th>disagreements with it wrong</th><th>share</th><th>false free (all decisions)</th>"
-        f"<th>false occupied</th></tr></thead><tbody>{''.join(cause_rows)}</tbody></table></div>"
-    )
-
-
-def _safety(rows: Sequence[Row]) -> str:
-    """Outcome figures per band and scenario, their distributions, and the worst episodes."""
-    table = safety.safety_table(rows)
-    if not table:
-        return ""
-    head = (
-        "<tr><th class=l>band</th><th class=l>scenario</th><th>episodes</th>"
-        f"<th>crashed {_CI}</th><th>with an SSM conflict {_CI}</th><th>conflicts</th>"
-        "<th>min TTC SSM [s]</th><th>min TTC footprint [s]</th><th>median</th><th>max DRAC [m/s²]</th>"
-        f"<th>hard braking {_CI}</th><th>max decel [m/s²] median / max</th><th>jerk [m/s³] median</th></tr>"
-    )
-    body = [
-        f'<tr class="{"total" if r.scenario == safety.ALL else ""}"><td class=l>{_e(r.band)}</td>'
-        f"<td class=l>{_e(r.scenario)}</td><td>{r.episodes}</td><td>{_share(r.crashed)}</td>"
-        f"<td>{_share(r.with_conflict)}</td><td>{r.conflicts}</td><td>{_fig(r.min_ttc_s)}</td>"
-        f"<td>{_fig(r.min_ttc_footprint_s)}</td><td>{_fig(r.median_min_ttc_footprint_s)}</td>"
-        f"<td>{_fig(r.max_drac_mps2)}</td><td>{_share(r.hard_braking)}</td>"
-        f"<td>{_fig(r.median_max_decel_mps2)} / {_fig(r.max_decel_mps2)}</td>"
-        f"<td>{_fig(r.median_max_jerk_mps3, '.0f')}</td></tr>"
-        for r in table
-    ]
-    figures = []
-    for key, title, unit, threshold in safety.SPREAD_FIGURES:
-        scenarios, bands, values = safety.spread(rows, key)
-        figures.append(
-            f"<figure>{svg.spread_plot(scenarios, values, bands, title, unit, threshold=threshold)}</figure>"
-        )
-    worst = safety.worst_episodes(rows, 10)
-    cols = safety.WORST_COLUMNS
-    worst_rows = [
-        "<tr>"
-        + "".join(
-            f"<td class=l>{_e(safety.scenario_of(r) if c == 'scenario' else r.get(c, ''))}</td>"
-            if c in ("episode_id", "scenario")
-            else f"<td>{_e(_short(r.get(c, '')))}</td>"
-            for c in cols
-        )
-        + "</tr>"
-        for r in worst
-    ]
-    return (
-        "<h2>Safety: crashes and surrogate safety measures</h2>"
-        "<p class=\"muted\">Quality, not fidelity. SSM: SUMO's safety device on the ego's twin (one lane at a "
-        "time); an encounter is a conflict below TTC 3 s, above DRAC 3 m/s² or below PET 2 s (SUMO's defaults). "
-        "Footprint TTC: ours, every step, against every car whose path overlaps the ego's, both lanes during "
-        "a lane change. Hard braking: decelerating beyond 4 m/s². Also in safety.csv.</p>"
-        f'<div class="scroll"><table id="safety"><thead>{head}</thead><tbody>{"".join(body)}</tbody></table></div>'
-        f'<h3>Distributions per scenario and band</h3><div class="stack">{"".join(figures)}</div>'
-        '<h3>Worst episodes first</h3><p class="muted">Crashed first, then by the smallest time to collision, '
-        "the largest DRAC, the hardest braking. Also in worst_episodes.csv.</p>"
-        f'<div class="scroll"><table id="worst"><thead><tr>{"".join(f"<th>{_e(c)}</th>" for c in cols)}</tr>'
-        f"</thead><tbody>{''.join(worst_rows)}</tbody></table></div>"
-    )
-
-
-# ----------------------------------------------------------------------------- perception
-
-
-def _policies(rows: Sequence[Row]) -> str:
-    """The policies side by side: a table best first, and per rate a plot per band with 95% intervals."""
-    df = compare.comparison(rows)
-    head = "".join(f"<th>{_e(compare.RATE_TITLES[n])}</th>" for n in compare.RATES)
-    body = []
-    for r in df.itertuples(index=False):
-        cells = "".join(
-            f"<td>{_e(Share(int(getattr(r, n)), int(getattr(r, f'{n}_n'))).percent())}</td>" for n in compare.RATES
-        )
-        body.append(f"<tr><td>{_e(r.policy)}</td><td>{r.episodes}</td>{cells}<td>{r.mean_distance_m:.0f}</td></tr>")
-    by_band = compare.comparison(rows, ("band",))
-    policies = [str(p) for p in df["policy"]]
-    bands = list(dict.fromkeys(str(b) for b in by_band["band"]))
-    plots = []
-    for name in compare.RATES:
-        values: dict[tuple[str, str], float | None] = {}
-        intervals: dict[tuple[str, str], tuple[float, float]] = {}
-        for r in by_band.itertuples(index=False):
-            n = int(getattr(r, f"{name}_n"))
-            values[(str(r.band), str(r.policy))] = None if n == 0 else round(float(getattr(r, f"{name}_rate")), 3)
-            if n:
-                intervals[(str(r.band), str(r.policy))] = (
-                    float(getattr(r, f"{name}_low")),
-                    float(getattr(r, f"{name}_high")),
-                )
-        title = f"{compare.RATE_TITLES[name]} (share)"
-        plots.append(f"<figure>{svg.grouped_bars(bands, policies, values, title, intervals=intervals)}</figure>")
-    return (
-        "<h2>Policies side by side</h2>"
-        '<p class="muted">Every policy on the same scenarios and seeds, best first (fewer crashes, then fewer '
-        "conflicts, then more distance). Crashes and conflicts judge the policy (quality); the first decision "
-        "executing the policy judges the car (fidelity). Shares with their Wilson 95% intervals; per scenario "
-        "in policies_by_scenario.csv.</p>"
-        f"<table><tr><th>policy</th><th>episodes</th>{head}<th>mean distance [m]</th></tr>{''.join(body)}</table>"
-        + "".join(plots)
-    )
-
-
-def _perception(rows: Sequence[Row]) -> str:
-    table = perception_table(rows)
-    if table.empty:
-        return ""
-    head = (
-        "<tr><th class=l rowspan=2>band</th><th rowspan=2>episodes</th><th colspan=6>occupancy accuracy</th>"
-        "<th colspan=2>velocity RMSE [m/s]</th><th colspan=2>lane offset RMS [m]</th></tr><tr>"
-        + "".join(f"<th>{_e(c.rsplit('_', 1)[1])}</th>" for c in PERCEPTION_REGIONS)
-        + "<th>all four</th><th>worst episode</th><th>mean</th><th>worst</th><th>mean</th><th>worst</th></tr>"
-    )
-
-    def accuracy(x: float) -> str:
-        if math.isnan(x):
-            return "<td>–</td>"
-        alpha = min(0.7, 4 * (1 - x))
-        return f'<td style="background:rgba(203,24,29,{alpha:.2f})">{100 * x:.1f}%</td>'
-
-    def metres(x: float, digits: int = 3) -> str:
-        return "<td>–</td>" if math.isnan(x) else f"<td>{x:.{digits}f}</td>"
-
-    body = "".join(
-        f"<tr><td class=l>{_e(band)}</td><td>{int(r['episodes'])}</td>"
-        + "".join(accuracy(float(r[c])) for c in (*PERCEPTION_REGIONS, "occupancy_accuracy"))
-        + accuracy(float(r["worst_occupancy_accuracy"]))
-        + "".join(
-            metres(float(r[c]))
-            for c in ("velocity_rmse_mps", "worst_velocity_rmse_mps", "lane_offset_rms_m", "worst_lane_offset_rms_m")
-        )
-        + "</tr>"
-        for band, r in table.iterrows()
-    )
-    return (
-        "<h2>Perception quality</h2>"
-        '<p class="muted">Means over the episodes that ran the sensors. Occupancy: the share of the policy\'s '
-        "decisions at which perception saw a region as ground truth has it (N ahead, NW ahead-left, "
-        "SW behind-left, W beside). Velocity RMSE: tracked against true car velocities. Lane offset RMS: "
-        "the lane keeper's believed offset in its lane against the true one. Worst: the worst episode.</p>"
-        f'<div class="wide"><table id="perception"><thead>{head}</thead><tbody>{body}</tbody></table></div>'
     )
 
 
@@ -690,127 +445,8 @@ def _policy(policy: dict[str, Any] | None) -> str:
 # ----------------------------------------------------------------------------- where the time went
 
 
-def _speed(rows: Sequence[Row]) -> str:
-    """Where the episodes' wall time went (the ``timings_s`` column; dotted stages are parts), the
-    episodes' wall times with the median, and the outliers, one line each."""
-    t = timings(rows)
-    stage_cols = stage_columns(t)
-    totals = t[stage_cols].sum()
-    wall, sim = float(t["wall_time_s"].sum()), float(t["sim_time_s"].sum())
-    if not stage_cols or not wall > 0:
-        return ""
-    top = [k for k in stage_cols if "." not in k and k != UNTIMED]
-    names = [
-        n
-        for k in sorted(top, key=lambda k: -totals[k])
-        for n in (k, *sorted((p for p in stage_cols if p.startswith(k + ".")), key=lambda p: -totals[p]))
-    ]
-    names += [k for k in stage_cols if k not in names and k != UNTIMED]
-    stages = [(k, float(totals[k]), "." in k) for k in names]
-    if UNTIMED in totals:
-        stages.append(("untimed: set-up, SUMO start", float(totals[UNTIMED]), False))
-    slow = outliers(t)
-    median = median_wall_s(t)
-    chart = svg.episode_times(
-        [(str(e), float(w)) for e, w in zip(t["episode_id"], t["wall_time_s"], strict=True) if w == w],
-        median,
-        OUTLIER_FACTOR * median,
-        [str(e) for e in slow["episode_id"]],
-        "Wall time per episode",
-    )
-    if slow.empty:
-        lines = f'<p class="muted">No episode took more than {OUTLIER_FACTOR:g}× the median ({median:.3g} s).</p>'
-    else:
-        items = "".join(
-            f"<li><b>{_e(r.episode_id)}</b>: {r.wall_time_s:.3g} s, {r.times_median:.0f}× the median"
-            + (f"; most of it in {_e(r.slowest_stage)} ({r.slowest_s:.3g} s)" if r.slowest_stage else "")
-            + "</li>"
-            for r in slow.itertuples(index=False)
-        )
-        lines = (
-            f"<p>{len(slow)} episode{'s' if len(slow) > 1 else ''} took more than {OUTLIER_FACTOR:g}× the median "
-            f'episode ({median:.3g} s):</p><ul id="outliers">{items}</ul>'
-        )
-    return (
-        f'<h2>Where the time went</h2><p class="muted">{len(t)} episodes simulated {sim:.0f} s in {wall:.1f} s '
-        f"of episode wall time ({sim / wall:.1f}× real time per episode), summed over episodes; wall-clock figures "
-        "differ from run to run.</p>"
-        f'<div class="grid"><figure id="timings">{svg.stage_bars(stages, wall, "Wall time by stage, all episodes")}'
-        f"</figure><figure>{chart}</figure></div>{lines}"
-    )
-
-
 def _num(value: Any) -> str:
     try:
         return f"{float(value):.3f}"
     except (TypeError, ValueError):
         return _e(value)
-
-
-# ----------------------------------------------------------------------------- episodes
-
-
-def _episodes(rows: Sequence[Row], videos: Collection[str] = ()) -> str:
-    kinds = {r.get("kind") for r in rows}
-    only_paper = {"config", "ideal_action", "chosen_action", "correct"}
-    present = [
-        c
-        for c in EPISODE_COLUMNS
-        if any(r.get(c) for r in rows)
-        and (c not in only_paper or "paper" in kinds)
-        and (c != "density_veh_per_km_per_lane" or "density" in kinds)
-    ] or ["episode_id"]
-    with_video = any(r.get("episode_id", "") in videos for r in rows)
-    head = (
-        "".join(
-            f"<th class=l>{_e(c)}</th>" if c in ("episode_id", "error", "end_reason") else f"<th>{_e(c)}</th>"
-            for c in present
-        )
-        + ("<th class=l>video</th>" if with_video else "")
-        + "<th class=l>replay</th>"
-    )
-    body = []
-    for r in rows:
-        cells = []
-        for c in present:
-            v = r.get(c, "")
-            cls = "l" if c in ("episode_id", "end_reason") else ("err l" if c == "error" else "")
-            if c == "status" and v != "ok":
-                cls = "bad"
-            if c == "correct":
-                cls = "good" if v == "True" else "bad"
-            if c in ("ideal_action", "chosen_action"):
-                v = action_title(v) if v else ""
-            cells.append(f'<td class="{cls}">{_e(_short(v))}</td>')
-        if with_video:
-            episode = r.get("episode_id", "")
-            src = f"{VIDEOS_DIR}/{quote(episode)}.mp4"
-            cells.append(
-                f'<td class=l><details><summary>play</summary><video controls preload="none" src="{_e(src)}">'
-                f"</video></details></td>"
-                if episode in videos
-                else "<td></td>"
-            )
-        cells.append(
-            f"<td class=l><details><summary>command</summary><code>{_e(replay_command(r))}</code></details></td>"
-        )
-        body.append(f"<tr>{''.join(cells)}</tr>")
-    return (
-        "<h2>Episodes</h2>"
-        '<p class="muted">Each episode plays again from its row\'s command (replay); '
-        "add --trace, --video or --sumo-output to see it.</p>"
-        '<input type="search" placeholder="filter rows…" data-filter="episodes" aria-label="filter episodes">'
-        f'<div class="scroll"><table id="episodes" class="sortable"><thead><tr>{head}</tr></thead>'
-        f"<tbody>{''.join(body)}</tbody></table></div>"
-    )
-
-
-def _short(value: str) -> str:
-    """Floats with many digits cut to 4 significant decimals for the table (the CSV keeps them all)."""
-    try:
-        number = float(value)
-    except ValueError:
-        return value
-    if "." in value and len(value) > 8:
-        return f"{number:.4g}" if abs(number) < 1e-3 else f"{number:.4f}".rstrip("0").rstrip(".")
-    return value

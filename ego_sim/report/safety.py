@@ -15,6 +15,8 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from ego_sim.report import svg
+from ego_sim.report.cells import CI, esc, fig, pct, share_cell, short
 from ego_sim.report.stats import Share
 from ego_sim.report.tables import Row, as_float, bands_in, config_order, write_csv
 from ego_sim.types import CONFIG_REGIONS
@@ -271,3 +273,98 @@ def safety_summary_text(rows: Sequence[Row]) -> str:
             f"min TTC {'-' if s.min_ttc_footprint_s is None else f'{s.min_ttc_footprint_s:.2f} s'} (footprint)"
         )
     return "\n".join(lines) if len(lines) > 1 else ""
+
+
+# ----------------------------------------------------------------------------- the report's sections
+
+
+def fidelity_section(rows: Sequence[Row]) -> str:
+    """Does the car execute its policy: first decision and every decision against the true state's action."""
+    table = agreement_table(rows)
+    if not any(a.agreement.n for a in table):
+        return ""
+    head = (
+        f"<tr><th class=l>band</th><th class=l>scenario</th><th>episodes</th><th>first decision {CI}</th>"
+        f"<th>decisions</th><th>agreeing {CI}</th></tr>"
+    )
+    body = [
+        f'<tr class="{"total" if a.scenario == ALL else ""}"><td class=l>{esc(a.band)}</td>'
+        f"<td class=l>{esc(a.scenario)}</td><td>{a.episodes}</td><td>{share_cell(a.first_correct)}</td>"
+        f"<td>{a.agreement.n}</td><td><b>{share_cell(a.agreement)}</b></td></tr>"
+        for a in table
+    ]
+    causes = disagreement_causes(rows)
+    cause_rows = [
+        f"<tr><td class=l>{esc(c['band'])}</td><td class=l>{esc(c['region'])}</td><td>{c['with_region_wrong']} of "
+        f"{c['disagreements']}</td><td>{pct(c['share'])}</td><td>{c['false_free']}</td>"  # type: ignore[arg-type]
+        f"<td>{c['false_occupied']}</td></tr>"
+        for c in causes
+    ]
+    return (
+        "<h2>Executes its policy: decision agreement</h2>"
+        '<p class="muted">Fidelity, not quality: at every decision, the action the policy gave on the '
+        "perceived state against the action it gives on the true state (ground truth). First decision: "
+        "the paper's correct. Disagreements are traced to the regions perceived wrong at them (one "
+        "decision can have several); false free = a car there perceived as none. Also in agreement.csv "
+        "and disagreement_causes.csv.</p>"
+        f'<div class="scroll"><table id="agreement"><thead>{head}</thead><tbody>{"".join(body)}</tbody></table></div>'
+        "<h3>Which regions' perception errors caused the disagreements</h3>"
+        '<div class="wide"><table id="causes"><thead><tr><th class=l>band</th><th class=l>region</th>'
+        "<th>disagreements with it wrong</th><th>share</th><th>false free (all decisions)</th>"
+        f"<th>false occupied</th></tr></thead><tbody>{''.join(cause_rows)}</tbody></table></div>"
+    )
+
+
+def safety_section(rows: Sequence[Row]) -> str:
+    """Outcome figures per band and scenario, their distributions, and the worst episodes."""
+    table = safety_table(rows)
+    if not table:
+        return ""
+    head = (
+        "<tr><th class=l>band</th><th class=l>scenario</th><th>episodes</th>"
+        f"<th>crashed {CI}</th><th>with an SSM conflict {CI}</th><th>conflicts</th>"
+        "<th>min TTC SSM [s]</th><th>min TTC footprint [s]</th><th>median</th><th>max DRAC [m/s²]</th>"
+        f"<th>hard braking {CI}</th><th>max decel [m/s²] median / max</th><th>jerk [m/s³] median</th></tr>"
+    )
+    body = [
+        f'<tr class="{"total" if r.scenario == ALL else ""}"><td class=l>{esc(r.band)}</td>'
+        f"<td class=l>{esc(r.scenario)}</td><td>{r.episodes}</td><td>{share_cell(r.crashed)}</td>"
+        f"<td>{share_cell(r.with_conflict)}</td><td>{r.conflicts}</td><td>{fig(r.min_ttc_s)}</td>"
+        f"<td>{fig(r.min_ttc_footprint_s)}</td><td>{fig(r.median_min_ttc_footprint_s)}</td>"
+        f"<td>{fig(r.max_drac_mps2)}</td><td>{share_cell(r.hard_braking)}</td>"
+        f"<td>{fig(r.median_max_decel_mps2)} / {fig(r.max_decel_mps2)}</td>"
+        f"<td>{fig(r.median_max_jerk_mps3, '.0f')}</td></tr>"
+        for r in table
+    ]
+    figures = []
+    for key, title, unit, threshold in SPREAD_FIGURES:
+        scenarios, bands, values = spread(rows, key)
+        figures.append(
+            f"<figure>{svg.spread_plot(scenarios, values, bands, title, unit, threshold=threshold)}</figure>"
+        )
+    worst = worst_episodes(rows, 10)
+    cols = WORST_COLUMNS
+    worst_rows = [
+        "<tr>"
+        + "".join(
+            f"<td class=l>{esc(scenario_of(r) if c == 'scenario' else r.get(c, ''))}</td>"
+            if c in ("episode_id", "scenario")
+            else f"<td>{esc(short(r.get(c, '')))}</td>"
+            for c in cols
+        )
+        + "</tr>"
+        for r in worst
+    ]
+    return (
+        "<h2>Safety: crashes and surrogate safety measures</h2>"
+        "<p class=\"muted\">Quality, not fidelity. SSM: SUMO's safety device on the ego's twin (one lane at a "
+        "time); an encounter is a conflict below TTC 3 s, above DRAC 3 m/s² or below PET 2 s (SUMO's defaults). "
+        "Footprint TTC: ours, every step, against every car whose path overlaps the ego's, both lanes during "
+        "a lane change. Hard braking: decelerating beyond 4 m/s². Also in safety.csv.</p>"
+        f'<div class="scroll"><table id="safety"><thead>{head}</thead><tbody>{"".join(body)}</tbody></table></div>'
+        f'<h3>Distributions per scenario and band</h3><div class="stack">{"".join(figures)}</div>'
+        '<h3>Worst episodes first</h3><p class="muted">Crashed first, then by the smallest time to collision, '
+        "the largest DRAC, the hardest braking. Also in worst_episodes.csv.</p>"
+        f'<div class="scroll"><table id="worst"><thead><tr>{"".join(f"<th>{esc(c)}</th>" for c in cols)}</tr>'
+        f"</thead><tbody>{''.join(worst_rows)}</tbody></table></div>"
+    )

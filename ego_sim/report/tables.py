@@ -1,6 +1,8 @@
 """Tables computed from ``episodes.csv`` rows: the paper's confusion matrices, correct rates and
-crashes per band and per scenario, perception quality, where the time went, and the density
-sweep's per-episode and pooled metrics.
+crashes per band and per scenario, and the helpers every table of the report shares (reading
+the rows' strings, writing a table whole). The other tables: :mod:`ego_sim.report.density`,
+:mod:`ego_sim.report.perception`, :mod:`ego_sim.report.timing`, :mod:`ego_sim.report.safety`,
+:mod:`ego_sim.report.compare`, :mod:`ego_sim.report.sweep`.
 
 Rows come in as dicts of strings (as the CSV holds them); the grouping is done with pandas.
 Every rate carries its 95 % interval from :mod:`ego_sim.report.stats`.
@@ -10,16 +12,16 @@ from __future__ import annotations
 
 import csv
 import math
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import get_args
 
 import pandas as pd
 
-from ego_sim.campaign.store import BAND_NAME, atomic_file
-from ego_sim.report.stats import Share, poisson_score, wilson
-from ego_sim.types import CONFIG_REGIONS, CrashKind
+from ego_sim.campaign.csvfile import BAND_NAME, atomic_file
+from ego_sim.report.stats import Share, poisson_score
+from ego_sim.types import CrashKind
 
 Row = dict[str, str]
 
@@ -40,9 +42,6 @@ PAPER_CONFUSION: dict[str, tuple[tuple[int, ...], ...]] = {
 }
 PAPER_CORRECT_RATE: dict[str, float] = {"slow": 0.925, "fast": 0.881}
 PAPER_CRASHES: dict[str, int] = {"slow": 4, "fast": 7}
-
-OUTLIER_FACTOR = 5.0
-"""An episode whose wall time exceeds this many times the median episode's is listed as an outlier."""
 
 
 def action_key(text: str) -> str:
@@ -164,7 +163,7 @@ def bands_in(rows: Iterable[Row]) -> list[str]:
     return known + [b for b in seen if b not in known]
 
 
-def _round(x: float | None, digits: int = 4) -> float | None:
+def rounded(x: float | None, digits: int = 4) -> float | None:
     return None if x is None else round(x, digits)
 
 
@@ -388,7 +387,7 @@ def write_paper_tables(out_dir: Path, rows: Sequence[Row]) -> list[Path]:
                 *(s.crashes[t] for t in types),
                 *_rate_and_interval(s.crash_share),
                 round(s.km, 4),
-                *(_round(x) for x in per_km),
+                *(rounded(x) for x in per_km),
                 s.paper_crashes,
             ]
         )
@@ -406,7 +405,7 @@ def write_paper_tables(out_dir: Path, rows: Sequence[Row]) -> list[Path]:
 
 def _rate_and_interval(share: Share) -> tuple[float | None, float | None, float | None]:
     low, high = share.interval or (None, None)
-    return _round(share.rate), _round(low), _round(high)
+    return rounded(share.rate), rounded(low), rounded(high)
 
 
 def paper_summary_text(rows: Sequence[Row]) -> str:
@@ -450,354 +449,4 @@ def paper_summary_text(rows: Sequence[Row]) -> str:
             ours = "".join(f"{n:>14}" for n in m.counts[i]).ljust(len(m.cols) * 14)
             theirs = "".join(f"{n:>14}" for n in theirs_m[i]) if theirs_m else ""
             lines.append(f"  {action_title(a):<15}{ours:<53}{theirs}")
-    return "\n".join(lines)
-
-
-# ----------------------------------------------------------------------------- perception quality
-
-PERCEPTION_REGIONS: tuple[str, ...] = tuple(f"occupancy_accuracy_{r}" for r in CONFIG_REGIONS)
-
-
-def perception_table(rows: Sequence[Row]) -> pd.DataFrame:
-    """Per band, over the successful episodes that ran the sensors: the mean occupancy accuracy per
-    region and over all four, the worst episode's, and velocity RMSE and lane-offset RMS (mean, worst).
-
-    Empty when no episode has perception figures (ground-truth campaigns).
-    """
-    columns = ["occupancy_accuracy", *PERCEPTION_REGIONS, "velocity_rmse_mps", "lane_offset_rms_m"]
-    df = frame(rows, ["status", "band", *columns])
-    df = df[df["status"] == "ok"]
-    values = df[columns].apply(numbers).assign(band=df["band"])
-    values = values[values[columns].notna().any(axis=1)]
-    if values.empty:
-        return pd.DataFrame()
-    table = values.groupby("band", sort=False).agg(
-        episodes=("occupancy_accuracy", "count"),
-        **{c: (c, "mean") for c in (*PERCEPTION_REGIONS, "occupancy_accuracy")},
-        worst_occupancy_accuracy=("occupancy_accuracy", "min"),
-        velocity_rmse_mps=("velocity_rmse_mps", "mean"),
-        worst_velocity_rmse_mps=("velocity_rmse_mps", "max"),
-        lane_offset_rms_m=("lane_offset_rms_m", "mean"),
-        worst_lane_offset_rms_m=("lane_offset_rms_m", "max"),
-    )
-    return table.reindex([b for b in bands_in(rows) if b in table.index])
-
-
-# ----------------------------------------------------------------------------- where the time went
-
-
-UNTIMED = "untimed"
-"""The :func:`timings` column for wall time outside every timed stage (set-up, SUMO's start, ...)."""
-
-
-def timings(rows: Sequence[Row]) -> pd.DataFrame:
-    """One row per episode: ``episode_id``, ``wall_time_s``, ``sim_time_s``, one column per stage of
-    the ``timings_s`` column (``"stage=seconds;..."``; dotted names are parts of a stage) and
-    :data:`UNTIMED`, the rest of the wall time [s]."""
-    df = frame(rows, ["episode_id", "wall_time_s", "sim_time_s", "timings_s"])
-    stages = pd.DataFrame(
-        [
-            {name: as_float(value) for name, _, value in (item.partition("=") for item in text.split(";") if item)}
-            for text in df["timings_s"]
-        ],
-        index=df.index,
-    ).astype(float)
-    wall = numbers(df["wall_time_s"])
-    top = [c for c in stages.columns if "." not in c]
-    return pd.concat(
-        [
-            pd.DataFrame(
-                {"episode_id": df["episode_id"], "wall_time_s": wall, "sim_time_s": numbers(df["sim_time_s"])}
-            ),
-            stages,
-            pd.DataFrame({UNTIMED: (wall - stages[top].sum(axis=1)).clip(lower=0.0)} if top else {}, index=df.index),
-        ],
-        axis=1,
-    )
-
-
-def stage_columns(table: pd.DataFrame) -> list[str]:
-    """The stage columns of a :func:`timings` table (parts included)."""
-    return [c for c in table.columns if c not in ("episode_id", "wall_time_s", "sim_time_s")]
-
-
-def median_wall_s(table: pd.DataFrame) -> float:
-    """The median episode's wall time [s] in a :func:`timings` table (episodes that never ran,
-    with no wall time, left out); NaN without any."""
-    wall = table["wall_time_s"]
-    return float(wall[wall > 0].median())
-
-
-def outliers(table: pd.DataFrame, factor: float = OUTLIER_FACTOR) -> pd.DataFrame:
-    """The episodes of a :func:`timings` table slower than ``factor`` times the median, slowest first,
-    with ``times_median`` and the stage that took longest (``slowest_stage``, ``slowest_s`` [s])."""
-    median = median_wall_s(table)
-    slow = table[table["wall_time_s"] > factor * median] if median > 0 else table.iloc[0:0]
-    slow = slow.sort_values("wall_time_s", ascending=False)
-    stages = [c for c in stage_columns(table) if "." not in c]
-    if not stages or slow.empty:
-        return slow.assign(times_median=pd.Series(dtype=float), slowest_stage="", slowest_s=pd.Series(dtype=float))
-    slowest = slow[stages].idxmax(axis=1)
-    return slow.assign(
-        times_median=slow["wall_time_s"] / median, slowest_stage=slowest, slowest_s=slow[stages].max(axis=1)
-    )
-
-
-# ----------------------------------------------------------------------------- density sweep
-
-
-@dataclass(frozen=True, slots=True)
-class DensityMetric:
-    """A per-episode figure of a density sweep.
-
-    Attributes:
-        name: column name in ``density_summary.csv``.
-        title: axis title in the report.
-        unit: unit of the values (``"count"`` ones are written as integers).
-        value: computes the figure from an ``episodes.csv`` row (None when undefined).
-    """
-
-    name: str
-    title: str
-    unit: str
-    value: Callable[[Row], float | None]
-
-
-DENSITY_METRICS: dict[str, DensityMetric] = {}
-
-
-def density_metric(name: str, title: str, unit: str) -> Callable[[Callable[[Row], float | None]], DensityMetric]:
-    """Register a density metric under ``name``; a name can be registered once."""
-
-    def register(fn: Callable[[Row], float | None]) -> DensityMetric:
-        if name in DENSITY_METRICS:
-            raise ValueError(f"density metric {name!r} is already registered")
-        metric = DensityMetric(name=name, title=title, unit=unit, value=fn)
-        DENSITY_METRICS[name] = metric
-        return metric
-
-    return register
-
-
-def _share(row: Row, key: str) -> float | None:
-    total = as_float(row.get("sim_time_s"))
-    part = as_float(row.get(key))
-    return part / total if total and part is not None else None
-
-
-@density_metric("crashes_per_100km", "Ego crashes per 100 km driven", "1/100 km")
-def _crashes_per_100km(row: Row) -> float | None:
-    km = (as_float(row.get("distance_m")) or 0.0) / 1000.0
-    return (1.0 if row.get("crash") else 0.0) / km * 100.0 if km >= MIN_KM_FOR_RATE else None
-
-
-@density_metric("steady_motion_share", "Time share: steady motion", "fraction")
-def _steady(row: Row) -> float | None:
-    return _share(row, "steady_motion_time_s")
-
-
-@density_metric("keep_distance_share", "Time share: keep distance", "fraction")
-def _keep(row: Row) -> float | None:
-    return _share(row, "keep_distance_time_s")
-
-
-@density_metric("overtaking_share", "Time share: overtaking", "fraction")
-def _overtaking(row: Row) -> float | None:
-    return _share(row, "overtaking_time_s")
-
-
-@density_metric("overtakes_started", "Overtakes started", "count")
-def _started(row: Row) -> float | None:
-    return as_float(row.get("overtakes_started"))
-
-
-@density_metric("overtakes_completed", "Overtakes completed", "count")
-def _completed(row: Row) -> float | None:
-    return as_float(row.get("overtakes_completed"))
-
-
-@density_metric("overtakes_aborted", "Overtakes aborted", "count")
-def _aborted(row: Row) -> float | None:
-    return as_float(row.get("overtakes_aborted"))
-
-
-@density_metric("mean_speed_mps", "Mean ego speed", "m/s")
-def _speed(row: Row) -> float | None:
-    return as_float(row.get("mean_speed_mps"))
-
-
-@density_metric("time_to_drive_road_s", "Time to drive the whole road", "s")
-def _road_time(row: Row) -> float | None:
-    return as_float(row.get("sim_time_s")) if row.get("end_reason") == "end_of_road" else None
-
-
-@density_metric("min_ttc_s", "Minimum time-to-collision", "s")
-def _ttc(row: Row) -> float | None:
-    return as_float(row.get("min_ttc_s"))
-
-
-@density_metric("sumo_collisions", "SUMO collisions among other cars", "count")
-def _sumo(row: Row) -> float | None:
-    return as_float(row.get("sumo_collisions"))
-
-
-DENSITY_ID_COLUMNS: tuple[str, ...] = (
-    "density_veh_per_km_per_lane",
-    "band",
-    "repetition",
-    "seed",
-    "episode_id",
-    "status",
-    "end_reason",
-    "distance_km",
-    "crash",
-)
-
-
-def _metric_value(metric: DensityMetric, row: Row) -> float | int | None:
-    value = metric.value(row)
-    if value is not None and not math.isfinite(value):  # a ratio over a vanishing distance or time
-        return None
-    if value is not None and metric.unit == "count" and value.is_integer():
-        return int(value)
-    return _round(value, 5)
-
-
-def density_rows(rows: Sequence[Row]) -> list[dict[str, object]]:
-    """One record per density episode (density x band x seed), sorted by density, band, repetition."""
-    mine = [r for r in rows if r.get("kind") == "density"]
-    order = {b: i for i, b in enumerate(bands_in(mine))}
-    mine.sort(
-        key=lambda r: (
-            as_float(r.get("density_veh_per_km_per_lane")) or 0.0,
-            order[r.get("band", "")],
-            int(as_float(r.get("repetition")) or 0),
-        )
-    )
-    out: list[dict[str, object]] = []
-    for r in mine:
-        rec: dict[str, object] = {c: r.get(c, "") for c in DENSITY_ID_COLUMNS}
-        rec["density_veh_per_km_per_lane"] = as_float(r.get("density_veh_per_km_per_lane"))
-        rec["distance_km"] = _round((as_float(r.get("distance_m")) or 0.0) / 1000.0, 5)
-        ok = r.get("status") == "ok"
-        rec.update({m.name: _metric_value(m, r) if ok else None for m in DENSITY_METRICS.values()})
-        out.append(rec)
-    return out
-
-
-def write_density_table(out_dir: Path, rows: Sequence[Row]) -> Path:
-    records_ = density_rows(rows)
-    header = [*DENSITY_ID_COLUMNS, *DENSITY_METRICS]
-    return write_csv(out_dir / "density_summary.csv", header, [[rec.get(h) for h in header] for rec in records_])
-
-
-POOLED_COLUMNS: tuple[str, ...] = (
-    "density_veh_per_km_per_lane",
-    "band",
-    "runs",
-    "km",
-    "crashes",
-    "crash_rate",
-    "crash_rate_low",
-    "crash_rate_high",
-    "crashes_per_100km",
-    "crashes_per_100km_low",
-    "crashes_per_100km_high",
-    "mean_speed_mps",
-    "overtakes_started",
-    "overtakes_completed",
-    "overtakes_aborted",
-    "reached_end",
-    "mean_time_to_drive_road_s",
-    "min_ttc_s",
-    "sumo_collisions",
-)
-"""The columns of :func:`density_pooled`'s records, in order."""
-
-POOLED_COUNTS: tuple[str, ...] = (
-    "runs",
-    "crashes",
-    "overtakes_started",
-    "overtakes_completed",
-    "overtakes_aborted",
-    "reached_end",
-    "sumo_collisions",
-)
-
-
-def density_pooled(rows: Sequence[Row]) -> list[dict[str, object]]:
-    """Per density and band, pooled over seeds: crashes per 100 km of all km driven (with the
-    score interval), the share of runs that crashed (with Wilson's), mean speed, overtakes,
-    the smallest time-to-collision, SUMO's collisions."""
-    ok = [r for r in density_rows(rows) if r["status"] == "ok"]
-    if not ok:
-        return []
-    df = pd.DataFrame(ok)
-    figures = [*DENSITY_METRICS, "distance_km"]
-    df[figures] = df[figures].apply(pd.to_numeric)
-    pooled = (
-        df.assign(crashed=df["crash"] != "")
-        .groupby(["density_veh_per_km_per_lane", "band"], sort=False)
-        .agg(
-            runs=("episode_id", "size"),
-            km=("distance_km", "sum"),
-            crashes=("crashed", "sum"),
-            mean_speed_mps=("mean_speed_mps", "mean"),
-            overtakes_started=("overtakes_started", "sum"),
-            overtakes_completed=("overtakes_completed", "sum"),
-            overtakes_aborted=("overtakes_aborted", "sum"),
-            reached_end=("time_to_drive_road_s", "count"),
-            mean_time_to_drive_road_s=("time_to_drive_road_s", "mean"),
-            min_ttc_s=("min_ttc_s", "min"),
-            sumo_collisions=("sumo_collisions", "sum"),
-        )
-        .reset_index()
-    )  # density_rows come sorted by density, then band (slow, fast, others)
-    pooled[list(POOLED_COUNTS)] = pooled[list(POOLED_COUNTS)].astype(int)
-    crashes, runs, km = pooled["crashes"], pooled["runs"], pooled["km"]
-    shares = [wilson(int(k), int(n)) for k, n in zip(crashes, runs, strict=True)]
-    per_km = [
-        poisson_score(int(k), d / 100.0) if d >= MIN_KM_FOR_RATE else (math.nan, math.nan)
-        for k, d in zip(crashes, km, strict=True)
-    ]
-    pooled = pooled.assign(
-        km=km.round(4),
-        crash_rate=(crashes / runs).round(4),
-        crash_rate_low=[round(lo, 4) for lo, _ in shares],
-        crash_rate_high=[round(hi, 4) for _, hi in shares],
-        crashes_per_100km=(100 * crashes / km).where(km >= MIN_KM_FOR_RATE).round(4),
-        crashes_per_100km_low=[round(lo, 4) for lo, _ in per_km],
-        crashes_per_100km_high=[round(hi, 4) for _, hi in per_km],
-        mean_speed_mps=pooled["mean_speed_mps"].round(4),
-        mean_time_to_drive_road_s=pooled["mean_time_to_drive_road_s"].round(3),
-    )
-    return records(pooled[list(POOLED_COLUMNS)])
-
-
-def density_summary_text(rows: Sequence[Row]) -> str:
-    """The pooled density table as text, printed at the end of a density campaign."""
-    pooled = density_pooled(rows)
-    if not pooled:
-        return ""
-
-    def show(x: object, fmt: str) -> str:
-        return "–" if x is None else format(x, fmt)
-
-    lines = [
-        "Density sweep (pooled over seeds; [95% interval]):",
-        f"  {'veh/km/lane':>11}{'band':>6}{'runs':>6}{'km':>8}  {'crashes/100 km':<22}{'speed m/s':>10}"
-        f"{'overtakes':>11}{'road s':>9}{'min TTC s':>11}{'SUMO coll.':>11}",
-    ]
-    for p in pooled:
-        rate = show(p["crashes_per_100km"], ".2f")
-        if p["crashes_per_100km_high"] is not None:
-            rate += f" [{p['crashes_per_100km_low']:.2f}–{p['crashes_per_100km_high']:.2f}]"
-        lines.append(
-            f"  {p['density_veh_per_km_per_lane']:>11g}{p['band']:>6}{p['runs']:>6}{p['km']:>8.2f}  {rate:<22}"
-            f"{show(p['mean_speed_mps'], '.2f'):>10}{p['overtakes_started']:>11}"
-            f"{show(p['mean_time_to_drive_road_s'], '.0f'):>9}{show(p['min_ttc_s'], '.2f'):>11}"
-            f"{p['sumo_collisions']:>11}"
-        )
-    if any(p["crashes_per_100km"] is None for p in pooled):
-        lines.append(f"  {RATE_NOTE}")
     return "\n".join(lines)
