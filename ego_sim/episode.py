@@ -418,25 +418,28 @@ class _Episode:
         self.director = plan.director
         return start, {car.id for car in plan.cars}
 
+    def _book(self) -> Rulebook:
+        """The rules files that drive (``run_episode`` loads them whenever no built-in policy drives)."""
+        if self.book is None:
+            raise EpisodeError("no rules file was loaded for an episode that needs one")
+        return self.book
+
     def _decide(self, s: Surroundings) -> tuple[str, str]:
         """The driving policy's action in ``s`` and its manoeuvre: a built-in on the paper's fluents
         (:func:`behavior.paper_decider`), else the rulebook's model of the lane."""
         if self._builtin_decide is not None:
             return self._builtin_decide(s)
-        assert self.book is not None  # run_episode loads one whenever no built-in drives
-        return self.book.decide(s)
+        return self._book().decide(s)
 
     def _ideal(self, state: Mapping[str, bool]) -> str:
         """The driving policy's action in the placed state."""
         if self.builtin is not None:
             return self.builtin.action(state)
-        assert self.book is not None
-        return self.book.model(self.spec.lane).action(state)
+        return self._book().model(self.spec.lane).action(state)
 
     def _model_state(self, s: Surroundings) -> dict[str, bool]:
         """The fluents of the model deciding in the lane of ``s``, from its tracks."""
-        assert self.book is not None
-        return self.book.state(s.tracks, s.lane, s.offset_in_lane_m, s.lane_width_m)
+        return self._book().state(s.tracks, s.lane, s.offset_in_lane_m, s.lane_width_m)
 
     def _state(self) -> dict[str, bool]:
         """The deciding model's state the scenario places, every fluent in the rules file's order (a
