@@ -7,6 +7,9 @@ started by hand (``dask worker``, no single-thread settings) runs its episodes l
 from __future__ import annotations
 
 import csv
+import os
+import tempfile
+import time
 from pathlib import Path
 
 import pytest
@@ -92,3 +95,21 @@ def test_dask_executor_takes_the_campaign_timeout() -> None:
     executor = make_executor("dask", workers=2, episode_timeout_s=7.0)
     assert isinstance(executor, DaskExecutor)
     assert executor.episode_timeout_s == 7.0
+
+
+def test_a_worker_killed_mid_episode_leaves_no_temporary_files(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    # Where the parent's temporary files go, and where a worker would put its own if it inherited TMPDIR.
+    monkeypatch.setenv("TMPDIR", str(tmp_path))
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    slot = executors._start_worker({**os.environ, **executors.worker_env()})
+    try:
+        slot.conn.send((0, EpisodeSpec(config="FTFT", duration_s=600.0, perception="ground_truth")))
+        # SUMO's SSM output of the running episode, in the worker's scratch directory.
+        deadline = time.monotonic() + 120.0
+        while not list(tmp_path.glob("**/ego_sim_ssm_*")) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert [p.parent for p in tmp_path.glob("**/ego_sim_ssm_*")] == [slot.scratch]
+        slot.process.kill()  # as a timeout kills it: nothing in the worker runs after this
+    finally:
+        executors._stop(slot)
+    assert list(tmp_path.iterdir()) == []

@@ -19,15 +19,18 @@ from __future__ import annotations
 import contextlib
 import multiprocessing.connection
 import os
+import shutil
 import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections import deque
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Protocol
 
 from ego_sim.campaign.worker import Row, failed_row, run_one
@@ -80,22 +83,32 @@ _WORKER_CODE = (
 )
 
 
-def _start_worker(env: dict[str, str]) -> tuple[subprocess.Popen[bytes], multiprocessing.connection.Connection]:
-    """A worker process and the parent's end of its connection."""
+_SCRATCH_PREFIX = "ego_sim_worker_"
+
+
+def _start_worker(env: dict[str, str]) -> _Slot:
+    """A worker process, the parent's end of its connection and the worker's scratch directory.
+
+    The worker's temporary files (SUMO's SSM output of each episode) go to a directory of the
+    parent's (``TMPDIR``), removed when the worker is stopped: a worker killed mid-episode (its
+    timeout, a crash, Ctrl-C) cannot clean up after itself.
+    """
+    scratch = Path(tempfile.mkdtemp(prefix=_SCRATCH_PREFIX))
     ours, theirs = socket.socketpair()
     try:
         process = subprocess.Popen(
             [sys.executable, "-c", _WORKER_CODE, str(theirs.fileno()), *sys.path],
             pass_fds=(theirs.fileno(),),
             stdin=subprocess.DEVNULL,
-            env=env,
+            env={**env, "TMPDIR": str(scratch)},
         )
     except BaseException:
         ours.close()
+        shutil.rmtree(scratch, ignore_errors=True)
         raise
     finally:
         theirs.close()
-    return process, multiprocessing.connection.Connection(ours.detach())
+    return _Slot(process=process, conn=multiprocessing.connection.Connection(ours.detach()), scratch=scratch)
 
 
 def serve(fd: int) -> None:
@@ -104,7 +117,13 @@ def serve(fd: int) -> None:
     from ego_sim.cli import sumo_warnings_follow
 
     sumo_warnings_follow()  # the campaign's -v
-    _worker_main(multiprocessing.connection.Connection(fd))
+    try:
+        _worker_main(multiprocessing.connection.Connection(fd))
+    finally:
+        # The parent removes the worker's scratch directory when it stops it; a parent killed outright cannot.
+        scratch = Path(os.environ.get("TMPDIR", ""))
+        if scratch.name.startswith(_SCRATCH_PREFIX):
+            shutil.rmtree(scratch, ignore_errors=True)
 
 
 def _worker_main(conn: multiprocessing.connection.Connection) -> None:
@@ -130,6 +149,7 @@ def _worker_main(conn: multiprocessing.connection.Connection) -> None:
 class _Slot:
     process: subprocess.Popen[bytes]
     conn: multiprocessing.connection.Connection
+    scratch: Path
     task: tuple[int, EpisodeSpec] | None = None
     started_s: float = 0.0
     done: int = 0
@@ -162,9 +182,9 @@ class LocalExecutor:
         slots: list[_Slot] = []
 
         def start() -> _Slot:
-            process, conn = _start_worker(env)
-            self.worker_pids.append(process.pid)
-            return _Slot(process=process, conn=conn)
+            slot = _start_worker(env)
+            self.worker_pids.append(slot.process.pid)
+            return slot
 
         def assign(slot: _Slot) -> None:
             if pending:
@@ -259,6 +279,7 @@ def _stop(slot: _Slot) -> None:
             process.kill()
         _join(process, timeout_s=5)
     slot.conn.close()
+    shutil.rmtree(slot.scratch, ignore_errors=True)
 
 
 def _exit_text(code: int | None) -> str:
@@ -290,8 +311,7 @@ def run_in_child(spec: EpisodeSpec, timeout_s: float) -> Row:
         if _CHILD and _CHILD[0].process.poll() is not None:
             _stop(_CHILD.pop())
         if not _CHILD:
-            process, conn = _start_worker({**os.environ, **worker_env()})
-            _CHILD.append(_Slot(process=process, conn=conn))
+            _CHILD.append(_start_worker({**os.environ, **worker_env()}))
         slot = _CHILD[0]
         started_s = time.monotonic()
         with contextlib.suppress(BrokenPipeError, OSError):  # a dead child is seen by poll below
