@@ -259,7 +259,7 @@ class _Episode:
                 traffic.release_ego(spec.band.ego_cruise_mps)
                 driver = SumoDriver(
                     traffic.ego_twin_state, lambda: world.ego_pose().x_m, road.lane_center_y_m,
-                    ego_length_m=self.ego.length_m, other_length_m=self.car.length_m,
+                    ego_length_m=self.ego.length_m, other_length_m=self.car.length_m, start_lane=spec.lane,
                 )  # fmt: skip
             else:
                 driver = behavior.Driver(

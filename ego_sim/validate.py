@@ -286,6 +286,12 @@ def check_relations(spec: EpisodeSpec, where: Callable[[str], str] = flag_or_nam
         raise UserError("a density episode needs a density", where=where("density_veh_per_km_per_lane"))
     if spec.kind == "scenarios" and spec.scenario is None:
         raise UserError("a scenarios episode needs a scenario", where=where("scenario"))
+    if spec.kind == "scenarios" and spec.lane != 0:
+        raise UserError(
+            f"the library's scenarios start the ego in the right lane (lane 0), not lane {spec.lane}",
+            where=where("lane"),
+            hint="leave the lane out, or place a state in that lane (--state) instead",
+        )
     if spec.params:
         from ego_sim import scenarios
 

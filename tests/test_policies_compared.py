@@ -166,3 +166,17 @@ def test_a_campaign_narrows_a_scenario_parameter_in_a_params_table(tmp_path: Pat
     spec_file.write_text('name = "c"\nkind = "scenarios"\n[params.cut_in]\ngap = 1.0\n', encoding="utf-8")
     with pytest.raises(UserError, match="scenario 'cut_in' has no parameter 'gap'"):
         load_spec(spec_file)
+
+
+@pytest.mark.slow
+def test_the_sumo_policy_starts_in_the_lane_the_episode_gives() -> None:
+    """From the middle lane of three with nobody around, SUMO's twin and the MuJoCo car stay in that lane."""
+    spec = EpisodeSpec(config="TTTT", lanes=3, lane=1, band="fast", perception="ground_truth", seed=2, duration_s=6)
+    r = run_episode(replace(spec, policy="sumo"))
+    assert (r.end_reason, r.crash, r.end_lane, r.overtakes_started) == ("duration", None, 1, 0)
+    assert abs(r.end_offset_m) < 0.5
+
+
+def test_library_scenarios_refuse_another_start_lane() -> None:
+    with pytest.raises(UserError, match="lane 0"):
+        check_spec(EpisodeSpec(kind="scenarios", scenario="cut_in", lanes=3, lane=1))

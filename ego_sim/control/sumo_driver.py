@@ -29,7 +29,8 @@ deceleration [m/s^2] behind the car ahead in its own lane (SUMO's twin no longer
 
 @dataclass(slots=True)
 class SumoDriver:
-    """Follows the twin SUMO drives. ``twin`` returns it after the last SUMO step; ``ego_x`` the MuJoCo car's x [m]."""
+    """Follows the twin SUMO drives. ``twin`` returns it after the last SUMO step; ``ego_x`` the MuJoCo car's x [m];
+    ``start_lane`` the lane both start in (0 = right): a lane to its left counts as overtaking."""
 
     twin: Callable[[], VehicleState | None]
     ego_x_m: Callable[[], float]
@@ -39,7 +40,11 @@ class SumoDriver:
     behavior: str = STEADY
     target_lane: int = 0
     counters: Counters = field(default_factory=Counters)
+    start_lane: int = 0
     _lane: int = 0
+
+    def __post_init__(self) -> None:
+        self._lane = self.target_lane = self.start_lane
 
     def decide(self, s: Surroundings) -> str | None:
         return None
@@ -59,7 +64,9 @@ class SumoDriver:
         speed = max(0.0, twin.speed_mps + POSITION_GAIN_PER_S * (twin.x_m - self.ego_x_m()))
         if s.lane != self.target_lane:
             speed = min(speed, self._catch_up_cap(s))
-        self.behavior = OVERTAKE if self._lane > 0 else (KEEP if twin.speed_mps < s.ego_speed_mps - 0.5 else STEADY)
+        self.behavior = (
+            OVERTAKE if self._lane > self.start_lane else (KEEP if twin.speed_mps < s.ego_speed_mps - 0.5 else STEADY)
+        )
         phase = "lane_follow" if s.lane == self.target_lane else "change_left"
         return Command(self.behavior, phase, self.target_lane, speed)
 
