@@ -358,7 +358,7 @@ class _Episode:
             return last
         return surroundings(
             obs.tracks, lane=p.keeper.lane, offset_in_lane_m=p.keeper.offset_in_lane_m, ego_speed_mps=pose.speed_mps,
-            road=p.traffic.road, geometry=self.geometry,
+            road=p.traffic.road, geometry=self.geometry, heading_rad=p.keeper.heading_err_rad,
         )  # fmt: skip
 
     def _film(

@@ -88,8 +88,13 @@ def surroundings(
     ego_speed_mps: float,
     road: RoadGeometry,
     geometry: RegionGeometry,
+    heading_rad: float = 0.0,
 ) -> Surroundings:
-    """The driver's view: tracks plus the occupancy of the regions around the believed lane."""
+    """The driver's view: tracks plus the occupancy of the regions around the believed lane.
+
+    ``heading_rad``: the ego's believed heading relative to the road, positive left [rad]; the regions are
+    laid out in the ego frame, the driver's speed law and checks turn the tracks into the road's.
+    """
     lane = min(max(lane, 0), road.n_lanes - 1)
     # Regions are laid out around the ego's lane, not its exact lateral position.
     xy = np.array([[t.x_m, t.y_m + offset_in_lane_m] for t in tracks]).reshape(-1, 2)
@@ -107,6 +112,7 @@ def surroundings(
         lane=lane,
         offset_in_lane_m=offset_in_lane_m,
         lane_width_m=road.lane_width_m,
+        heading_rad=heading_rad,
     )
 
 

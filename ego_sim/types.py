@@ -340,6 +340,8 @@ class Surroundings:
         lane: the lane the ego believes it is in (0 = right).
         offset_in_lane_m: the ego's lateral offset from that lane's centre, positive left [m].
         lane_width_m: [m].
+        heading_rad: the ego's heading relative to the road, positive left [rad] (the lane keeper's
+            estimate from the camera); the tracks' frame is turned by it against the road's.
     """
 
     occupancy: Occupancy
@@ -348,3 +350,4 @@ class Surroundings:
     lane: int
     offset_in_lane_m: float
     lane_width_m: float
+    heading_rad: float = 0.0

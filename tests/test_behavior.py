@@ -242,3 +242,58 @@ def test_without_guards_a_change_right_starts_at_once_and_never_aborts() -> None
     assert (d.phase, d.target_lane) == ("change_right", 0)  # guards on, it would wait (test above)
     d.step(_around([beside], lane=1, offset_m=-1.0, free_E=False), 0.05)
     assert (d.phase, d.target_lane) == ("change_right", 0)
+
+
+def _turned(track_id: int, along_m: float, across_m: float, v_rel_mps: float, heading_rad: float) -> Track:
+    """A track seen from an ego whose heading is ``heading_rad`` off the road's [rad], for a car at
+    ``along_m`` [m] ahead and ``across_m`` [m] to the left of the ego's centre along the road, driving
+    ``v_rel_mps`` [m/s] faster than the ego along it (the lidar's frame turns with the ego)."""
+    c, s = np.cos(heading_rad), np.sin(heading_rad)
+    return Track(
+        id=track_id,
+        x_m=float(c * along_m + s * across_m),
+        y_m=float(-s * along_m + c * across_m),
+        vx_mps=float(c * v_rel_mps),
+        vy_mps=float(-s * v_rel_mps),
+        age_s=2.0,
+    )
+
+
+def _crossing_speeds(
+    policy: Policy, tracks: Sequence[Track], *, lane: int, offset_m: float, heading_rad: float
+) -> list[float]:
+    """Speed commands over 0.5 s of a lane change to the left under way, in these surroundings."""
+    d = _crossing(policy)
+    s = dataclasses.replace(_around(tracks, lane=lane, offset_m=offset_m), heading_rad=heading_rad)
+    speeds = [d.step(s, 0.05).speed_mps for _ in range(10)]
+    assert (d.phase, d.target_lane) == ("change_left", 1)
+    return speeds
+
+
+def test_the_crossing_judges_the_car_ahead_in_the_road_frame(policy: Policy) -> None:
+    # Turned 0.13 rad to the left, 1 m left of its lane's centre: a stopped car 18 m ahead in that lane shows
+    # 3.3 m to the right in the ego frame, outside both lanes' bands there (the cut_out conflicts: the ego
+    # kept 8 m/s 12 m behind it, TTC 2.1 s). In the road frame it is dead ahead: brake.
+    heading = 0.13
+    stopped = _turned(7, 18.0, -1.0, -EGO_MPS, heading)
+    assert stopped.y_m + 1.0 < -LANE_M / 2  # the ego-frame view puts it out of the lane
+    speeds = _crossing_speeds(policy, [stopped], lane=0, offset_m=1.0, heading_rad=heading)
+    assert speeds[-1] < EGO_MPS - 2.0  # braking (it accelerated to the cruise speed before)
+
+
+def test_the_crossing_keeps_the_car_in_the_lane_it_leaves_while_its_footprint_overlaps_it(policy: Policy) -> None:
+    # The ego's centre is 0.2 m into the left lane (believed lane 1, 1.4 m right of its centre), heading
+    # 0.12 rad left: its right side still covers the lane it leaves, in which a stopped car is 15 m ahead,
+    # 1.8 m to its right along the road. Only that lane's car is in its way: brake, not speed up.
+    heading = 0.12
+    stopped = _turned(8, 15.0, -(LANE_M - 1.4), -EGO_MPS, heading)
+    speeds = _crossing_speeds(policy, [stopped], lane=1, offset_m=-1.4, heading_rad=heading)
+    assert speeds[-1] < EGO_MPS - 2.0
+
+
+def test_the_crossing_speeds_up_once_its_footprint_has_left_that_lane(policy: Policy) -> None:
+    # Well into the left lane (0.5 m right of its centre, straight): the stopped car in the right lane is
+    # 2.7 m to the right, clear of the ego's footprint by more than the margin: it limits nothing.
+    stopped = _turned(8, 15.0, -(LANE_M - 0.5), -EGO_MPS, 0.0)
+    speeds = _crossing_speeds(policy, [stopped], lane=1, offset_m=-0.5, heading_rad=0.0)
+    assert speeds == sorted(speeds) and speeds[-1] == EGO_MPS  # back up to the cruise speed

@@ -47,6 +47,7 @@ from the lidar tracker or from ground truth, so this module never knows which.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
@@ -92,6 +93,10 @@ class DriverConfig:
         other_length_m: assumed length of a perceived car (centre to bumper is half of it) [m];
             default: SUMO's ``car`` type.
         ego_length_m: the ego's length [m]; default: SUMO's ``ego`` type (the MuJoCo chassis).
+        ego_width_m: the ego's width [m]; default: SUMO's ``ego`` type.
+        other_width_m: assumed width of a perceived car [m]; default: SUMO's ``car`` type.
+        lateral_margin_m: while changing lanes, a car ahead whose footprint comes within this of the ego's
+            across the road limits the ego's speed, whatever lane either centre is in [m].
         return_behind_m: the overtaken lane counts as clear behind once no car's centre
             is within this distance behind the ego's centre in it [m].
         merge_time_s: how long a return to the right lane takes; a car in that lane must
@@ -112,6 +117,9 @@ class DriverConfig:
     decel_max_mps2: float = 7.0
     other_length_m: float = field(default_factory=lambda: vtypes.car().length_m)
     ego_length_m: float = field(default_factory=lambda: vtypes.ego().length_m)
+    ego_width_m: float = field(default_factory=lambda: vtypes.ego().width_m)
+    other_width_m: float = field(default_factory=lambda: vtypes.car().width_m)
+    lateral_margin_m: float = 0.3
     return_behind_m: float = 9.0
     merge_time_s: float = 3.0
     settle_offset_m: float = 0.35
@@ -231,9 +239,8 @@ class Driver:
         if not 0 <= s.lane + side < self.n_lanes:
             return True
         cfg, half = self.config, s.lane_width_m / 2
-        for t in s.tracks:
-            y_rel = t.y_m + s.offset_in_lane_m  # relative to our lane's centre
-            if not _in_side_lane(y_rel, half, side):
+        for t in _road_frame(s):
+            if not _in_side_lane(t.y_m, half, side):
                 continue
             if t.x_m < 0.0:
                 gap_m = -t.x_m - (cfg.other_length_m + cfg.ego_length_m) / 2
@@ -251,8 +258,8 @@ class Driver:
         """No car behind in the lane on ``side`` (+1 left, -1 right) would reach the ego within ``horizon_s`` [s]."""
         half = s.lane_width_m / 2
         centres_m = (self.config.other_length_m + self.config.ego_length_m) / 2
-        for t in s.tracks:
-            if t.x_m < 0.0 and _in_side_lane(t.y_m + s.offset_in_lane_m, half, side) and t.vx_mps > 0.0:
+        for t in _road_frame(s):
+            if t.x_m < 0.0 and _in_side_lane(t.y_m, half, side) and t.vx_mps > 0.0:
                 gap_m = -t.x_m - centres_m
                 if gap_m < t.vx_mps * horizon_s:
                     return False
@@ -263,8 +270,8 @@ class Driver:
         ego within ``start_clearance_m``; always, no car ahead in it nearer than the keep-distance gap
         unless it pulls away."""
         cfg, half = self.config, s.lane_width_m / 2
-        for t in s.tracks:
-            if not _in_side_lane(t.y_m + s.offset_in_lane_m, half, side):
+        for t in _road_frame(s):
+            if not _in_side_lane(t.y_m, half, side):
                 continue
             if starting and abs(t.x_m) <= cfg.start_clearance_m:
                 return False
@@ -283,28 +290,62 @@ class Driver:
     def _speed(self, s: Surroundings, dt_s: float) -> float:
         cfg = self.config
         target = cfg.cruise_mps
+        crossing = self.phase in _CROSSING.values()
+        # Lane-following: the car ahead in the lane. Crossing: the nearest car ahead in the ego's lane, in the
+        # lane it is heading for and any other whose footprint its own still overlaps across the road, all
+        # judged in the road frame.
         leaders = [_leader(s)]
-        if self._outbound and self.phase in _CROSSING.values() and self.target_lane != s.lane:
-            leaders.append(_leader(s, lanes_left=self.target_lane - s.lane))  # crossing: both lanes ahead
+        if crossing:
+            leaders += [_leader(s, self.target_lane - s.lane), self._in_path(s)]
+        close = False  # a car ahead nearer than the keep-distance gap
         if self.behavior in (KEEP, OVERTAKE) or self.phase != "lane_follow":
             for leader in leaders:
                 if leader is None:
                     continue
                 v_lead = max(0.0, s.ego_speed_mps + leader.vx_mps)
                 gap_error_m = self._gap_m(leader) - self._desired_gap_m(s)
+                close = close or gap_error_m < 0.0
                 target = min(target, max(0.0, v_lead + cfg.k_gap_per_s * gap_error_m))
         prev = s.ego_speed_mps if self._speed_cmd_mps is None else self._speed_cmd_mps
+        if crossing and close:
+            target = min(target, prev)  # no speeding up into a gap shorter than the keep-distance gap
         cmd = min(prev + cfg.accel_max_mps2 * dt_s, max(prev - cfg.decel_max_mps2 * dt_s, target))
         self._speed_cmd_mps = cmd
         return cmd
 
+    def _in_path(self, s: Surroundings) -> Track | None:
+        """The nearest car ahead whose footprint overlaps the ego's across the road (with a margin of
+        ``lateral_margin_m``), in the road frame: the ego's footprint is widened by its heading."""
+        cfg = self.config
+        half_ego_m = cfg.ego_width_m / 2 * math.cos(s.heading_rad) + cfg.ego_length_m / 2 * abs(math.sin(s.heading_rad))
+        reach_m = half_ego_m + cfg.other_width_m / 2 + cfg.lateral_margin_m
+        ahead = [t for t in _road_frame(s) if t.x_m > 0.0 and abs(t.y_m - s.offset_in_lane_m) < reach_m]
+        return min(ahead, key=lambda t: t.x_m, default=None)
+
+
+def _road_frame(s: Surroundings) -> list[Track]:
+    """The tracks turned from the ego frame into the road's (x along the road, y across it, both from the
+    ego's centre, then y measured from the centre of the ego's believed lane); velocities turned alike."""
+    c, sn = math.cos(s.heading_rad), math.sin(s.heading_rad)
+    return [
+        Track(
+            id=t.id,
+            x_m=c * t.x_m - sn * t.y_m,
+            y_m=sn * t.x_m + c * t.y_m + s.offset_in_lane_m,
+            vx_mps=c * t.vx_mps - sn * t.vy_mps,
+            vy_mps=sn * t.vx_mps + c * t.vy_mps,
+            age_s=t.age_s,
+        )
+        for t in s.tracks
+    ]
+
 
 def _leader(s: Surroundings, lanes_left: int = 0) -> Track | None:
     """The nearest perceived car ahead in the ego's current lane, or in the lane ``lanes_left`` to its left
-    (negative: to its right)."""
+    (negative: to its right), in the road frame (:func:`_road_frame`)."""
     half = s.lane_width_m / 2
     centre_m = lanes_left * s.lane_width_m
-    ahead = [t for t in s.tracks if t.x_m > 0.0 and abs(t.y_m + s.offset_in_lane_m - centre_m) < half]
+    ahead = [t for t in _road_frame(s) if t.x_m > 0.0 and abs(t.y_m - centre_m) < half]
     return min(ahead, key=lambda t: t.x_m, default=None)
 
 
