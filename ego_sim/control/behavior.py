@@ -16,8 +16,12 @@ Manoeuvres and their phases:
   that is clear behind. It aborts back to its lane if, while the ego is still
   crossing, the lane on the left fills up beside it, a car closes in from
   behind, or a car ahead in it comes nearer than the keep-distance gap. While
-  crossing, the speed law keeps its gap to the nearest car ahead in either
-  lane.
+  crossing (either way), the speed law keeps its gap to the nearest car ahead
+  in the lane under the ego's centre, in the lane it heads for, and to any car
+  ahead whose footprint its own still overlaps across the road (so the car in
+  the lane it leaves counts until its body is out of that lane, whichever lane
+  its centre is in); and it does not speed up while any of them is nearer than
+  the keep-distance gap.
 * ``change_left`` / ``change_right``: one lane to that side, with the same
   ``prepare`` wait, the same safety checks (mirrored for the right) and the
   same abort; then lane-following in the new lane.
@@ -43,6 +47,13 @@ after passing.
 Perceived cars arrive as :class:`~ego_sim.types.Track` records in the ego
 frame (x forward, y left; velocities relative to the ego) whether they come
 from the lidar tracker or from ground truth, so this module never knows which.
+That frame turns with the ego: during a lane change (heading up to about
+0.14 rad off the road) a car 18 m ahead in the same lane shows 2.5 m to the
+side. The speed law and the FSM's checks therefore turn the tracks into the
+road frame by the ego's heading relative to the road (the lane keeper's camera
+estimate, ``Surroundings.heading_rad``). The regions (the policy's state) stay
+in the ego frame, as in the paper; the policy is consulted only while
+lane-following, with the ego nearly aligned with its lane.
 """
 
 from __future__ import annotations
