@@ -296,4 +296,5 @@ def test_the_crossing_speeds_up_once_its_footprint_has_left_that_lane(policy: Po
     # 2.7 m to the right, clear of the ego's footprint by more than the margin: it limits nothing.
     stopped = _turned(8, 15.0, -(LANE_M - 0.5), -EGO_MPS, 0.0)
     speeds = _crossing_speeds(policy, [stopped], lane=1, offset_m=-0.5, heading_rad=0.0)
-    assert speeds == sorted(speeds) and speeds[-1] == EGO_MPS  # back up to the cruise speed
+    assert speeds == sorted(speeds)
+    assert speeds[-1] == EGO_MPS  # back up to the cruise speed
