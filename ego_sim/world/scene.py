@@ -323,7 +323,10 @@ def scene_xml(
         "<visual>",
         f'<global offwidth="{off_w}" offheight="{off_h}" fovy="45"/>',
         # offsamples=0: no multisample buffer, whose resolve-and-read costs ~25 ms per frame on Mesa's CPU renderer.
-        '<quality offsamples="0" shadowsize="0"/>',
+        # numquads=1: MuJoCo draws each box face as numquads x numquads quads (default 4, for smooth
+        # lighting, which flat faces under directional lights do not need); one quad per face took the
+        # camera's draw + read-back from 0.67 to 0.41 ms a frame (bench/sensors_render.py).
+        '<quality offsamples="0" shadowsize="0" numquads="1"/>',
         '<map znear="0.003" zfar="5"/>',
         '<headlight ambient="0.35 0.35 0.35" diffuse="0.25 0.25 0.25" specular="0 0 0"/>',
         "</visual>",
