@@ -246,6 +246,24 @@ def test_lidar_range_noise_is_a_tenth_of_a_metre(world: World) -> None:
     assert 0.085 < xs.std() < 0.105
 
 
+def test_lidar_noise_is_the_streams_normals_one_per_ray(world: World) -> None:
+    """Each returned range gets std * z, z the stream's standard normals in ray order (one per ray,
+    hit or not): the same seed gives the same draws whether or not the scan reuses a buffer."""
+    world.mirror([car("lead", 35.0)])
+    try:
+        clean = Lidar(world, LidarSpec(noise_std_m=0.0), np.random.default_rng(3))
+        noisy = Lidar(world, LidarSpec(), np.random.default_rng(3))
+        for _ in range(2):  # the second scan draws the stream's next 5,760 normals
+            a, b = clean.scan(0.0).points_m, noisy.scan(0.0).points_m
+        hit = (clean._geomid >= 0) & (clean._dist <= clean.spec.max_range_m)
+    finally:
+        world.mirror([])
+    z = np.random.default_rng(3).standard_normal(2 * clean.n_rays)[clean.n_rays :]
+    origin = np.array([0.0, 0.0, world._mj().data.site_xpos[world._mj().lidar_site_id][2]])
+    ranges = np.linalg.norm(b - origin, axis=1) - np.linalg.norm(a - origin, axis=1)
+    assert ranges == pytest.approx(0.1 * z[hit], abs=1e-6)
+
+
 def test_lidar_points_are_in_the_ego_frame_when_the_ego_turns() -> None:
     world = World(ROAD, ego_start=EgoPose(20.0, -4.8, 0.5, 0.0, 0.0, 4.5, 1.8))
     world.step(Controls(0.0, 0.0), 0.3)

@@ -266,7 +266,9 @@ class Camera:
         n = clean.size
         codes = self._rng.bit_generator.random_raw(-(-n // 4)).view(np.uint16)[:n]
         noisy = self._noisy
-        np.take(self._table, codes, out=noisy.reshape(-1))
+        # mode="wrap": every 16-bit code is in range of the 2^16-entry table, so wrapping never
+        # happens, and NumPy skips its per-index bounds check (0.26 -> 0.18 ms a frame).
+        np.take(self._table, codes, out=noisy.reshape(-1), mode="wrap")
         noisy += clean
         np.clip(noisy, 0, 255, out=noisy)
         return CameraFrame(time_s=time_s, image=noisy.astype(np.uint8))

@@ -103,6 +103,7 @@ class Lidar:
         self._dist = np.empty(n, dtype=np.float64)
         self._sub_geomid = np.empty(n, dtype=np.int32)
         self._sub_dist = np.empty(n, dtype=np.float64)
+        self._noise = np.empty(n, dtype=np.float64)
         self._groups = np.zeros(6, dtype=np.uint8)
         for g in (GROUP_GROUND, GROUP_TRAFFIC, GROUP_EGO):
             self._groups[g] = 1
@@ -133,7 +134,8 @@ class Lidar:
             self._cast_culled(h, facts, facts.planes, origin, rot, world_dirs)
         else:
             self._cast(h, origin, world_dirs, self._geomid, self._dist)
-        noise = self._rng.standard_normal(self.n_rays) * self.spec.noise_std_m
+        noise = self._rng.standard_normal(out=self._noise)
+        noise *= self.spec.noise_std_m
         hit = (self._geomid >= 0) & (self._dist <= self.spec.max_range_m)
         r = self._dist[hit] + noise[hit]
         points_world = origin + world_dirs[hit] * r[:, None]
@@ -257,9 +259,10 @@ class Lidar:
         bearing = np.arctan2(centre[some, 1], centre[some, 0])
         off = np.abs((self._azimuth[None, :] - bearing[:, None] + math.pi) % (2 * math.pi) - math.pi)
         columns = (off <= (half_width + 1e-9)[:, None]) | (rho[some] <= radius[some])[:, None]
-        grid = rays.reshape(self.spec.channels, self._n_az)
-        for i, g in enumerate(some.tolist()):
-            grid[np.ix_(channels[g], columns[i])] = True
+        # A ray may hit some geom when its channel and its column are both among that geom's: the
+        # count of such geoms is (channels x geoms) @ (geoms x columns), exact in float32.
+        hits = channels[some].T.astype(np.float32) @ columns.astype(np.float32)
+        rays |= (hits > 0).reshape(-1)
         return rays
 
     def _own_mask(
