@@ -91,7 +91,7 @@ def as_built(n: int) -> None:
     rng = np.random.default_rng(1)
 
     def noise_table() -> np.ndarray:
-        noisy = np.take(table, rng.integers(0, 1 << 16, size=clean.shape, dtype=np.uint16))
+        noisy = np.take(table, rng.integers(0, 1 << 16, size=clean.shape, dtype=np.uint16), mode="wrap")
         noisy += clean
         np.clip(noisy, 0, 255, out=noisy)
         return noisy.astype(np.uint8)
@@ -187,8 +187,9 @@ def variants(n: int) -> None:
         '<camera name="ego_cam" pos="-3 0 1.4" xyaxes="0 -1 0 0.2 0 1" fovy="60"/></worldbody></mujoco>'
     )
     rows = [
-        ("as built (offsamples=0, no shadow, 2-triangle planes)", base, False),
+        ("as built (offsamples=0, numquads=1, no shadow, coarse planes)", base, False),
         ("+ offsamples=4 (MuJoCo's default)", base.replace('offsamples="0"', 'offsamples="4"'), False),
+        ("+ numquads=4 (MuJoCo's default: 4x4 quads a box face)", base.replace('numquads="1"', 'numquads="4"'), False),
         ("+ shadow-casting light, shadowsize=4096", shadows, False),
         ("+ both (multisampling and shadows)", shadows.replace('offsamples="0"', 'offsamples="4"'), False),
         ("+ gradient skybox 512 px", skybox, False),

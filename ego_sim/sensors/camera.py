@@ -33,7 +33,11 @@ high half of each 32-bit draw, and each 64-bit word gives two of those).
 Rendering headless needs an OpenGL context: ``MUJOCO_GL=egl`` (the default
 here when unset) uses EGL with Mesa's CPU rasteriser (llvmpipe). The scene is
 compiled without multisampling and without shadows, the two things that
-make Mesa slow (see ``bench/sensors_render.py``).
+make Mesa slow, and with one quad per box face (see ``bench/sensors_render.py``).
+Mesa draws when the pixels are read: ``mjr_render`` only queues the geoms
+(about 0.1 ms), ``mjr_readPixels`` waits for the rasteriser. Its thread count
+(``LP_NUM_THREADS``, default one per CPU) is left to the user: at 320x240 no
+setting measured faster, and the frames are the same bits with any of them.
 """
 
 from __future__ import annotations

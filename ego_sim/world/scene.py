@@ -159,7 +159,8 @@ def road_xml(road: RoadGeometry) -> list[str]:
     cx, hx = (x0 + x1) / 2, (x1 - x0) / 2
     y_lo, y_hi = road.right_edge_y_m - SHOULDER_M, road.left_edge_y_m + SHOULDER_M
     cy, hy = (y_lo + y_hi) / 2, (y_hi - y_lo) / 2
-    # The plane's third size is MuJoCo's rendering grid spacing; one cell per plane keeps it two triangles.
+    # The plane's third size is MuJoCo's rendering grid spacing; a spacing as large as the plane gives
+    # MuJoCo's coarsest grid, 2 x 2 quads (its grid always has an even count plus two padding cells).
     out = [
         f'<geom name="road" type="plane" pos="{_f(cx)} {_f(cy)} 0" size="{_f(hx)} {_f(hy)} {_f(max(hx, hy))}"'
         f' rgba="{ASPHALT_RGBA}" group="{GROUP_GROUND}" contype="{CONTYPE_GROUND}" conaffinity="0"'
