@@ -56,16 +56,25 @@ class SensorObserver:
     ) -> None:
         self.camera_spec = camera_spec
         self.lidar_spec = lidar_spec
-        self.seed = seed
         self.car = car or vtypes.car()
+        self.camera = Camera(world, camera_spec, seeding.stream(seed, "camera"))
+        self._lidar = Lidar(world, lidar_spec, seeding.stream(seed, "lidar"))
+        self.restart(seed)
+
+    def restart(self, seed: int) -> None:
+        """Begin another episode on the same world (after ``World.reset``): the sensors draw from
+        the new seed's streams, the tracks and the lane memory start empty, and the camera keeps
+        its GL context (making one costs a worker about 10-20 ms an episode). Everything it then
+        observes is what a new observer with this seed on a new world would observe."""
+        self.seed = seed
         self.timings_s: dict[str, float] = {}
         self.last_frame: CameraFrame | None = None
         self.last_scan: LidarScan | None = None
-        self.camera = Camera(world, camera_spec, seeding.stream(seed, "camera"))
-        self._lidar = Lidar(world, lidar_spec, seeding.stream(seed, "lidar"))
-        self._tracker = Tracker(1.0 / lidar_spec.rate_hz)
-        self._camera_rate = Rate(camera_spec.rate_hz)
-        self._lidar_rate = Rate(lidar_spec.rate_hz)
+        self.camera.reseed(seeding.stream(seed, "camera"))
+        self._lidar.reseed(seeding.stream(seed, "lidar"))
+        self._tracker = Tracker(1.0 / self.lidar_spec.rate_hz)
+        self._camera_rate = Rate(self.camera_spec.rate_hz)
+        self._lidar_rate = Rate(self.lidar_spec.rate_hz)
         self._estimate = LaneEstimate(0.0, None, None)
         self._tracks: tuple[Track, ...] = ()
         self._vel_sq_sum = 0.0

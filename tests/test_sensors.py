@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from ego_sim.errors import UserError
+from ego_sim.observe_sensors import SensorObserver
 from ego_sim.sensors.camera import Camera
 from ego_sim.sensors.lidar import Lidar
 from ego_sim.types import CameraSpec, Controls, EgoPose, LidarSpec, RoadGeometry, VehicleState
@@ -343,3 +344,50 @@ def test_bad_lidar_spec_is_a_user_error(world: World, spec: LidarSpec) -> None:
 def test_bad_camera_spec_is_a_user_error(world: World, spec: CameraSpec) -> None:
     with pytest.raises(UserError, match="camera"):
         Camera(world, spec, np.random.default_rng(0))
+
+
+# ------------------------------------------------------------------------------- reuse
+
+
+def _observe_run(world: World, observer: SensorObserver, x0_m: float, steps: int) -> list[bytes]:
+    """Mirror two cars, observe, step: every frame, scan, lane estimate and track list, as bytes."""
+    out = []
+    for k in range(steps):
+        t = 0.05 * k
+        cars = [
+            VehicleState("lead", x0_m + 16.0 + 5.0 * t, -4.8, 0.0, 5.0, 4.5, 1.8, 0),
+            VehicleState("left", x0_m - 6.0 + 9.0 * t, -1.6, 0.0, 9.0, 4.5, 1.8, 1),
+        ]
+        world.mirror(cars)
+        obs = observer.observe(t, world.ego_pose(), cars)
+        if obs.lanes_new:
+            assert observer.last_frame is not None
+            out += [observer.last_frame.image.tobytes(), repr(obs.lane_estimate).encode()]
+        if obs.cars_new:
+            assert observer.last_scan is not None
+            out += [observer.last_scan.points_m.tobytes(), repr(obs.tracks).encode()]
+        world.step(Controls(8.0, 0.02), 0.05)
+    return out
+
+
+def test_reset_world_and_restarted_observer_see_what_new_ones_see() -> None:
+    """A campaign worker's next episode on the same world and GL context: the same observations, bit for bit."""
+    cam, lid = CameraSpec(), LidarSpec()
+    again = EgoPose(300.0, -4.8, 0.0, 8.0, 0.0, 4.5, 1.8)
+    world = World(ROAD, ego_start=EgoPose(80.0, -1.6, 0.0, 6.0, 0.0, 4.5, 1.8), camera=cam, lidar=lid)
+    observer = SensorObserver(world, cam, lid, seed=1)
+    try:
+        _observe_run(world, observer, 80.0, 30)
+        world.reset(again)
+        observer.restart(seed=2)
+        reused = _observe_run(world, observer, 300.0, 30)
+    finally:
+        observer.close()
+    world = World(ROAD, ego_start=again, camera=cam, lidar=lid)
+    observer = SensorObserver(world, cam, lid, seed=2)
+    try:
+        fresh = _observe_run(world, observer, 300.0, 30)
+    finally:
+        observer.close()
+    assert len(fresh) == 4 * 15
+    assert reused == fresh

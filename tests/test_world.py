@@ -253,3 +253,58 @@ def test_no_dashes_past_the_end_of_the_road() -> None:
     size = h.model.geom_size[world._dash_geom.reshape(-1)]
     shown = pos[:, 2] > 0
     assert (pos[shown, 0] + size[shown, 0]).max() == pytest.approx(ROAD.x_end_m)
+
+
+# ------------------------------------------------------------------------------- reuse
+
+
+def _model_arrays(world: World) -> dict[str, np.ndarray]:
+    m = world._mj().model
+    out = {}
+    for name in dir(m):
+        value = getattr(m, name, None) if not name.startswith("_") else None
+        if isinstance(value, np.ndarray) and value.dtype != object:
+            out[name] = value.copy()
+    for name in ("meaninertia", "meanmass", "meansize", "extent", "center"):  # extent sets the render's clip planes
+        out[f"stat.{name}"] = np.array(getattr(m.stat, name))
+    return out
+
+
+def _play(world: World, lead_x_m: float) -> list[tuple[float, ...]]:
+    """A few seconds with cars around, a touch of steering and a rear-end contact: every pose and contact."""
+    trace = []
+    for k in range(60):
+        t = k * STEP_S
+        cars = [car("lead", lead_x_m + 2.0 * t), car("beside", lead_x_m - 8.0 + 9.0 * t, -1.6)]
+        world.mirror(cars[: 1 + (k > 20)])
+        world.step(Controls(12.0, 0.05 * math.sin(k / 7)), STEP_S)
+        p = world.ego_pose()
+        trace.append((p.x_m, p.y_m, p.heading_rad, p.speed_mps, p.yaw_rate_radps, world.ego_z_m))
+        trace.extend((c.x_m, c.y_m, c.depth_m) for c in world.ego_contacts())
+    return trace
+
+
+@pytest.mark.parametrize("heading_rad", [0.0, 0.02])
+def test_reset_world_is_a_fresh_world_bit_for_bit(heading_rad: float) -> None:
+    first = start(x_m=120.0, y_m=-1.6)
+    again = start(x_m=437.3, y_m=-4.8, speed_mps=7.5, heading_rad=heading_rad)
+    used = World(ROAD, ego_start=first)
+    _play(used, 135.0)  # cars mirrored, contacts, the pool's boxes resized
+    used._mj()  # the dashes' window follows the ego
+    used.reset(again)
+    fresh = World(ROAD, ego_start=again)
+    a, b = _model_arrays(used), _model_arrays(fresh)
+    assert [k for k in a if not np.array_equal(a[k], b[k])] == []
+    assert used.pool_slots() == {}
+    assert used.ego_pose() == fresh.ego_pose()
+    assert _play(used, 449.0) == _play(fresh, 449.0)  # the lead car is close: they touch
+
+
+def test_reset_after_the_pool_grew_compiles_the_first_size_again() -> None:
+    world = World(ROAD, ego_start=start(), pool_size=2)
+    world.mirror([car(f"c{i}", 40.0 + 10 * i) for i in range(3)])
+    assert world.pool_size == 4
+    world.reset(start(x_m=200.0))
+    assert world.pool_size == 2
+    assert world.pool_slots() == {}
+    assert _play(world, 215.0) == _play(World(ROAD, ego_start=start(x_m=200.0), pool_size=2), 215.0)

@@ -221,6 +221,10 @@ class Camera:
         self._topdown: dict[tuple[int, int], _Offscreen] = {}
         self._open()
 
+    def reseed(self, rng: np.random.Generator) -> None:
+        """Draw the next frames' noise from ``rng`` (another episode's camera stream); the GL context stays."""
+        self._rng = rng
+
     @property
     def focal_px(self) -> float:
         """The pinhole's focal length [px], equal on both axes."""

@@ -117,6 +117,10 @@ class Lidar:
         self._own_key: tuple[int, tuple[int, ...]] | None = None
         self._own_rays = np.zeros(n, dtype=bool)
 
+    def reseed(self, rng: np.random.Generator) -> None:
+        """Draw the next scans' noise from ``rng`` (another episode's lidar stream)."""
+        self._rng = rng
+
     @property
     def n_rays(self) -> int:
         return len(self._local)

@@ -191,6 +191,11 @@ def road_xml(road: RoadGeometry) -> list[str]:
     return out
 
 
+def ego_pose_text(x_m: float, y_m: float, heading_rad: float) -> tuple[str, str, str]:
+    """The ego's initial x [m], y [m] and heading [rad] as the scene's text writes them."""
+    return _f(x_m), _f(y_m), _f(heading_rad)
+
+
 def ego_xml(
     car: CarParams, x_m: float, y_m: float, heading_rad: float, camera: CameraSpec | None, lidar: LidarSpec | None
 ) -> list[str]:
@@ -205,8 +210,9 @@ def ego_xml(
     a = car.wheelbase_m / 2
     t = car.track_m / 2
     r = car.wheel_radius_m
+    x_text, y_text, heading_text = ego_pose_text(x_m, y_m, heading_rad)
     out = [
-        f'<body name="ego" pos="{_f(x_m)} {_f(y_m)} 0" euler="0 0 {_f(heading_rad)}">',
+        f'<body name="ego" pos="{x_text} {y_text} 0" euler="0 0 {heading_text}">',
         '<freejoint name="ego_root"/>',
         f'<inertial pos="0 0 {_f(car.com_height_m)}" mass="{_f(car.chassis_mass_kg)}"'
         f' diaginertia="{_f(ixx)} {_f(iyy)} {_f(izz)}"/>',

@@ -32,6 +32,7 @@ weaving and braking the trajectory differs by 0.5 cm at 0.002 s, 2 cm at
 
 from __future__ import annotations
 
+import functools
 import heapq
 import math
 import os
@@ -57,6 +58,23 @@ from ego_sim.world.scene import CarParams
 
 _MIN_DT_S = 1e-4
 _MAX_DT_S = 0.01  # MuJoCo's default contact time constant is 0.02 s; stability needs dt <= half of it
+
+
+@functools.lru_cache(maxsize=64)
+def _compiled_quat(heading_text: str) -> tuple[float, float, float, float]:
+    """The body quaternion MuJoCo's compiler makes of ``euler="0 0 <heading_text>"`` (radians)."""
+    m = mujoco.MjModel.from_xml_string(
+        '<mujoco><compiler angle="radian"/><worldbody>'
+        f'<body euler="0 0 {heading_text}"><freejoint/><geom size="1"/></body></worldbody></mujoco>'
+    )
+    w, x, y, z = m.body_quat[1].tolist()
+    return w, x, y, z
+
+
+def _compiled_pose(start: EgoPose) -> tuple[tuple[float, float, float], tuple[float, float, float, float]]:
+    """The ego body's position and quaternion as compiled from the scene's text for ``start``."""
+    x, y, heading = scene.ego_pose_text(start.x_m, start.y_m, start.heading_rad)
+    return (float(x), float(y), 0.0), _compiled_quat(heading)
 
 
 @dataclass(frozen=True, slots=True)
@@ -123,7 +141,57 @@ class World:
         self._free: list[int] = []
         self._contacts: dict[str, Contact] = {}
         self._target_time_s = 0.0
+        self._first_pool_size = pool_size
         self._build(pool_size, ego_start)
+        self._set_initial_state(ego_start)
+
+    def reset(self, ego_start: EgoPose) -> None:
+        """Start over with the ego at ``ego_start``, the pool empty: the state, model and data a
+        fresh ``World`` with these settings would have, bit for bit, without compiling the scene
+        again (about 3 ms), so what the sensors built on the model (a camera's GL render context,
+        its uploaded meshes) stays valid. For a campaign worker's next episode on the same road.
+
+        MuJoCo derives a few constants from the initial pose when it compiles (the inertia at
+        ``qpos0`` the solver scales by, in the last bits of a double): they are derived again
+        here from the initial pose the compiler would have written, with ``mj_setConst`` and,
+        for the mean inertia, the compiler's own sum.
+        A world whose pool grew past its first size compiles anew at that size.
+        """
+        if self.pool_size != self._first_pool_size:
+            self._slot_of, self._id_of, self._contacts = {}, {}, {}
+            self._build(self._first_pool_size, ego_start)
+            self._generation += 1
+            self._set_initial_state(ego_start)
+            return
+        m, d = self._model, self._data
+        pos, quat = _compiled_pose(ego_start)
+        m.body_pos[self._ego_body] = pos
+        m.body_quat[self._ego_body] = quat
+        for qpos in (m.qpos0, m.qpos_spring):
+            qpos[0:3] = pos
+            qpos[3:7] = quat
+        g = self._pool_geom
+        m.geom_size[g], m.geom_aabb[g], m.geom_rbound[g] = self._pool_compiled
+        mujoco.mj_resetData(m, d)
+        mujoco.mj_setConst(m, d)
+        mujoco.mj_resetData(m, d)
+        # The compiler's mean inertia (which mj_setConst leaves alone): the mean of M's diagonal at
+        # qpos0, summed in dof order.
+        mujoco.mj_forward(m, d)
+        total = 0.0
+        for i in range(m.nv):
+            total += float(d.M[m.M_rowadr[i] + m.M_rownnz[i] - 1])
+        m.stat.meaninertia = total / m.nv
+        mujoco.mj_resetData(m, d)
+        self._slot_of, self._id_of, self._contacts = {}, {}, {}
+        self._size_lw_list = [(0.0, 0.0)] * self.pool_size
+        self._free = list(range(self.pool_size))
+        heapq.heapify(self._free)
+        for slot in range(self.pool_size):
+            self._park(slot)
+        self._dash_first = -1
+        self._place_dashes(ego_start.x_m)
+        self._dirty = True
         self._set_initial_state(ego_start)
 
     # ------------------------------------------------------------------ build
@@ -167,7 +235,13 @@ class World:
         self._qpos = d.qpos  # the free joint's qpos[0:7] and qvel[0:6] come first: the ego is the first body
         self._qvel = d.qvel
         self._mocap_quat = d.mocap_quat
-        self._size_lw_list: list[tuple[float, float]] = [(0.0, 0.0)] * pool_size  # each slot's box now [m]
+        self._size_lw_list = [(0.0, 0.0)] * pool_size  # each slot's box now [m]
+        g = self._pool_geom
+        self._pool_compiled: tuple[np.ndarray, np.ndarray, np.ndarray] = (
+            m.geom_size[g].copy(),
+            m.geom_aabb[g].copy(),
+            m.geom_rbound[g].copy(),
+        )
         self._free = list(range(pool_size))
         heapq.heapify(self._free)
         for slot in range(pool_size):
