@@ -9,7 +9,9 @@
 2. In one fresh process, ``--episodes`` paper episodes one after another: for each, the
    wall time outside its step loop (``wall_time_s`` minus the timed stages: set-up before
    the first step plus the close after the last). The first pays the policy solve and the
-   first GL context; the others are what a warm campaign worker pays per episode.
+   first GL context; the others are what a warm campaign worker pays per episode. Run twice:
+   each episode with a new world and sensors, then keeping them from one episode to the next
+   (``ego_sim.episode.Reuse``, what a campaign worker does).
    Target for a warm episode: under 0.2 s before the first step.
 """
 
@@ -61,26 +63,42 @@ def _imported_by(code: str, package: str) -> bool:
     return out.stdout.split()[-1] == "True"
 
 
-def episodes(perception: str, n: int) -> None:
-    from ego_sim.episode import run_episode
+def episodes(perception: str, n: int, reuse: bool) -> None:
+    from ego_sim.episode import Reuse, run_episode
     from ego_sim.paths import DEFAULT_RULES
     from ego_sim.spec import EpisodeSpec
 
     configs = ("FTFT", "FFFF", "TFTF", "TTTT")
-    print(f"{n} paper episodes of 20 s in one process, perception {perception}:")
+    kept = Reuse() if reuse else None
+    how = "the world and sensors kept (as a campaign worker)" if reuse else "each with a new world and sensors"
+    print(f"{n} paper episodes of 20 s in one process, perception {perception}, {how}:")
+    warm = []
     for i in range(n):
         spec = EpisodeSpec(
             config=configs[i % len(configs)], band="fast", seed=1 + i, perception=perception, duration_s=20.0,
             rules=DEFAULT_RULES,
         )  # fmt: skip
-        t0 = time.perf_counter()
-        r = run_episode(spec)
-        call_s = time.perf_counter() - t0
+        t0, c0 = time.perf_counter(), time.process_time()
+        r = run_episode(spec, reuse=kept)
+        call_s, cpu_s = time.perf_counter() - t0, time.process_time() - c0
         loop_s = sum(v for k, v in r.timings_s.items() if "." not in k)
         outside_s = call_s - loop_s
         what = "cold (policy solve, first GL context)" if i == 0 else "warm"
         verdict = "" if i == 0 else f"; target < 0.2 s: {'met' if outside_s < 0.2 else 'NOT met'}"
-        print(f"  episode {i + 1} ({what}): {outside_s:.3f} s outside the step loop, loop {loop_s:.3f} s{verdict}")
+        print(
+            f"  episode {i + 1} ({what}): {outside_s:.3f} s outside the step loop, loop {loop_s:.3f} s, "
+            f"{call_s:.3f} s wall / {cpu_s:.3f} s CPU in all{verdict}"
+        )
+        if i:
+            warm.append((outside_s, call_s, cpu_s))
+    if warm:
+        best = min(warm)
+        print(
+            f"  warm episodes, best: {best[0]:.3f} s outside the loop; {20.0 / best[1]:.0f}x real time wall, "
+            f"{20.0 / min(w[2] for w in warm):.0f}x per CPU-second"
+        )
+    if kept is not None:
+        kept.close()
 
 
 def main() -> None:
@@ -90,7 +108,8 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args()
     imports(args.repeats)
-    episodes(args.perception, args.episodes)
+    episodes(args.perception, args.episodes, reuse=False)
+    episodes(args.perception, args.episodes, reuse=True)
 
 
 if __name__ == "__main__":

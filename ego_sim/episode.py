@@ -53,11 +53,12 @@ from ego_sim.validate import check_spec
 from ego_sim.vocabulary import PAPER
 
 if TYPE_CHECKING:
+    from ego_sim.observe_sensors import SensorObserver
     from ego_sim.policy import Limits
     from ego_sim.sensors.camera import Camera
     from ego_sim.traffic import Traffic
     from ego_sim.video import VideoRecorder
-    from ego_sim.world import World
+    from ego_sim.world import CarParams, World
 
 
 FIRST_DECISION_S = 1.0
@@ -167,14 +168,75 @@ class _Timer:
             self.seconds[stage] = self.seconds.get(stage, 0.0) + time.perf_counter() - t0
 
 
+class Reuse:
+    """What a process keeps from one episode to the next (a campaign worker's): the MuJoCo world,
+    compiled once for a road, camera, lidar and ego car and reset to each episode's start
+    (:meth:`World.reset`), and the sensors on it with their GL context
+    (:meth:`SensorObserver.restart`). Each episode then starts from what a new world and new
+    sensors would give it, bit for bit. An episode that fails drops everything (:meth:`close`):
+    the next one builds afresh.
+    """
+
+    def __init__(self) -> None:
+        self._world: World | None = None
+        self._world_key: tuple[object, ...] = ()
+        self._observer: SensorObserver | None = None
+        self._observer_key: tuple[object, ...] = ()
+
+    def world(self, road: RoadGeometry, start: EgoPose, camera: CameraSpec, lidar: LidarSpec, car: CarParams) -> World:
+        """The world for an episode on ``road`` with the ego at ``start``: the last one reset, or a new one."""
+        from ego_sim.world import World
+
+        key = (road, camera, lidar, car)
+        if self._world is not None and self._world_key == key:
+            self._world.reset(start)
+            return self._world
+        self.close()
+        self._world, self._world_key = World(road, ego_start=start, camera=camera, lidar=lidar, car=car), key
+        return self._world
+
+    def sensors(
+        self, world: World, camera: CameraSpec, lidar: LidarSpec, seed: int, car: vtypes.VehicleType
+    ) -> SensorObserver:
+        """Sensors and perception on ``world`` drawing from ``seed``: the last ones restarted, or new ones."""
+        from ego_sim.observe_sensors import SensorObserver
+
+        key = (world, camera, lidar, car)
+        if self._observer is not None and self._observer_key == key:
+            self._observer.restart(seed)
+            return self._observer
+        self.close_sensors()
+        self._observer = SensorObserver(world, camera, lidar, seed, car=car)
+        self._observer_key = key
+        return self._observer
+
+    def close_sensors(self) -> None:
+        """Free the kept sensors' GL context (before another camera opens one: MuJoCo renders garbage from
+        a second context while one is open)."""
+        observer, self._observer, self._observer_key = self._observer, None, ()
+        if observer is not None:
+            observer.close()
+
+    def close(self) -> None:
+        """Forget the world and free the sensors."""
+        self.close_sensors()
+        self._world, self._world_key = None, ()
+
+
 def run_episode(
-    spec: EpisodeSpec, *, progress: Callable[[float], None] | None = None, limits: Limits | None = None
+    spec: EpisodeSpec,
+    *,
+    progress: Callable[[float], None] | None = None,
+    limits: Limits | None = None,
+    reuse: Reuse | None = None,
 ) -> EpisodeResult:
     """Play one episode and report it. User mistakes raise UserError before it starts; anything else
     that fails inside the episode ends it with ``end_reason = "error: ..."`` (the result so far is kept).
 
     ``limits`` solves the rules file in a limited child process (``ego-sim run``); a campaign's
     workers pass none: their campaign solved the same file under limits before it started them.
+    ``reuse``: the world and sensors kept from this process's last episode (a campaign worker's);
+    it keeps this episode's in turn, unless the episode failed.
     """
     spec = check_spec(spec)
     wall0 = time.perf_counter()
@@ -182,14 +244,19 @@ def run_episode(
     builtin = builtin_policy(spec)
     # A built-in decides on the paper's fluents; a state scene is still placed from the rules file's vocabulary.
     book = rulebook_of(spec, limits) if builtin is None or spec.kind == "state" else None
+    finished = False
     try:
-        _Episode(spec, book, builtin, result).run(progress)
+        _Episode(spec, book, builtin, result, reuse).run(progress)
+        finished = True
     except UserError:
         raise
     except EpisodeError as exc:
         result.end_reason = f"error: {exc}"
     except Exception as exc:  # anything else ends the episode with its reason recorded
         result.end_reason = f"error: {type(exc).__name__}: {exc}"
+    finally:
+        if reuse is not None and not finished:  # whatever it left half done is not the next episode's start
+            reuse.close()
     result.wall_time_s = time.perf_counter() - wall0
     return result
 
@@ -210,9 +277,15 @@ class _Parts:
 
 class _Episode:
     def __init__(
-        self, spec: EpisodeSpec, book: Rulebook | None, builtin: PolicyLookup | None, result: EpisodeResult
+        self,
+        spec: EpisodeSpec,
+        book: Rulebook | None,
+        builtin: PolicyLookup | None,
+        result: EpisodeResult,
+        reuse: Reuse | None = None,
     ) -> None:
         self.spec = spec
+        self.reuse = reuse
         self.book, self.builtin = book, builtin
         self._builtin_decide = None if builtin is None else behavior.paper_decider(builtin.action)
         self.result = result
@@ -249,7 +322,10 @@ class _Episode:
                 )
             start, scenario_ids = self._populate(traffic, road)
             car = CarParams(length_m=self.ego.length_m, width_m=self.ego.width_m)
-            world = World(road, ego_start=start, camera=self.camera_spec, lidar=self.lidar_spec, car=car)
+            if self.reuse is None:
+                world = World(road, ego_start=start, camera=self.camera_spec, lidar=self.lidar_spec, car=car)
+            else:
+                world = self.reuse.world(road, start, self.camera_spec, self.lidar_spec, car)
             observer = self._observer(world, road)
             config = behavior.DriverConfig(
                 cruise_mps=spec.band.ego_cruise_mps, other_length_m=self.car.length_m, ego_length_m=self.ego.length_m
@@ -287,7 +363,8 @@ class _Episode:
                     parts.video.close()
                 if self.video_camera is not None:  # the clean camera made for a ground-truth video
                     self.video_camera.close()
-                observer.close()
+                if self.reuse is None:  # else kept for the next episode (closed there if this one failed)
+                    observer.close()
             recorder.finish(t, pose, driver.counters, observer.velocity_rmse_mps())
             if self.director is not None:
                 self.result.event_time_s = self.director.event_s
@@ -474,6 +551,8 @@ class _Episode:
 
         camera = observer.camera
         if camera is None:  # ground truth: a clean camera just for the video
+            if self.reuse is not None:
+                self.reuse.close_sensors()  # the only GL context open while it films
             clean = dataclasses.replace(self.camera_spec, noise_std_frac=0.0)
             camera = self.video_camera = Camera(world, clean, seeding.stream(0, "video"))
         return VideoRecorder(self.spec.video_path, camera, road, fps=self.camera_spec.rate_hz, car=self.car)
@@ -481,6 +560,8 @@ class _Episode:
     def _observer(self, world: World, road: RoadGeometry) -> Observer:
         if self.spec.perception == "ground_truth":
             return GroundTruthObserver(road, self.camera_spec, self.camera_spec.rate_hz, self.lidar_spec.rate_hz)
+        if self.reuse is not None:
+            return self.reuse.sensors(world, self.camera_spec, self.lidar_spec, self.spec.seed, self.car)
         from ego_sim.observe_sensors import SensorObserver
 
         return SensorObserver(world, self.camera_spec, self.lidar_spec, self.spec.seed, car=self.car)

@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
+from ego_sim.campaign import worker
 from ego_sim.campaign.worker import Row, failed_row, run_one
 from ego_sim.errors import UserError
 from ego_sim.spec import EpisodeSpec
@@ -130,19 +131,22 @@ def _worker_main(conn: multiprocessing.connection.Connection) -> None:
     """A worker process: receive ``(index, spec)``, send back ``(index, row)``, until told to stop."""
     # Ctrl-C reaches the whole process group; the parent decides what stops, not each worker.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    while True:
-        try:
-            message = conn.recv()
-        except (EOFError, OSError):  # the parent went away
-            return
-        if message is None:
-            return
-        index, spec = message
-        row = run_one(spec)
-        try:
-            conn.send((index, row))
-        except (BrokenPipeError, OSError):
-            return
+    try:
+        while True:
+            try:
+                message = conn.recv()
+            except (EOFError, OSError):  # the parent went away
+                return
+            if message is None:
+                return
+            index, spec = message
+            row = run_one(spec)
+            try:
+                conn.send((index, row))
+            except (BrokenPipeError, OSError):
+                return
+    finally:
+        worker.close()
 
 
 @dataclass(slots=True)

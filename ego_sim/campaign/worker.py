@@ -10,9 +10,13 @@ from __future__ import annotations
 import threading
 import time
 import traceback
+from typing import TYPE_CHECKING
 
 from ego_sim.result import EpisodeResult
 from ego_sim.spec import EpisodeSpec
+
+if TYPE_CHECKING:
+    from ego_sim.episode import Reuse
 
 Row = dict[str, object]
 
@@ -20,6 +24,8 @@ Row = dict[str, object]
 WALL_CLOCK_COLUMNS: tuple[str, ...] = ("wall_time_s", "timings_s")
 
 _ONE_EPISODE_PER_PROCESS = threading.Lock()
+
+_REUSE: list[Reuse] = []  # this process's world and sensors, kept from one episode to the next
 
 
 def columns(label_keys: tuple[str, ...] = ("campaign", "episode_id", "repetition")) -> list[str]:
@@ -55,9 +61,11 @@ def run_one(spec: EpisodeSpec) -> Row:
     with _ONE_EPISODE_PER_PROCESS:
         start = time.perf_counter()
         try:
-            from ego_sim.episode import run_episode
+            from ego_sim.episode import Reuse, run_episode
 
-            result = run_episode(spec)
+            if not _REUSE:
+                _REUSE.append(Reuse())
+            result = run_episode(spec, reuse=_REUSE[0])
         except Exception as exc:  # the campaign goes on; the reason is recorded in the row
             last = traceback.extract_tb(exc.__traceback__)[-1:] if exc.__traceback__ else []
             place = f" (at {last[0].filename.rsplit('/', 1)[-1]}:{last[0].lineno})" if last else ""
@@ -67,3 +75,10 @@ def run_one(spec: EpisodeSpec) -> Row:
         if not result.labels:
             result.labels = dict(spec.labels)
         return result_row(result)
+
+
+def close() -> None:
+    """Free what this process kept for its next episode (the sensors' GL context)."""
+    with _ONE_EPISODE_PER_PROCESS:
+        if _REUSE:
+            _REUSE.pop().close()

@@ -1,0 +1,69 @@
+"""A campaign worker's episodes on the world and sensors it kept (``ego_sim.episode.Reuse``): each is the
+episode a fresh process plays, bit for bit (real SUMO, MuJoCo, rendering and ProbLog)."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import pytest
+
+from ego_sim.campaign.worker import WALL_CLOCK_COLUMNS
+from ego_sim.episode import Reuse, run_episode
+from ego_sim.paths import DEFAULT_RULES
+from ego_sim.result import EpisodeResult
+from ego_sim.spec import EpisodeSpec
+
+pytestmark = pytest.mark.slow
+
+
+def _spec(config: str, band: str, seed: int, perception: str, trace: Path) -> EpisodeSpec:
+    return EpisodeSpec(
+        config=config, band=band, seed=seed, perception=perception, duration_s=3.0, rules=DEFAULT_RULES,
+        trace_path=trace,
+    )  # type: ignore[arg-type]  # fmt: skip
+
+
+def _run(spec: EpisodeSpec, reuse: Reuse | None) -> tuple[dict[str, object], bytes, bytes]:
+    """The episode's row without its wall-clock columns, its trace and its decision trace."""
+    r: EpisodeResult = run_episode(spec, reuse=reuse)
+    assert not str(r.end_reason).startswith("error"), r.end_reason
+    row = {k: v for k, v in r.as_row().items() if k not in WALL_CLOCK_COLUMNS}
+    trace = Path(spec.trace_path or "")
+    return row, trace.read_bytes(), trace.with_name(f"{trace.stem}.decisions.csv").read_bytes()
+
+
+def test_episodes_on_a_kept_world_and_sensors_are_the_episodes_run_cold(tmp_path: Path) -> None:
+    first = _spec("FTFT", "slow", 3, "sensors", tmp_path / "a.csv")
+    other = _spec("TTFF", "fast", 8, "sensors", tmp_path / "b.csv")
+    truth = _spec("FFTT", "fast", 5, "ground_truth", tmp_path / "c.csv")
+    cold = {s.seed: _run(s, None) for s in (first, other, truth)}
+    reuse = Reuse()
+    try:
+        assert _run(first, reuse) == cold[3]
+        world, sensors = reuse._world, reuse._observer
+        assert world is not None
+        assert sensors is not None
+        assert _run(other, reuse) == cold[8]
+        assert _run(truth, reuse) == cold[5]
+        assert _run(first, reuse) == cold[3]  # the first again, after two others on the same world and camera
+        assert (reuse._world, reuse._observer) == (world, sensors)  # kept, not built again
+    finally:
+        reuse.close()
+
+
+def test_an_episode_that_failed_leaves_nothing_to_the_next(tmp_path: Path) -> None:
+    spec = _spec("FTFT", "fast", 2, "sensors", tmp_path / "a.csv")
+    cold = _run(spec, None)
+    (tmp_path / "file").write_text("")
+    broken = dataclasses.replace(spec, trace_path=tmp_path / "file" / "trace.csv")  # cannot be written
+    reuse = Reuse()
+    try:
+        _run(spec, reuse)
+        r = run_episode(broken, reuse=reuse)
+        assert str(r.end_reason).startswith("error")
+        assert reuse._world is None
+        assert reuse._observer is None
+        assert _run(spec, reuse) == cold
+    finally:
+        reuse.close()
