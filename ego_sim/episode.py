@@ -26,8 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from collections.abc import Callable, Iterator, Mapping
-from contextlib import contextmanager
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Protocol
@@ -128,6 +127,19 @@ def _rulebook(
     return _RULEBOOKS[key]
 
 
+def solved_rulebooks() -> dict[tuple[object, ...], Rulebook]:
+    """The rulebooks this process has solved, keyed by their files (path, modification time) and settings:
+    for a campaign's worker processes to adopt (:func:`adopt_rulebooks`) instead of solving them again."""
+    return dict(_RULEBOOKS)
+
+
+def adopt_rulebooks(books: Mapping[tuple[object, ...], Rulebook]) -> None:
+    """Use ``books`` (another process's :func:`solved_rulebooks`) for episodes on the same files and
+    settings; a file changed since has another key and is solved anew."""
+    for key, book in books.items():
+        _RULEBOOKS.setdefault(key, book)
+
+
 def reference_rulebook(spec: EpisodeSpec, limits: Limits | None = None) -> Rulebook | None:
     """The model every decision is scored against (``spec.reference``, its vocabulary beside it), or None."""
     if spec.reference is None:
@@ -154,18 +166,23 @@ class PolicyLookup(Protocol):
 
 
 class _Timer:
-    __slots__ = ("seconds",)
+    """Wall time per stage: :meth:`start` a lap, then :meth:`lap` gives the time since to a stage and starts
+    the next (a tenth of a context manager's cost, which was 5 % of a ground-truth step)."""
+
+    __slots__ = ("_t0", "seconds")
 
     def __init__(self) -> None:
         self.seconds: dict[str, float] = {}
+        self._t0 = time.perf_counter()
 
-    @contextmanager
-    def __call__(self, stage: str) -> Iterator[None]:
-        t0 = time.perf_counter()
-        try:
-            yield
-        finally:
-            self.seconds[stage] = self.seconds.get(stage, 0.0) + time.perf_counter() - t0
+    def start(self) -> None:
+        self._t0 = time.perf_counter()
+
+    def lap(self, stage: str) -> None:
+        now = time.perf_counter()
+        seconds = self.seconds
+        seconds[stage] = seconds.get(stage, 0.0) + now - self._t0
+        self._t0 = now
 
 
 class Reuse:
@@ -392,35 +409,39 @@ class _Episode:
         camera_period_s = 1.0 / self.camera_spec.rate_hz
         t, pose, steer_rad, s = 0.0, p.world.ego_pose(), 0.0, None
         for k in range(round(self.spec.duration_s / dt)):
-            with timer(Stage.SUMO):
-                vehicles = p.traffic.step()  # SUMO moves the other cars
-                if p.recorder.sumo(len(p.traffic.collisions()), p.traffic.lost_vehicles()):
-                    break  # it lost a scenario car
-                if p.director is not None:  # the scenario's cars brake, cut in, ... at its moments
-                    p.director.update(p.traffic.time_s, pose, {v.id: v for v in vehicles}, p.traffic)
-            with timer(Stage.SYNC):
-                p.world.mirror(vehicles)  # ... and they appear in MuJoCo
-            with timer(Stage.PERCEPTION):
-                obs = p.observer.observe(t, pose, vehicles)  # sense + perceive, when a sensor is due
-                s = self._believe(p, obs, pose, s)  # the believed lane and the regions around it
-            with timer(Stage.DECISION):
-                if decisions.due(t):  # the policy, when a decision is due
-                    p.recorder.decision(t, p.driver.decide(s), s, pose, vehicles)
-            with timer(Stage.CONTROL):
-                command = p.driver.step(s, dt)  # the behavior FSM: speed and target lane
-                if obs.lanes_new:
-                    steer_rad = p.keeper.steer(command.target_lane, camera_period_s)  # eq. 8
+            timer.start()
+            vehicles = p.traffic.step()  # SUMO moves the other cars
+            if p.recorder.sumo(len(p.traffic.collisions()), p.traffic.lost_vehicles()):
+                timer.lap(Stage.SUMO)
+                break  # it lost a scenario car
+            if p.director is not None:  # the scenario's cars brake, cut in, ... at its moments
+                p.director.update(p.traffic.time_s, pose, {v.id: v for v in vehicles}, p.traffic)
+            timer.lap(Stage.SUMO)
+            p.world.mirror(vehicles)  # ... and they appear in MuJoCo
+            timer.lap(Stage.SYNC)
+            obs = p.observer.observe(t, pose, vehicles)  # sense + perceive, when a sensor is due
+            s = self._believe(p, obs, pose, s)  # the believed lane and the regions around it
+            timer.lap(Stage.PERCEPTION)
+            if decisions.due(t):  # the policy, when a decision is due
+                p.recorder.decision(t, p.driver.decide(s), s, pose, vehicles)
+            timer.lap(Stage.DECISION)
+            command = p.driver.step(s, dt)  # the behavior FSM: speed and target lane
+            if obs.lanes_new:
+                steer_rad = p.keeper.steer(command.target_lane, camera_period_s)  # eq. 8
+            timer.lap(Stage.CONTROL)
             if p.video is not None and obs.lanes_new:
                 self._film(p.video, p, t, obs, command, s, pose)
-            with timer(Stage.MUJOCO):
-                p.world.step(Controls(command.speed_mps, steer_rad), dt)  # MuJoCo integrates the ego car
-                pose, contacts = p.world.ego_pose(), p.world.ego_contacts()
-            with timer(Stage.SYNC):
-                p.traffic.move_ego(pose)  # SUMO's drivers see the ego
+                timer.start()
+            p.world.step(Controls(command.speed_mps, steer_rad), dt)  # MuJoCo integrates the ego car
+            pose, contacts = p.world.ego_pose(), p.world.ego_contacts()
+            timer.lap(Stage.MUJOCO)
+            p.traffic.move_ego(pose)  # SUMO's drivers see the ego
+            timer.lap(Stage.SYNC)
             t = (k + 1) * dt
-            with timer(Stage.RECORD):
-                if p.recorder.step(t, pose, vehicles, command, steer_rad, s, obs, p.keeper.errors, contacts):
-                    break  # a crash, off the road, or at its end
+            if p.recorder.step(t, pose, vehicles, command, steer_rad, s, obs, p.keeper.errors, contacts):
+                timer.lap(Stage.RECORD)
+                break  # a crash, off the road, or at its end
+            timer.lap(Stage.RECORD)
             if progress is not None and k % 20 == 0:
                 progress(t)
         return t, pose

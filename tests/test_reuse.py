@@ -4,8 +4,10 @@ episode a fresh process plays, bit for bit (real SUMO, MuJoCo, rendering and Pro
 from __future__ import annotations
 
 import dataclasses
+import pickle
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from ego_sim.campaign.worker import WALL_CLOCK_COLUMNS
@@ -67,3 +69,23 @@ def test_an_episode_that_failed_leaves_nothing_to_the_next(tmp_path: Path) -> No
         assert _run(spec, reuse) == cold
     finally:
         reuse.close()
+
+
+def test_a_worker_takes_the_rulebooks_its_campaign_solved(monkeypatch: pytest.MonkeyPatch) -> None:
+    """What the campaign's process solved reaches a worker over its connection (pickled) and is used there
+    as solved: the worker does not solve the rules file again."""
+    from ego_sim import episode
+    from ego_sim.campaign import worker
+
+    spec = EpisodeSpec(rules=DEFAULT_RULES)
+    monkeypatch.setattr(episode, "_RULEBOOKS", {})
+    solved = episode.rulebook_of(spec)
+    sent = pickle.loads(pickle.dumps(worker.solved_rulebooks()))
+    monkeypatch.setattr(episode, "_RULEBOOKS", {})  # the worker, a fresh process
+    worker.adopt_rulebooks(sent)
+    (book,) = sent.values()
+    assert episode.rulebook_of(spec) is book
+    ours, theirs = book.model(0).policy, solved.model(0).policy
+    assert (ours.fluents, ours.actions) == (theirs.fluents, theirs.actions)
+    assert np.array_equal(ours.q, theirs.q)
+    assert np.array_equal(ours.choice, theirs.choice)

@@ -127,6 +127,10 @@ def serve(fd: int) -> None:
             shutil.rmtree(scratch, ignore_errors=True)
 
 
+_SOLVED = "solved"
+"""Tags the message that hands a worker the campaign's solved rulebooks (before its first episode)."""
+
+
 def _worker_main(conn: multiprocessing.connection.Connection) -> None:
     """A worker process: receive ``(index, spec)``, send back ``(index, row)``, until told to stop."""
     # Ctrl-C reaches the whole process group; the parent decides what stops, not each worker.
@@ -139,6 +143,9 @@ def _worker_main(conn: multiprocessing.connection.Connection) -> None:
                 return
             if message is None:
                 return
+            if message[0] == _SOLVED:
+                worker.adopt_rulebooks(message[1])
+                continue
             index, spec = message
             row = run_one(spec)
             try:
@@ -185,9 +192,14 @@ class LocalExecutor:
         pending: deque[tuple[int, EpisodeSpec]] = deque(enumerate(episodes))
         slots: list[_Slot] = []
 
+        solved = worker.solved_rulebooks()  # what the campaign solved up front: the workers need not again
+
         def start() -> _Slot:
             slot = _start_worker(env)
             self.worker_pids.append(slot.process.pid)
+            if solved:
+                with contextlib.suppress(BrokenPipeError, OSError):  # a dead worker is seen when it gets a task
+                    slot.conn.send((_SOLVED, solved))
             return slot
 
         def assign(slot: _Slot) -> None:

@@ -7,6 +7,7 @@ several threads.
 
 from __future__ import annotations
 
+import sys
 import threading
 import time
 import traceback
@@ -16,7 +17,10 @@ from ego_sim.result import EpisodeResult
 from ego_sim.spec import EpisodeSpec
 
 if TYPE_CHECKING:
+    from collections.abc import Mapping
+
     from ego_sim.episode import Reuse
+    from ego_sim.rulebook import Rulebook
 
 Row = dict[str, object]
 
@@ -82,3 +86,17 @@ def close() -> None:
     with _ONE_EPISODE_PER_PROCESS:
         if _REUSE:
             _REUSE.pop().close()
+
+
+def solved_rulebooks() -> dict[tuple[object, ...], Rulebook]:
+    """The rulebooks this process solved (a campaign's, up front), to hand to its workers; none when it
+    has not run an episode's code."""
+    episode = sys.modules.get("ego_sim.episode")
+    return {} if episode is None else episode.solved_rulebooks()
+
+
+def adopt_rulebooks(books: Mapping[tuple[object, ...], Rulebook]) -> None:
+    """Take the campaign's solved rulebooks (:func:`solved_rulebooks` of the parent) for this process's episodes."""
+    from ego_sim.episode import adopt_rulebooks
+
+    adopt_rulebooks(books)
