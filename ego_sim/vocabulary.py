@@ -273,6 +273,14 @@ def evaluate(
     lane_width_m: float,
 ) -> dict[str, bool]:
     """Every fluent of the vocabulary, in its order, from the other cars' tracks (see :func:`region_holds`)."""
+    x = np.asarray(x_m, dtype=np.float64).reshape(-1)
+    y = np.asarray(y_m, dtype=np.float64).reshape(-1)
+    vx = np.asarray(vx_mps, dtype=np.float64).reshape(-1)
+    if len(x) == len(y) == len(vx) and bool(np.isfinite(x).all() and np.isfinite(y).all() and np.isfinite(vx).all()):
+        # The few cars of a decision one by one in Python floats: the same IEEE arithmetic as the array
+        # functions above, so the same truth values (tested), at a tenth of numpy's per-call cost.
+        cars = list(zip(x.tolist(), y.tolist(), vx.tolist(), strict=True))
+        return _evaluate_cars(vocabulary, cars, ego_lane, n_lanes, lane_width_m)
     out: dict[str, bool] = {}
     for f in vocabulary.fluents:
         if isinstance(f, LaneFluent):
@@ -281,6 +289,36 @@ def evaluate(
             out[f.name] = region_holds(
                 f, x_m, y_m, vx_mps, ego_lane=ego_lane, n_lanes=n_lanes, lane_width_m=lane_width_m
             )
+    return out
+
+
+def _evaluate_cars(
+    vocabulary: Vocabulary, cars: Sequence[tuple[float, float, float]], ego_lane: int, n_lanes: int, w: float
+) -> dict[str, bool]:
+    """:func:`evaluate` on finite ``(x, y, vx)`` of each car, written out per car (see the array functions)."""
+    half = w / 2
+    # lane_offset_of, per car
+    lanes = [math.floor((y + half) / w) if y >= 0 else -math.floor((-y + half) / w) for _, y, _ in cars]
+    out: dict[str, bool] = {}
+    for f in vocabulary.fluents:
+        if isinstance(f, LaneFluent):
+            out[f.name] = ego_lane == f.lane_index
+            continue
+        hit = False
+        if lane_exists(f, ego_lane, n_lanes):
+            for (x, _, vx), lane in zip(cars, lanes, strict=True):
+                if not (lane == f.lane_offset and f.from_m <= x <= f.to_m):  # in_region
+                    continue
+                if f.by_mps is not None:  # slower
+                    hit = vx <= -f.by_mps
+                elif f.ttc_s is not None:  # closing_within
+                    closing_mps = -vx if x >= 0 else vx
+                    hit = closing_mps > 0 and max(abs(x) - CAR_LENGTH_M, 0.0) <= f.ttc_s * closing_mps
+                else:
+                    hit = True
+                if hit:
+                    break
+        out[f.name] = holds_given(f, hit)
     return out
 
 

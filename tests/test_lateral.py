@@ -195,3 +195,15 @@ def test_borders_far_from_every_road_border_are_ignored() -> None:
     keeper.observe(LaneEstimate(0.0, seen_from(0.0, 0.6), None))
     assert keeper.desired_lines() == []
     assert keeper.position_m == pytest.approx(0.0, abs=1e-9)
+
+
+def test_mean_of_a_few_floats_is_numpys_bit_for_bit() -> None:
+    from ego_sim.control.lateral import _mean
+
+    rng = np.random.default_rng(3)
+    cases = [[-0.0], [-0.0, -0.0], [0.1, 0.2], [1e16, 1.0, -1e16]]
+    cases += [list(rng.normal(0.0, 10.0 ** rng.integers(-8, 8), rng.integers(1, 8))) for _ in range(2000)]
+    for values in cases:
+        want = float(np.mean(values))
+        assert _mean(values) == want or (np.isnan(want) and np.isnan(_mean(values)))
+        assert np.signbit(_mean(values)) == np.signbit(want)

@@ -40,6 +40,15 @@ ASSOCIATION_GATE_M = 0.9
 """A seen border farther than this from every known road border is ignored [m]."""
 
 
+def _mean(values: Sequence[float]) -> float:
+    """``float(np.mean(values))`` for a handful of floats, bit for bit (numpy sums fewer than 8 from 0.0
+    one after the other, then divides by the count), without numpy's per-call cost."""
+    total = 0.0
+    for v in values:
+        total += v
+    return total / len(values)
+
+
 def lane_errors(seen: Sequence[tuple[Line, float]], target_m: float, spec: CameraSpec) -> tuple[float, float]:
     """Eq. 8's errors ``(e_rho [px], e_theta [rad])``: desired minus observed, averaged over ``seen``.
 
@@ -169,9 +178,9 @@ class LaneKeeper:
         """Offset from the centre of the believed lane, left positive [m]."""
         return self.position_m - self.lane * self.lane_width_m
 
-    def _borders_m(self) -> np.ndarray:
+    def _borders_m(self) -> list[float]:
         w = self.lane_width_m
-        return -w / 2 + w * np.arange(self.n_lanes + 1)
+        return [-w / 2 + w * k for k in range(self.n_lanes + 1)]
 
     def predict(self, speed_mps: float, dt_s: float) -> None:
         """Dead-reckon the lateral position over ``dt_s`` [s] at ``speed_mps`` [m/s]."""
@@ -190,16 +199,17 @@ class LaneKeeper:
                 continue
             y_m, psi = ground
             y_perp = y_m * math.cos(psi)  # the border's lateral distance from the ego's centre
-            k = int(np.argmin(np.abs(borders - (self.position_m + y_perp))))
-            if abs(borders[k] - (self.position_m + y_perp)) > ASSOCIATION_GATE_M:
+            gaps = [abs(b - (self.position_m + y_perp)) for b in borders]
+            k = gaps.index(min(gaps))  # the nearest border (the first of equals)
+            if gaps[k] > ASSOCIATION_GATE_M:
                 continue
             fixes.append(borders[k] - y_perp)
             headings.append(psi)
-            seen.append((line, float(borders[k])))
+            seen.append((line, borders[k]))
         self._seen = seen
         if fixes:
-            self.position_m = float(np.mean(fixes))
-            self.heading_err_rad = float(np.mean(headings))
+            self.position_m = _mean(fixes)
+            self.heading_err_rad = _mean(headings)
         self._update_lane()
 
     def _update_lane(self) -> None:
