@@ -16,8 +16,6 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-
 from ego_sim import vocabulary as voc
 from ego_sim.errors import UserError
 from ego_sim.policy.model import Policy
@@ -66,12 +64,10 @@ class Rulebook:
     ) -> dict[str, bool]:
         """The deciding model's fluents, from ego-frame tracks (ground truth or the lidar tracker's)."""
         lane = min(max(lane, 0), self.n_lanes - 1)
-        x = np.array([t.x_m for t in tracks], dtype=np.float64)
         # Regions are laid out around the ego's lane, not its exact lateral position.
-        y = np.array([t.y_m + offset_in_lane_m for t in tracks], dtype=np.float64)
-        vx = np.array([t.vx_mps for t in tracks], dtype=np.float64)
-        return voc.evaluate(
-            self.model(lane).vocabulary, x, y, vx, ego_lane=lane, n_lanes=self.n_lanes, lane_width_m=lane_width_m
+        cars = [(t.x_m, t.y_m + offset_in_lane_m, t.vx_mps) for t in tracks]
+        return voc.evaluate_cars(
+            self.model(lane).vocabulary, cars, ego_lane=lane, n_lanes=self.n_lanes, lane_width_m=lane_width_m
         )
 
     def decide(self, s: Surroundings) -> tuple[str, str]:

@@ -273,14 +273,6 @@ def evaluate(
     lane_width_m: float,
 ) -> dict[str, bool]:
     """Every fluent of the vocabulary, in its order, from the other cars' tracks (see :func:`region_holds`)."""
-    x = np.asarray(x_m, dtype=np.float64).reshape(-1)
-    y = np.asarray(y_m, dtype=np.float64).reshape(-1)
-    vx = np.asarray(vx_mps, dtype=np.float64).reshape(-1)
-    if len(x) == len(y) == len(vx) and bool(np.isfinite(x).all() and np.isfinite(y).all() and np.isfinite(vx).all()):
-        # The few cars of a decision one by one in Python floats: the same IEEE arithmetic as the array
-        # functions above, so the same truth values (tested), at a tenth of numpy's per-call cost.
-        cars = list(zip(x.tolist(), y.tolist(), vx.tolist(), strict=True))
-        return _evaluate_cars(vocabulary, cars, ego_lane, n_lanes, lane_width_m)
     out: dict[str, bool] = {}
     for f in vocabulary.fluents:
         if isinstance(f, LaneFluent):
@@ -292,10 +284,21 @@ def evaluate(
     return out
 
 
-def _evaluate_cars(
-    vocabulary: Vocabulary, cars: Sequence[tuple[float, float, float]], ego_lane: int, n_lanes: int, w: float
+def evaluate_cars(
+    vocabulary: Vocabulary,
+    cars: Sequence[tuple[float, float, float]],
+    *,
+    ego_lane: int,
+    n_lanes: int,
+    lane_width_m: float,
 ) -> dict[str, bool]:
-    """:func:`evaluate` on finite ``(x, y, vx)`` of each car, written out per car (see the array functions)."""
+    """:func:`evaluate` on each car's ``(x_m, y_m, vx_mps)``: the few cars of a decision one by one in Python
+    floats, the same IEEE arithmetic as the array functions above and so the same truth values (tested), at
+    a tenth of numpy's per-call cost. A car with a value that is not finite goes the array way."""
+    if not all(math.isfinite(v) for car in cars for v in car):
+        xs, ys, vxs = (np.array([car[i] for car in cars], dtype=np.float64) for i in range(3))
+        return evaluate(vocabulary, xs, ys, vxs, ego_lane=ego_lane, n_lanes=n_lanes, lane_width_m=lane_width_m)
+    w = lane_width_m
     half = w / 2
     # lane_offset_of, per car
     lanes = [math.floor((y + half) / w) if y >= 0 else -math.floor((-y + half) / w) for _, y, _ in cars]

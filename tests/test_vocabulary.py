@@ -310,9 +310,9 @@ def test_policy_command_reads_the_vocabulary(capsys: pytest.CaptureFixture[str],
     assert f"{bad}:2: fluent free_NE: unknown lane 'up'" in err
 
 
-def test_evaluate_gives_the_array_functions_truth_values() -> None:
-    """``evaluate`` works car by car in Python floats; on every vocabulary of the project and every kind
-    of region, on boundary and random cars, its values are :func:`region_holds`'s."""
+def test_evaluate_cars_gives_the_array_functions_truth_values() -> None:
+    """``evaluate_cars`` works car by car in Python floats; on every vocabulary of the project and every
+    kind of region, on boundary, random and non-finite cars, its values are :func:`region_holds`'s."""
     kinds = [
         voc.RegionFluent("a", "ego", 0.0, 30.0, "free"),
         voc.RegionFluent("b", "left", -6.0, 6.0, "occupied"),
@@ -325,7 +325,7 @@ def test_evaluate_gives_the_array_functions_truth_values() -> None:
     rng = np.random.default_rng(7)
     edges_x = [0.0, -0.0, 6.0, -6.0, 30.0, 40.0, -60.0, 24.5, -34.5, 4.5, -4.5, 60.0]
     edges_y = [0.0, -0.0, W / 2, -W / 2, 1.5 * W, -1.5 * W, 2.5 * W, W, -W, 2 * W]
-    edges_v = [0.0, -0.0, -1.0, -5.0, 10.0, 1.0, -10.0]
+    edges_v = [0.0, -0.0, -1.0, -5.0, 10.0, 1.0, -10.0, np.nan, np.inf]
     for trial in range(400):
         n = int(rng.integers(0, 5))
         if trial % 2:
@@ -334,8 +334,8 @@ def test_evaluate_gives_the_array_functions_truth_values() -> None:
             cars = np.column_stack([rng.uniform(-70, 70, n), rng.uniform(-3 * W, 3 * W, n), rng.uniform(-12, 12, n)])
         for vocabulary in vocabularies:
             for ego_lane, n_lanes in [(0, 2), (1, 2), (1, 3), (2, 5)]:
-                got = voc.evaluate(
-                    vocabulary, cars[:, 0], cars[:, 1], cars[:, 2], ego_lane=ego_lane, n_lanes=n_lanes, lane_width_m=W
+                got = voc.evaluate_cars(
+                    vocabulary, [tuple(c) for c in cars.tolist()], ego_lane=ego_lane, n_lanes=n_lanes, lane_width_m=W
                 )
                 for f in vocabulary.fluents:
                     if isinstance(f, voc.RegionFluent):
