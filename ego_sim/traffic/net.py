@@ -218,16 +218,29 @@ def road_of_length(length_m: float, sources: Path | None = None, lanes: int = 2)
     return ensure_net(net_dir=folder, lanes=lanes)
 
 
+_ROADS: dict[tuple[str, int, int], RoadGeometry] = {}
+"""The roads read in this process, by net file (resolved path, modification time [ns], size [bytes])."""
+
+
 def read_road(net_path: Path) -> RoadGeometry:
     """The road's geometry from a built net: its one edge, lane centre lines, lane width, x extent.
+    Read once per process and net file version (a campaign worker's episodes share it).
 
     Raises:
         UserError: the net is not one straight edge along +x with lanes of equal width.
     """
-    import sumolib
-
     if not net_path.exists():
         raise UserError("SUMO network not found", where=net_path, hint="build it with 'ego-sim net'")
+    st = net_path.stat()
+    key = (str(net_path.resolve()), st.st_mtime_ns, st.st_size)
+    if key not in _ROADS:
+        _ROADS[key] = _read_road(net_path)
+    return _ROADS[key]
+
+
+def _read_road(net_path: Path) -> RoadGeometry:
+    import sumolib
+
     net = sumolib.net.readNet(str(net_path))
     edges = list(net.getEdges(withInternal=False))
     if len(edges) != 1:
