@@ -63,7 +63,54 @@ def _imported_by(code: str, package: str) -> bool:
     return out.stdout.split()[-1] == "True"
 
 
-def episodes(perception: str, n: int, reuse: bool) -> None:
+# What an episode does outside its step loop, each timed by wrapping it (in this process only).
+SET_UP_PARTS = (
+    ("ego_sim.episode", None, "check_spec", "spec check"),
+    ("ego_sim.episode", None, "rulebook_of", "policy lookup (solve when cold)"),
+    ("ego_sim.traffic", None, "ensure_net", "net up to date"),
+    ("ego_sim.traffic.sim", "Traffic", "__init__", "SUMO start (libsumo.start: net, vtypes)"),
+    ("ego_sim.episode", "_Episode", "_populate", "scene: ego twin and cars into SUMO"),
+    ("ego_sim.world.world", "World", "__init__", "World build (scene XML, compile)"),
+    ("ego_sim.world.world", "World", "reset", "World reset"),
+    ("ego_sim.observe_sensors", "SensorObserver", "__init__", "sensors new (camera GL context)"),
+    ("ego_sim.observe_sensors", "SensorObserver", "restart", "sensors restart"),
+    ("ego_sim.record", "Recorder", "__init__", "Recorder"),
+    ("ego_sim.observe_sensors", "SensorObserver", "close", "sensors close (GL context)"),
+    ("ego_sim.record", "Recorder", "finish", "Recorder finish (trace, scores)"),
+    ("ego_sim.traffic.sim", "Traffic", "close", "SUMO close (writes SSM, read back)"),
+)
+
+
+class _Parts:
+    """Wall and CPU time spent in each of ``SET_UP_PARTS`` since the last :meth:`take`."""
+
+    def __init__(self) -> None:
+        import importlib
+
+        self.seconds: dict[str, list[float]] = {}
+        for module, owner, name, label in SET_UP_PARTS:
+            target = importlib.import_module(module)
+            holder = getattr(target, owner) if owner else target
+            setattr(holder, name, self._timed(getattr(holder, name), label))
+
+    def _timed(self, fn: object, label: str) -> object:
+        def timed(*args: object, **kwargs: object) -> object:
+            t0, c0 = time.perf_counter(), time.process_time()
+            try:
+                return fn(*args, **kwargs)  # type: ignore[operator]
+            finally:
+                spent = self.seconds.setdefault(label, [0.0, 0.0])
+                spent[0] += time.perf_counter() - t0
+                spent[1] += time.process_time() - c0
+
+        return timed
+
+    def take(self) -> dict[str, list[float]]:
+        out, self.seconds = self.seconds, {}
+        return out
+
+
+def episodes(perception: str, n: int, reuse: bool, parts: _Parts) -> None:
     from ego_sim.episode import Reuse, run_episode
     from ego_sim.paths import DEFAULT_RULES
     from ego_sim.spec import EpisodeSpec
@@ -73,6 +120,8 @@ def episodes(perception: str, n: int, reuse: bool) -> None:
     how = "the world and sensors kept (as a campaign worker)" if reuse else "each with a new world and sensors"
     print(f"{n} paper episodes of 20 s in one process, perception {perception}, {how}:")
     warm = []
+    warm_parts: dict[str, list[float]] = {}
+    parts.take()
     for i in range(n):
         spec = EpisodeSpec(
             config=configs[i % len(configs)], band="fast", seed=1 + i, perception=perception, duration_s=20.0,
@@ -91,12 +140,23 @@ def episodes(perception: str, n: int, reuse: bool) -> None:
         )
         if i:
             warm.append((outside_s, call_s, cpu_s))
+            for label, (wall_s, part_cpu_s) in parts.take().items():
+                spent = warm_parts.setdefault(label, [0.0, 0.0])
+                spent[0] += wall_s
+                spent[1] += part_cpu_s
+        else:
+            parts.take()
     if warm:
-        best = min(warm)
         print(
-            f"  warm episodes, best: {best[0]:.3f} s outside the loop; {20.0 / best[1]:.0f}x real time wall, "
-            f"{20.0 / min(w[2] for w in warm):.0f}x per CPU-second"
+            f"  warm episodes, best: {min(w[0] for w in warm):.3f} s outside the loop; "
+            f"{20.0 / min(w[1] for w in warm):.0f}x real time wall, "
+            f"{20.0 / min(w[2] for w in warm):.0f}x per CPU-second; "
+            f"mean {20.0 * len(warm) / sum(w[1] for w in warm):.0f}x wall, "
+            f"{20.0 * len(warm) / sum(w[2] for w in warm):.0f}x per CPU-second"
         )
+        print("  where a warm episode's time outside the loop goes (mean per episode, wall / CPU):")
+        for label, (wall_s, part_cpu_s) in warm_parts.items():
+            print(f"    {label:<42} {1000 * wall_s / len(warm):6.2f} ms / {1000 * part_cpu_s / len(warm):6.2f} ms")
     if kept is not None:
         kept.close()
 
@@ -108,8 +168,9 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args()
     imports(args.repeats)
-    episodes(args.perception, args.episodes, reuse=False)
-    episodes(args.perception, args.episodes, reuse=True)
+    parts = _Parts()
+    episodes(args.perception, args.episodes, reuse=False, parts=parts)
+    episodes(args.perception, args.episodes, reuse=True, parts=parts)
 
 
 if __name__ == "__main__":
