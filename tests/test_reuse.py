@@ -89,3 +89,37 @@ def test_a_worker_takes_the_rulebooks_its_campaign_solved(monkeypatch: pytest.Mo
     assert (ours.fluents, ours.actions) == (theirs.fluents, theirs.actions)
     assert np.array_equal(ours.q, theirs.q)
     assert np.array_equal(ours.choice, theirs.choice)
+
+
+def test_a_ground_truth_video_between_sensor_episodes(tmp_path: Path) -> None:
+    """A ground-truth episode filmed in a warm worker opens its own camera: the kept sensors' GL context
+    is closed first (one context at a time), and the next sensor episode is still the cold one."""
+    first = _spec("FTFT", "slow", 3, "sensors", tmp_path / "a.csv")
+    filmed = dataclasses.replace(
+        _spec("FFTT", "fast", 5, "ground_truth", tmp_path / "c.csv"), video_path=tmp_path / "c.mp4"
+    )
+    cold = _run(first, None), _run(filmed, None)
+    reuse = Reuse()
+    try:
+        assert _run(first, reuse) == cold[0]
+        assert _run(filmed, reuse) == cold[1]
+        assert reuse._observer is None  # closed for the video's camera
+        assert (tmp_path / "c.mp4").stat().st_size > 0
+        assert _run(first, reuse) == cold[0]
+    finally:
+        reuse.close()
+
+
+def test_a_sensor_episode_after_a_filmed_one_on_the_same_camera(tmp_path: Path) -> None:
+    """A filmed sensor episode leaves its top-down view's GL context on the kept camera; the next
+    episode's frames are still the cold run's."""
+    filmed = dataclasses.replace(_spec("TTFF", "fast", 8, "sensors", tmp_path / "b.csv"), video_path=tmp_path / "b.mp4")
+    first = _spec("FTFT", "slow", 3, "sensors", tmp_path / "a.csv")
+    cold = _run(first, None)
+    reuse = Reuse()
+    try:
+        _run(filmed, reuse)
+        assert reuse._observer is not None
+        assert _run(first, reuse) == cold
+    finally:
+        reuse.close()
