@@ -14,7 +14,7 @@ is a visible part of the 2-worker run. Each run goes into a fresh temporary fold
 
 Besides the wall time it prints where the time went: the episodes' own per-stage timings
 (``timings_s`` in episodes.csv, summed over episodes) and the rest (worker start-up, imports,
-the policy solve, SUMO start, the runner).
+SUMO start and close, the runner; local workers get the campaign's solved policy, they do not solve it).
 Targets: >= 1.8x from 1 to 2 workers on 2 cores; on 2 workers, per worker, start-up and
 report included, >= 20x real time with sensors and >= 200x with ground truth (issue 12);
 the paper campaign under 3 minutes.

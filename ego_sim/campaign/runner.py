@@ -362,7 +362,7 @@ def run_campaign(
     with CampaignStore.open(out_dir, campaign_fingerprint(spec), resume=resume, overwrite=overwrite) as store:
         # Solve first, under the limits and on resume too, every rules file and discount of the campaign: one
         # the solver rejects, one that outgrows the limits or one the simulator cannot drive stops the campaign
-        # before any episode runs and before the folder is written; the workers then solve in-process. The
+        # before any episode runs and before the folder is written; a local executor's workers get them solved. The
         # report shows the first one's policy (a resume keeps the one stored with its episodes).
         books = solve_models(spec, limits)
         policy = store.stored_policy() or policy_json(books[0])
