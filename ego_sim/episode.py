@@ -26,8 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from collections.abc import Callable, Iterator, Mapping
-from contextlib import contextmanager
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Protocol
@@ -53,11 +52,12 @@ from ego_sim.validate import check_spec
 from ego_sim.vocabulary import PAPER
 
 if TYPE_CHECKING:
+    from ego_sim.observe_sensors import SensorObserver
     from ego_sim.policy import Limits
     from ego_sim.sensors.camera import Camera
     from ego_sim.traffic import Traffic
     from ego_sim.video import VideoRecorder
-    from ego_sim.world import World
+    from ego_sim.world import CarParams, World
 
 
 FIRST_DECISION_S = 1.0
@@ -127,6 +127,19 @@ def _rulebook(
     return _RULEBOOKS[key]
 
 
+def solved_rulebooks() -> dict[tuple[object, ...], Rulebook]:
+    """The rulebooks this process has solved, keyed by their files (path, modification time) and settings:
+    for a campaign's worker processes to adopt (:func:`adopt_rulebooks`) instead of solving them again."""
+    return dict(_RULEBOOKS)
+
+
+def adopt_rulebooks(books: Mapping[tuple[object, ...], Rulebook]) -> None:
+    """Use ``books`` (another process's :func:`solved_rulebooks`) for episodes on the same files and
+    settings; a file changed since has another key and is solved anew."""
+    for key, book in books.items():
+        _RULEBOOKS.setdefault(key, book)
+
+
 def reference_rulebook(spec: EpisodeSpec, limits: Limits | None = None) -> Rulebook | None:
     """The model every decision is scored against (``spec.reference``, its vocabulary beside it), or None."""
     if spec.reference is None:
@@ -153,28 +166,94 @@ class PolicyLookup(Protocol):
 
 
 class _Timer:
-    __slots__ = ("seconds",)
+    """Wall time per stage: :meth:`start` a lap, then :meth:`lap` gives the time since to a stage and starts
+    the next (a tenth of a context manager's cost, which was 5 % of a ground-truth step)."""
+
+    __slots__ = ("_t0", "seconds")
 
     def __init__(self) -> None:
         self.seconds: dict[str, float] = {}
+        self._t0 = time.perf_counter()
 
-    @contextmanager
-    def __call__(self, stage: str) -> Iterator[None]:
-        t0 = time.perf_counter()
-        try:
-            yield
-        finally:
-            self.seconds[stage] = self.seconds.get(stage, 0.0) + time.perf_counter() - t0
+    def start(self) -> None:
+        self._t0 = time.perf_counter()
+
+    def lap(self, stage: str) -> None:
+        now = time.perf_counter()
+        seconds = self.seconds
+        seconds[stage] = seconds.get(stage, 0.0) + now - self._t0
+        self._t0 = now
+
+
+class Reuse:
+    """What a process keeps from one episode to the next (a campaign worker's): the MuJoCo world,
+    compiled once for a road, camera, lidar and ego car and reset to each episode's start
+    (:meth:`World.reset`), and the sensors on it with their GL context
+    (:meth:`SensorObserver.restart`). Each episode then starts from what a new world and new
+    sensors would give it, bit for bit. An episode that fails drops everything (:meth:`close`):
+    the next one builds afresh.
+    """
+
+    def __init__(self) -> None:
+        self._world: World | None = None
+        self._world_key: tuple[object, ...] = ()
+        self._observer: SensorObserver | None = None
+        self._observer_key: tuple[object, ...] = ()
+
+    def world(self, road: RoadGeometry, start: EgoPose, camera: CameraSpec, lidar: LidarSpec, car: CarParams) -> World:
+        """The world for an episode on ``road`` with the ego at ``start``: the last one reset, or a new one."""
+        from ego_sim.world import World
+
+        key = (road, camera, lidar, car)
+        if self._world is not None and self._world_key == key:
+            self._world.reset(start)
+            return self._world
+        self.close()
+        self._world, self._world_key = World(road, ego_start=start, camera=camera, lidar=lidar, car=car), key
+        return self._world
+
+    def sensors(
+        self, world: World, camera: CameraSpec, lidar: LidarSpec, seed: int, car: vtypes.VehicleType
+    ) -> SensorObserver:
+        """Sensors and perception on ``world`` drawing from ``seed``: the last ones restarted, or new ones."""
+        from ego_sim.observe_sensors import SensorObserver
+
+        key = (world, camera, lidar, car)
+        if self._observer is not None and self._observer_key == key:
+            self._observer.restart(seed)
+            return self._observer
+        self.close_sensors()
+        self._observer = SensorObserver(world, camera, lidar, seed, car=car)
+        self._observer_key = key
+        return self._observer
+
+    def close_sensors(self) -> None:
+        """Free the kept sensors' GL context (before another camera opens one: MuJoCo renders garbage from
+        a second context while one is open)."""
+        observer, self._observer, self._observer_key = self._observer, None, ()
+        if observer is not None:
+            observer.close()
+
+    def close(self) -> None:
+        """Forget the world and free the sensors."""
+        self.close_sensors()
+        self._world, self._world_key = None, ()
 
 
 def run_episode(
-    spec: EpisodeSpec, *, progress: Callable[[float], None] | None = None, limits: Limits | None = None
+    spec: EpisodeSpec,
+    *,
+    progress: Callable[[float], None] | None = None,
+    limits: Limits | None = None,
+    reuse: Reuse | None = None,
 ) -> EpisodeResult:
     """Play one episode and report it. User mistakes raise UserError before it starts; anything else
     that fails inside the episode ends it with ``end_reason = "error: ..."`` (the result so far is kept).
 
     ``limits`` solves the rules file in a limited child process (``ego-sim run``); a campaign's
     workers pass none: their campaign solved the same file under limits before it started them.
+    ``reuse``: the world and sensors kept from this process's last episode (a campaign worker's);
+    it keeps this episode's in turn, unless the episode failed.
     """
     spec = check_spec(spec)
     wall0 = time.perf_counter()
@@ -182,14 +261,19 @@ def run_episode(
     builtin = builtin_policy(spec)
     # A built-in decides on the paper's fluents; a state scene is still placed from the rules file's vocabulary.
     book = rulebook_of(spec, limits) if builtin is None or spec.kind == "state" else None
+    finished = False
     try:
-        _Episode(spec, book, builtin, result).run(progress)
+        _Episode(spec, book, builtin, result, reuse).run(progress)
+        finished = True
     except UserError:
         raise
     except EpisodeError as exc:
         result.end_reason = f"error: {exc}"
     except Exception as exc:  # anything else ends the episode with its reason recorded
         result.end_reason = f"error: {type(exc).__name__}: {exc}"
+    finally:
+        if reuse is not None and not finished:  # whatever it left half done is not the next episode's start
+            reuse.close()
     result.wall_time_s = time.perf_counter() - wall0
     return result
 
@@ -210,9 +294,15 @@ class _Parts:
 
 class _Episode:
     def __init__(
-        self, spec: EpisodeSpec, book: Rulebook | None, builtin: PolicyLookup | None, result: EpisodeResult
+        self,
+        spec: EpisodeSpec,
+        book: Rulebook | None,
+        builtin: PolicyLookup | None,
+        result: EpisodeResult,
+        reuse: Reuse | None = None,
     ) -> None:
         self.spec = spec
+        self.reuse = reuse
         self.book, self.builtin = book, builtin
         self._builtin_decide = None if builtin is None else behavior.paper_decider(builtin.action)
         self.result = result
@@ -249,7 +339,10 @@ class _Episode:
                 )
             start, scenario_ids = self._populate(traffic, road)
             car = CarParams(length_m=self.ego.length_m, width_m=self.ego.width_m)
-            world = World(road, ego_start=start, camera=self.camera_spec, lidar=self.lidar_spec, car=car)
+            if self.reuse is None:
+                world = World(road, ego_start=start, camera=self.camera_spec, lidar=self.lidar_spec, car=car)
+            else:
+                world = self.reuse.world(road, start, self.camera_spec, self.lidar_spec, car)
             observer = self._observer(world, road)
             config = behavior.DriverConfig(
                 cruise_mps=spec.band.ego_cruise_mps, other_length_m=self.car.length_m, ego_length_m=self.ego.length_m
@@ -287,7 +380,8 @@ class _Episode:
                     parts.video.close()
                 if self.video_camera is not None:  # the clean camera made for a ground-truth video
                     self.video_camera.close()
-                observer.close()
+                if self.reuse is None:  # else kept for the next episode (closed there if this one failed)
+                    observer.close()
             recorder.finish(t, pose, driver.counters, observer.velocity_rmse_mps())
             if self.director is not None:
                 self.result.event_time_s = self.director.event_s
@@ -315,35 +409,39 @@ class _Episode:
         camera_period_s = 1.0 / self.camera_spec.rate_hz
         t, pose, steer_rad, s = 0.0, p.world.ego_pose(), 0.0, None
         for k in range(round(self.spec.duration_s / dt)):
-            with timer(Stage.SUMO):
-                vehicles = p.traffic.step()  # SUMO moves the other cars
-                if p.recorder.sumo(len(p.traffic.collisions()), p.traffic.lost_vehicles()):
-                    break  # it lost a scenario car
-                if p.director is not None:  # the scenario's cars brake, cut in, ... at its moments
-                    p.director.update(p.traffic.time_s, pose, {v.id: v for v in vehicles}, p.traffic)
-            with timer(Stage.SYNC):
-                p.world.mirror(vehicles)  # ... and they appear in MuJoCo
-            with timer(Stage.PERCEPTION):
-                obs = p.observer.observe(t, pose, vehicles)  # sense + perceive, when a sensor is due
-                s = self._believe(p, obs, pose, s)  # the believed lane and the regions around it
-            with timer(Stage.DECISION):
-                if decisions.due(t):  # the policy, when a decision is due
-                    p.recorder.decision(t, p.driver.decide(s), s, pose, vehicles)
-            with timer(Stage.CONTROL):
-                command = p.driver.step(s, dt)  # the behavior FSM: speed and target lane
-                if obs.lanes_new:
-                    steer_rad = p.keeper.steer(command.target_lane, camera_period_s)  # eq. 8
+            timer.start()
+            vehicles = p.traffic.step()  # SUMO moves the other cars
+            if p.recorder.sumo(len(p.traffic.collisions()), p.traffic.lost_vehicles()):
+                timer.lap(Stage.SUMO)
+                break  # it lost a scenario car
+            if p.director is not None:  # the scenario's cars brake, cut in, ... at its moments
+                p.director.update(p.traffic.time_s, pose, {v.id: v for v in vehicles}, p.traffic)
+            timer.lap(Stage.SUMO)
+            p.world.mirror(vehicles)  # ... and they appear in MuJoCo
+            timer.lap(Stage.SYNC)
+            obs = p.observer.observe(t, pose, vehicles)  # sense + perceive, when a sensor is due
+            s = self._believe(p, obs, pose, s)  # the believed lane and the regions around it
+            timer.lap(Stage.PERCEPTION)
+            if decisions.due(t):  # the policy, when a decision is due
+                p.recorder.decision(t, p.driver.decide(s), s, pose, vehicles)
+            timer.lap(Stage.DECISION)
+            command = p.driver.step(s, dt)  # the behavior FSM: speed and target lane
+            if obs.lanes_new:
+                steer_rad = p.keeper.steer(command.target_lane, camera_period_s)  # eq. 8
+            timer.lap(Stage.CONTROL)
             if p.video is not None and obs.lanes_new:
                 self._film(p.video, p, t, obs, command, s, pose)
-            with timer(Stage.MUJOCO):
-                p.world.step(Controls(command.speed_mps, steer_rad), dt)  # MuJoCo integrates the ego car
-                pose, contacts = p.world.ego_pose(), p.world.ego_contacts()
-            with timer(Stage.SYNC):
-                p.traffic.move_ego(pose)  # SUMO's drivers see the ego
+                timer.start()
+            p.world.step(Controls(command.speed_mps, steer_rad), dt)  # MuJoCo integrates the ego car
+            pose, contacts = p.world.ego_pose(), p.world.ego_contacts()
+            timer.lap(Stage.MUJOCO)
+            p.traffic.move_ego(pose)  # SUMO's drivers see the ego
+            timer.lap(Stage.SYNC)
             t = (k + 1) * dt
-            with timer(Stage.RECORD):
-                if p.recorder.step(t, pose, vehicles, command, steer_rad, s, obs, p.keeper.errors, contacts):
-                    break  # a crash, off the road, or at its end
+            if p.recorder.step(t, pose, vehicles, command, steer_rad, s, obs, p.keeper.errors, contacts):
+                timer.lap(Stage.RECORD)
+                break  # a crash, off the road, or at its end
+            timer.lap(Stage.RECORD)
             if progress is not None and k % 20 == 0:
                 progress(t)
         return t, pose
@@ -474,6 +572,8 @@ class _Episode:
 
         camera = observer.camera
         if camera is None:  # ground truth: a clean camera just for the video
+            if self.reuse is not None:
+                self.reuse.close_sensors()  # the only GL context open while it films
             clean = dataclasses.replace(self.camera_spec, noise_std_frac=0.0)
             camera = self.video_camera = Camera(world, clean, seeding.stream(0, "video"))
         return VideoRecorder(self.spec.video_path, camera, road, fps=self.camera_spec.rate_hz, car=self.car)
@@ -481,6 +581,8 @@ class _Episode:
     def _observer(self, world: World, road: RoadGeometry) -> Observer:
         if self.spec.perception == "ground_truth":
             return GroundTruthObserver(road, self.camera_spec, self.camera_spec.rate_hz, self.lidar_spec.rate_hz)
+        if self.reuse is not None:
+            return self.reuse.sensors(world, self.camera_spec, self.lidar_spec, self.spec.seed, self.car)
         from ego_sim.observe_sensors import SensorObserver
 
         return SensorObserver(world, self.camera_spec, self.lidar_spec, self.spec.seed, car=self.car)

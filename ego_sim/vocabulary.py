@@ -284,6 +284,47 @@ def evaluate(
     return out
 
 
+def evaluate_cars(
+    vocabulary: Vocabulary,
+    cars: Sequence[tuple[float, float, float]],
+    *,
+    ego_lane: int,
+    n_lanes: int,
+    lane_width_m: float,
+) -> dict[str, bool]:
+    """:func:`evaluate` on each car's ``(x_m, y_m, vx_mps)``: the few cars of a decision one by one in Python
+    floats, the same IEEE arithmetic as the array functions above and so the same truth values (tested), at
+    a tenth of numpy's per-call cost. A car with a value that is not finite goes the array way."""
+    if not all(math.isfinite(v) for car in cars for v in car):
+        xs, ys, vxs = (np.array([car[i] for car in cars], dtype=np.float64) for i in range(3))
+        return evaluate(vocabulary, xs, ys, vxs, ego_lane=ego_lane, n_lanes=n_lanes, lane_width_m=lane_width_m)
+    w = lane_width_m
+    half = w / 2
+    # lane_offset_of, per car
+    lanes = [math.floor((y + half) / w) if y >= 0 else -math.floor((-y + half) / w) for _, y, _ in cars]
+    out: dict[str, bool] = {}
+    for f in vocabulary.fluents:
+        if isinstance(f, LaneFluent):
+            out[f.name] = ego_lane == f.lane_index
+            continue
+        hit = False
+        if lane_exists(f, ego_lane, n_lanes):
+            for (x, _, vx), lane in zip(cars, lanes, strict=True):
+                if not (lane == f.lane_offset and f.from_m <= x <= f.to_m):  # in_region
+                    continue
+                if f.by_mps is not None:  # slower
+                    hit = vx <= -f.by_mps
+                elif f.ttc_s is not None:  # closing_within
+                    closing_mps = -vx if x >= 0 else vx
+                    hit = closing_mps > 0 and max(abs(x) - CAR_LENGTH_M, 0.0) <= f.ttc_s * closing_mps
+                else:
+                    hit = True
+                if hit:
+                    break
+        out[f.name] = holds_given(f, hit)
+    return out
+
+
 # --- Reading -----------------------------------------------------------------
 
 _REGION_KEYS = {"lane", "from_m", "to_m", "holds", "by_mps", "ttc_s"}
