@@ -9,13 +9,20 @@ from __future__ import annotations
 
 import math
 
+import cv2
 import numpy as np
 import pytest
 from test_perception_synth import render_road
 
 from ego_sim.control.lateral import LaneKeeper
 from ego_sim.errors import UserError
-from ego_sim.geometry.camera import Line, ground_line_from_image_line, image_line_of_ground_line
+from ego_sim.geometry.camera import (
+    Line,
+    ground_line_from_image_line,
+    horizon_row,
+    image_line_of_ground_line,
+    u_at_row,
+)
 from ego_sim.perception import lanes
 from ego_sim.types import CameraSpec, LaneEstimate
 from ego_sim.world import CarParams
@@ -123,6 +130,103 @@ def test_detect_lanes_other_camera() -> None:
     est = lanes.detect_lanes(img, spec, 0.0)
     assert_on_road(est.left, W / 2 - 0.3, 0.0, spec)
     assert_on_road(est.right, -W / 2 - 0.3, 0.0, spec)
+
+
+# --------------------------------------------------------------------------- the same numbers, computed faster
+
+
+def _whole_frame_roi_edges(img: np.ndarray, spec: CameraSpec, p: lanes.LaneDetectorParams) -> np.ndarray:
+    """The paper's Fig. 4 steps on the whole frame: gray, blur, Canny, the triangular ROI."""
+    blur = cv2.GaussianBlur(cv2.cvtColor(img, cv2.COLOR_RGB2GRAY), (0, 0), p.blur_sigma_px)
+    return cv2.Canny(blur, p.canny_low, p.canny_high) & lanes._roi_mask(spec, p.roi_half_width_m, 4.0)
+
+
+def _roi_edges(img: np.ndarray, spec: CameraSpec, p: lanes.LaneDetectorParams) -> np.ndarray:
+    top = lanes._crop_row(spec, p.roi_half_width_m, p.blur_sigma_px)
+    return lanes._roi_edges(img, lanes._blurred(img, spec, p, top), spec, p, top)
+
+
+def _pole_frame(spec: CameraSpec, p: lanes.LaneDetectorParams) -> np.ndarray:
+    """A gray frame with a vertical stripe down its middle: bright (a strong edge) above the cropped rows,
+    faint (weak edges only) from the cut down, so only hysteresis from above keeps its lower part."""
+    top = lanes._crop_row(spec, p.roi_half_width_m, p.blur_sigma_px)
+    gray = np.full((spec.height_px, spec.width_px), 90, dtype=np.uint8)
+    gray[:top, 155:165] = 200
+    gray[top:, 155:165] = 150
+    return np.repeat(gray[:, :, None], 3, axis=2)
+
+
+@pytest.mark.parametrize("sigma_px", [1.6, 3.0])
+@pytest.mark.parametrize("frame", ["road", "cars", "other_camera", "pole"])
+def test_roi_edges_are_the_whole_frames(frame: str, sigma_px: float) -> None:
+    """Blur and Canny on the rows from just above the ROI down give the whole frame's edges inside the ROI."""
+    spec = (
+        CameraSpec(width_px=640, height_px=480, fovy_deg=50.0, pitch_down_rad=0.15) if frame == "other_camera" else SPEC
+    )
+    p = lanes.LaneDetectorParams(blur_sigma_px=sigma_px)
+    rng = np.random.default_rng(4)
+    img = {
+        "road": lambda: render_road(spec, rng, ego_offset_m=0.4, dash_phase_m=2.0),
+        "cars": lambda: render_road(spec, rng, cars_xy_m=[(7.0, 0.0), (9.0, W), (12.0, -W)]),
+        "other_camera": lambda: render_road(spec, rng, heading_rad=0.08),
+        "pole": lambda: _pole_frame(spec, p),
+    }[frame]()
+    want = _whole_frame_roi_edges(img, spec, p)
+    assert np.count_nonzero(want) > 100
+    np.testing.assert_array_equal(_roi_edges(img, spec, p), want)
+
+
+@pytest.mark.parametrize("sigma_px", [1.6, 3.0])
+def test_the_pole_frame_needs_the_whole_frame(sigma_px: float) -> None:
+    """Canny on the cut frame alone loses the pole's faint part (no strong edge left to chain it to): the
+    check of the cut is what keeps :func:`lanes._roi_edges` exact there."""
+    p = lanes.LaneDetectorParams(blur_sigma_px=sigma_px)
+    img = _pole_frame(SPEC, p)
+    top = lanes._crop_row(SPEC, p.roi_half_width_m, p.blur_sigma_px)
+    cut = np.zeros(img.shape[:2], dtype=np.uint8)
+    cut[top:] = cv2.Canny(lanes._blurred(img, SPEC, p, top)[top:], p.canny_low, p.canny_high)
+    cut &= lanes._roi_mask(SPEC, p.roi_half_width_m, 4.0)
+    assert np.count_nonzero(cut) < np.count_nonzero(_whole_frame_roi_edges(img, SPEC, p))
+
+
+def _dense_band_pixels(line: Line, blur: np.ndarray, vh: float, half_band_m: float, px_per_m: float) -> tuple:
+    """:func:`lanes._band_pixels` written out over a rectangle of candidate pixels per row."""
+    h, w = blur.shape
+    u_h, u_b = u_at_row(line, vh, SPEC), u_at_row(line, float(h - 1), SPEC)
+    rows, frac, half = lanes._band_rows(h, vh, half_band_m, px_per_m)
+    u_c = u_h + frac * (u_b - u_h)
+    ok = (u_c - half >= 0.0) & (u_c + half <= w - 1.0)
+    rows, u_c, half = rows[ok], u_c[ok], half[ok]
+    if len(rows) == 0:
+        return np.zeros(0), np.zeros(0), np.zeros(0)
+    reach = math.ceil(half.max())
+    uu = np.rint(u_c)[:, None] + np.arange(-reach, reach + 1)[None, :]
+    inside = (np.abs(uu - u_c[:, None]) <= half[:, None]) & (uu >= 0) & (uu <= w - 1)
+    vals = blur[rows.astype(int)[:, None], np.clip(uu, 0, w - 1).astype(int)].astype(np.float64)
+    bg = np.where(inside, vals, np.inf).min(axis=1)
+    weight = np.where(inside, vals - bg[:, None] - 30.0, 0.0)
+    keep = weight > 0
+    return uu[keep], np.repeat(rows, np.count_nonzero(keep, axis=1)), weight[keep]
+
+
+def test_band_pixels_are_the_dense_bands() -> None:
+    """The stripe's pixels, in the order its fit sums them, for lines across the frame and partly out of it."""
+    p = lanes.LaneDetectorParams()
+    vh = horizon_row(SPEC)
+    px_per_m = lanes._px_per_m_at_bottom(SPEC)
+    rng = np.random.default_rng(5)
+    blur = lanes._blurred(render_road(SPEC, rng, ego_offset_m=0.2, dash_phase_m=3.0), SPEC, p)
+    seen_partial = 0
+    for y_m in np.linspace(-9.0, 9.0, 37):
+        for heading_rad in (-0.2, 0.0, 0.15):
+            line = image_line_of_ground_line(float(y_m), SPEC, heading_rad=heading_rad)
+            got = lanes._band_pixels(line, blur, SPEC, vh, half_band_m=p.refine_half_band_m, px_per_m=px_per_m)
+            want = _dense_band_pixels(line, blur, vh, p.refine_half_band_m, px_per_m)
+            for g, x in zip(got, want, strict=True):
+                assert g.dtype == x.dtype
+                np.testing.assert_array_equal(g, x)
+            seen_partial += 0 < len(np.unique(got[1])) < 100
+    assert seen_partial > 0
 
 
 # --------------------------------------------------------------------------- eq. 8 on detected lines

@@ -109,8 +109,36 @@ class LaneDetectorParams:
     lane_width_m: float = 3.2
 
 
-def _blurred(image: npt.NDArray[np.uint8], spec: CameraSpec, params: LaneDetectorParams) -> npt.NDArray[np.uint8]:
-    """The frame in gray, blurred (every later step reads this), after checking it is the camera's."""
+_CROP_EXTRA_PX = 8
+"""Rows above the ROI's top row that are blurred and edge-detected beyond those the edges inside it
+depend on (:func:`_crop_row`)."""
+
+
+def _blur_reach_px(sigma_px: float) -> int:
+    """How far a blurred pixel reads on each side [px]: half of the kernel ``cv2.GaussianBlur`` takes for
+    an 8-bit image given only sigma (``round(6 sigma + 1)``, made odd)."""
+    return (round(sigma_px * 6 + 1) | 1) // 2
+
+
+@functools.lru_cache(maxsize=16)
+def _crop_row(spec: CameraSpec, roi_half_width_m: float, blur_sigma_px: float) -> int:
+    """The first image row lane detection reads (0: the whole frame).
+
+    Below row ``top + r`` of a frame cut at ``top`` the blur is the whole frame's (``r``:
+    :func:`_blur_reach_px`), below ``top + r + 1`` Canny's Sobel gradients, below ``top + r + 2``
+    its non-maximum suppression, hence its edge candidates; only its hysteresis can chain across the
+    cut, which :func:`_roi_edges` checks on row ``top + r + 2``. The cut is ``_CROP_EXTRA_PX`` rows
+    higher than the ROI's top row needs.
+    """
+    mask = _roi_mask(spec, roi_half_width_m, apex_margin_px=4.0)
+    rows = np.flatnonzero(mask.any(axis=1))
+    first = int(rows[0]) if len(rows) else 0
+    top = first - (_blur_reach_px(blur_sigma_px) + 3 + _CROP_EXTRA_PX)
+    return top if top > 0 else 0
+
+
+def _checked(image: npt.NDArray[np.uint8], spec: CameraSpec) -> None:
+    """That ``image`` is a frame of the camera ``spec``, else a :class:`UserError`."""
     if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
         raise UserError(
             f"expected a (H, W, 3) uint8 RGB image, got shape {image.shape} dtype {image.dtype}", where="detect_lanes"
@@ -120,23 +148,68 @@ def _blurred(image: npt.NDArray[np.uint8], spec: CameraSpec, params: LaneDetecto
         raise UserError(
             f"image is {w}x{h} px but the camera spec says {spec.width_px}x{spec.height_px}", where="detect_lanes"
         )
-    gray = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
-    return np.asarray(cv2.GaussianBlur(gray, (0, 0), params.blur_sigma_px), dtype=np.uint8)
 
 
-def _rough_lines(blur: npt.NDArray[np.uint8], spec: CameraSpec, params: LaneDetectorParams) -> list[Line]:
-    """The distinct Hough lines of the blurred frame (strongest first, unrefined).
+def _blurred(
+    image: npt.NDArray[np.uint8], spec: CameraSpec, params: LaneDetectorParams, top: int = 0
+) -> npt.NDArray[np.uint8]:
+    """The frame in gray, blurred (every later step reads this), after checking it is the camera's.
 
-    Steps: Canny; the triangular ROI; ``cv2.HoughLines``
+    Only rows from ``top`` down are computed (the rows above are 0); from ``top +``
+    :func:`_blur_reach_px` down they are the whole frame's blur bit for bit (the blur is per pixel,
+    over its neighbourhood).
+    """
+    _checked(image, spec)
+    blur = np.zeros(image.shape[:2], dtype=np.uint8)
+    gray = cv2.cvtColor(image[top:], cv2.COLOR_RGB2GRAY)
+    cv2.GaussianBlur(gray, (0, 0), params.blur_sigma_px, dst=blur[top:])
+    return blur
+
+
+def _roi_edges(
+    image: npt.NDArray[np.uint8],
+    blur: npt.NDArray[np.uint8],
+    spec: CameraSpec,
+    params: LaneDetectorParams,
+    top: int,
+) -> npt.NDArray[np.uint8]:
+    """Canny's edges inside the triangular ROI, full frame size: those of the whole frame bit for bit.
+
+    Canny runs on ``blur``'s rows from ``top`` (:func:`_crop_row`) down. Below row ``g = top + r + 2``
+    (``r``: :func:`_blur_reach_px`) its edge candidates are the whole frame's; hysteresis could still
+    link a weak edge there to a strong one above through row ``g``, so if any pixel of row ``g`` has a
+    gradient reaching ``canny_low`` (Canny's own Sobel, either border rule), the whole frame's blur and
+    Canny are run instead.
+    """
+    mask = _roi_mask(spec, params.roi_half_width_m, apex_margin_px=4.0)
+    edges = np.zeros_like(blur)
+    if top > 0:
+        g = top + _blur_reach_px(params.blur_sigma_px) + 2
+        strip = blur[g - 1 : g + 2]
+        grad = 0
+        for border in (cv2.BORDER_REPLICATE, cv2.BORDER_REFLECT_101):
+            dx = cv2.Sobel(strip, cv2.CV_16S, 1, 0, ksize=3, borderType=border)[1].astype(np.int32)
+            dy = cv2.Sobel(strip, cv2.CV_16S, 0, 1, ksize=3, borderType=border)[1].astype(np.int32)
+            grad = max(grad, int((np.abs(dx) + np.abs(dy)).max()))
+        if grad >= params.canny_low:
+            top = 0
+            blur = _blurred(image, spec, params)
+    cv2.Canny(blur[top:], params.canny_low, params.canny_high, edges=edges[top:])
+    edges &= mask
+    return edges
+
+
+def _rough_lines(edges: npt.NDArray[np.uint8], spec: CameraSpec, params: LaneDetectorParams) -> list[Line]:
+    """The distinct Hough lines of the ROI's edges (strongest first, unrefined).
+
+    Steps (after Canny and the triangular ROI, :func:`_roi_edges`): ``cv2.HoughLines``
     (1 px, 1 deg bins); keep lines steeper than 10 deg from horizontal that
     vanish near the horizon's centre; in vote order, suppress every line that
     comes within ``nms_half_width_m`` of road of a stronger one or crosses it in
     the lower image (the other edge of the same stripe, neighbouring bins, chords
     across a stripe's wide near end).
     """
-    h = blur.shape[0]
-    edges = np.asarray(cv2.Canny(blur, params.canny_low, params.canny_high), dtype=np.uint8)
-    edges &= _roi_mask(spec, params.roi_half_width_m, apex_margin_px=4.0)
+    h = edges.shape[0]
     votes = params.hough_votes if params.hough_votes is not None else max(10, int(0.08 * h))
     raw = cv2.HoughLines(edges, 1.0, math.pi / 180.0, votes)
     px_per_m = _px_per_m_at_bottom(spec)
@@ -216,22 +289,60 @@ def _band_pixels(
     empty = np.zeros(0)
     if not (math.isfinite(u_h) and math.isfinite(u_b)):
         return empty, empty, empty
-    rows, frac, half = _band_rows(h, vh, half_band_m, px_per_m)
+    _, frac, half = _band_rows(h, vh, half_band_m, px_per_m)
     u_c = u_h + frac * (u_b - u_h)
     ok = (u_c - half >= 0.0) & (u_c + half <= w - 1.0)
-    rows, u_c, half = rows[ok], u_c[ok], half[ok]
-    if len(rows) == 0:
+    if not ok.any():
         return empty, empty, empty
-    reach = math.ceil(half.max())
-    k = np.arange(-reach, reach + 1)
-    uu = np.rint(u_c)[:, None] + k[None, :]
-    inside = (np.abs(uu - u_c[:, None]) <= half[:, None]) & (uu >= 0) & (uu <= w - 1)
-    flat = rows.astype(np.int64)[:, None] * w + np.clip(uu, 0, w - 1).astype(np.int64)
-    vals = blur.reshape(-1).take(flat).astype(np.float64)
-    bg = np.where(inside, vals, np.inf).min(axis=1)
-    weight = np.where(inside, vals - bg[:, None] - 30.0, 0.0)
-    keep = weight > 0
-    return uu[keep], np.repeat(rows, np.count_nonzero(keep, axis=1)), weight[keep]
+    # Each row's candidate columns: its band's centre pixel +- its own reach (ceil of its
+    # half-width), the rows one after the other (row-major, columns ascending, as the stripe's
+    # fit sums them).
+    band = _band_offsets(h, w, vh, half_band_m, px_per_m)
+    if ok.all():
+        first, length, k, half_e, base = band.first, band.length, band.k, band.half, band.base
+    else:
+        sel = np.repeat(ok, band.length)
+        length = band.length[ok]
+        first = np.cumsum(length) - length
+        k, half_e, base = band.k[sel], band.half[sel], band.base[sel]
+    u_ce = np.repeat(u_c[ok], length)
+    uu = np.rint(u_ce)
+    uu += k
+    # A pixel within the half-width of a row whose whole band is in the image is in the image.
+    inside = np.abs(uu - u_ce) <= half_e
+    vals = blur.reshape(-1).take(base + uu.astype(np.int64), mode="clip")
+    # The asphalt: each row's darkest pixel inside (every row has some, its half-width being >= 2 px).
+    bg = np.minimum.reduceat(np.where(inside, vals, 255), first)
+    above = vals.astype(np.int16) - np.repeat(bg, length)
+    keep = inside & (above > 30)
+    return uu[keep], (base[keep] // w).astype(np.float64), (above[keep] - 30).astype(np.float64)
+
+
+@dataclass(frozen=True, slots=True)
+class _Band:
+    """The candidate pixels of a band over :func:`_band_rows`' rows, flattened row by row (read-only
+    arrays): per row its first element and count; per element its column offset from the row's
+    centre pixel [px], the row's half-width [px] and the row's first index in the flattened image."""
+
+    first: npt.NDArray[np.int64]
+    length: npt.NDArray[np.int64]
+    k: FloatArray
+    half: FloatArray
+    base: npt.NDArray[np.int64]
+
+
+@functools.lru_cache(maxsize=64)
+def _band_offsets(h: int, w: int, vh: float, half_band_m: float, px_per_m: float) -> _Band:
+    """:class:`_Band` of a ``w`` px wide image ``h`` rows high (see :func:`_band_rows`)."""
+    rows, _, half = _band_rows(h, vh, half_band_m, px_per_m)
+    reach = np.ceil(half).astype(np.int64)
+    length = 2 * reach + 1
+    first = np.cumsum(length) - length
+    k = (np.arange(int(length.sum())) - np.repeat(first + reach, length)).astype(np.float64)
+    band = _Band(first, length, k, np.repeat(half, length), np.repeat(rows.astype(np.int64) * w, length))
+    for a in (band.first, band.length, band.k, band.half, band.base):
+        a.flags.writeable = False
+    return band
 
 
 @functools.lru_cache(maxsize=64)
@@ -390,12 +501,16 @@ def detect_lanes(
         horizon row (their common vanishing point on a flat straight road).
     """
     p = params or LaneDetectorParams()
-    return _detect(_blurred(image, spec, p), spec, time_s, p)
+    top = _crop_row(spec, p.roi_half_width_m, p.blur_sigma_px)
+    blur = _blurred(image, spec, p, top)
+    return _detect(_roi_edges(image, blur, spec, p, top), blur, spec, time_s, p)
 
 
-def _detect(blur: npt.NDArray[np.uint8], spec: CameraSpec, time_s: float, p: LaneDetectorParams) -> LaneEstimate:
-    """:func:`detect_lanes` on the blurred gray frame."""
-    rough = _rough_lines(blur, spec, p)
+def _detect(
+    edges: npt.NDArray[np.uint8], blur: npt.NDArray[np.uint8], spec: CameraSpec, time_s: float, p: LaneDetectorParams
+) -> LaneEstimate:
+    """:func:`detect_lanes` on the ROI's edges and the blurred gray frame (its rows from the ROI's top down)."""
+    rough = _rough_lines(edges, spec, p)
     vh = horizon_row(spec)
     kw = {"half_band_m": p.refine_half_band_m, "px_per_m": _px_per_m_at_bottom(spec)}
 
