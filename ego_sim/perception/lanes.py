@@ -298,37 +298,45 @@ def _band_pixels(
     # half-width), the rows one after the other (row-major, columns ascending, as the stripe's
     # fit sums them).
     band = _band_offsets(h, w, vh, half_band_m, px_per_m)
-    if ok.all():
-        first, length, k, half_e, base = band.first, band.length, band.k, band.half, band.base
+    kept_rows = np.flatnonzero(ok)
+    i0, i1 = int(kept_rows[0]), int(kept_rows[-1]) + 1
+    if i1 - i0 == len(kept_rows):  # one run of rows (the band leaves the image at one end): slices
+        e0, e1 = int(band.first[i0]), int(band.first[i1 - 1] + band.length[i1 - 1])
+        length, u_c = band.length[i0:i1], u_c[i0:i1]
+        first = band.first[i0:i1] - e0
+        k, half_e, base, v = band.k[e0:e1], band.half[e0:e1], band.base[e0:e1], band.v[e0:e1]
     else:
         sel = np.repeat(ok, band.length)
-        length = band.length[ok]
+        length, u_c = band.length[ok], u_c[ok]
         first = np.cumsum(length) - length
-        k, half_e, base = band.k[sel], band.half[sel], band.base[sel]
-    u_ce = np.repeat(u_c[ok], length)
+        k, half_e, base, v = band.k[sel], band.half[sel], band.base[sel], band.v[sel]
+    u_ce = np.repeat(u_c, length)
     uu = np.rint(u_ce)
     uu += k
     # A pixel within the half-width of a row whose whole band is in the image is in the image.
-    inside = np.abs(uu - u_ce) <= half_e
+    outside = np.abs(uu - u_ce) > half_e
     vals = blur.reshape(-1).take(base + uu.astype(np.int64), mode="clip")
     # The asphalt: each row's darkest pixel inside (every row has some, its half-width being >= 2 px).
-    bg = np.minimum.reduceat(np.where(inside, vals, 255), first)
+    bg = np.minimum.reduceat(vals | outside.view(np.uint8) * np.uint8(255), first)
     above = vals.astype(np.int16) - np.repeat(bg, length)
-    keep = inside & (above > 30)
-    return uu[keep], (base[keep] // w).astype(np.float64), (above[keep] - 30).astype(np.float64)
+    above[outside] = 0
+    keep = np.flatnonzero(above > 30)
+    return uu.take(keep), v.take(keep), above.take(keep) - 30.0
 
 
 @dataclass(frozen=True, slots=True)
 class _Band:
     """The candidate pixels of a band over :func:`_band_rows`' rows, flattened row by row (read-only
     arrays): per row its first element and count; per element its column offset from the row's
-    centre pixel [px], the row's half-width [px] and the row's first index in the flattened image."""
+    centre pixel [px], the row's half-width [px], the row's first index in the flattened image and
+    the row [px]."""
 
     first: npt.NDArray[np.int64]
     length: npt.NDArray[np.int64]
     k: FloatArray
     half: FloatArray
     base: npt.NDArray[np.int64]
+    v: FloatArray
 
 
 @functools.lru_cache(maxsize=64)
@@ -339,8 +347,10 @@ def _band_offsets(h: int, w: int, vh: float, half_band_m: float, px_per_m: float
     length = 2 * reach + 1
     first = np.cumsum(length) - length
     k = (np.arange(int(length.sum())) - np.repeat(first + reach, length)).astype(np.float64)
-    band = _Band(first, length, k, np.repeat(half, length), np.repeat(rows.astype(np.int64) * w, length))
-    for a in (band.first, band.length, band.k, band.half, band.base):
+    band = _Band(
+        first, length, k, np.repeat(half, length), np.repeat(rows.astype(np.int64) * w, length), np.repeat(rows, length)
+    )
+    for a in (band.first, band.length, band.k, band.half, band.base, band.v):
         a.flags.writeable = False
     return band
 
