@@ -248,8 +248,12 @@ def _merge_fitting(
     if len(groups) < 2:
         return groups
     max_x, max_y = length_m + slack_m, width_m + slack_m
-    lo = [xy[g].min(axis=0).tolist() for g in groups]
-    hi = [xy[g].max(axis=0).tolist() for g in groups]
+    # Every group's extent at once: its points one group after the other.
+    sizes = np.array([len(g) for g in groups], dtype=np.int64)
+    first = np.cumsum(sizes) - sizes
+    members = xy[np.concatenate(groups)]
+    lo = np.minimum.reduceat(members, first, axis=0).tolist()
+    hi = np.maximum.reduceat(members, first, axis=0).tolist()
     while len(groups) > 1:
         best, pick = math.inf, None
         n = len(groups)
@@ -357,10 +361,11 @@ def cluster(
         car_length_m=car_length_m,
         car_width_m=car_width_m,
     )
+    sizes = np.bincount(labels).tolist() if len(labels) else []
     centres = [
         car_centre(pts[labels == c], car_length_m=car_length_m, car_width_m=car_width_m)
-        for c in range(int(labels.max()) + 1 if len(labels) else 0)
-        if np.count_nonzero(labels == c) >= min_points
+        for c, size in enumerate(sizes)
+        if size >= min_points
     ]
     if not centres:
         return np.zeros((0, 2))
