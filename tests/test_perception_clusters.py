@@ -114,3 +114,32 @@ def test_near_pairs_holds_every_pair_within_reach() -> None:
     assert close
     assert close <= found
     assert all(abs(xy[i, 0] - xy[j, 0]) <= 1.5 + 1e-9 for i, j in found)
+
+
+def test_links_dense_and_swept_find_the_same_pairs(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The whole distance matrix (few cells) and the sweep along x (many) link the same cells."""
+    rng = np.random.default_rng(7)
+    cells = rng.normal(0.0, 6.0, size=(120, 2))
+    radius = np.maximum(1.0, 1.5 * np.hypot(cells[:, 0], cells[:, 1]) * np.radians(1.0))
+    dense = {tuple(p) for p in clusters._links(cells, radius).tolist()}
+    monkeypatch.setattr(clusters, "_DENSE_CELLS", 0)
+    swept = {tuple(sorted(p)) for p in clusters._links(cells, radius).tolist()}
+    d = np.hypot(cells[:, None, 0] - cells[None, :, 0], cells[:, None, 1] - cells[None, :, 1])
+    within = {(i, j) for i, j in zip(*np.nonzero(d <= np.maximum.outer(radius, radius)), strict=True) if i < j}
+    assert within
+    assert dense == swept == within
+
+
+def test_components_numbered_by_lowest_node() -> None:
+    # 0-3-5, 1-4, 2 alone: numbered in the order of each component's lowest node.
+    labels = clusters._components(6, np.array([[3, 5], [0, 3], [4, 1]]))
+    assert labels.tolist() == [0, 1, 2, 0, 1, 0]
+    assert clusters._components(3, np.zeros((0, 2), dtype=np.int64)).tolist() == [0, 1, 2]
+
+
+def test_unique_inverse_is_numpys() -> None:
+    key = np.random.default_rng(2).integers(-5, 5, size=40)
+    inverse, m = clusters._unique_inverse(key)
+    keys, expected = np.unique(key, return_inverse=True)
+    assert m == len(keys)
+    assert inverse.tolist() == expected.tolist()

@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import itertools
 import math
 from typing import Any
 
@@ -76,6 +77,8 @@ def car_size_m(length_m: float | None = None, width_m: float | None = None) -> t
 
 
 def _seed_of(rng_or_seed: int | np.random.Generator) -> int:
+    if isinstance(rng_or_seed, int):  # the episode's case: a plain int is tested first
+        return rng_or_seed & 0x7FFFFFFF
     if isinstance(rng_or_seed, np.random.Generator):
         return int(rng_or_seed.integers(0, 2**31 - 1))
     return int(rng_or_seed) & 0x7FFFFFFF
@@ -121,19 +124,15 @@ def cluster_labels(
     ij = np.floor(xy / _GRID_M).astype(np.int64)
     # One integer per cell (cells within +-2**20 * 0.25 m of the ego).
     key = (ij[:, 0] + (1 << 20)) * (1 << 21) + (ij[:, 1] + (1 << 20))
-    cell_keys, inverse = np.unique(key, return_inverse=True)
-    m = len(cell_keys)
+    inverse, m = _unique_inverse(key)
     counts = np.bincount(inverse, minlength=m).astype(np.float64)
     cells = np.column_stack([np.bincount(inverse, weights=xy[:, i], minlength=m) / counts for i in (0, 1)])
     radius = np.maximum(link_m, 1.5 * np.hypot(cells[:, 0], cells[:, 1]) * math.radians(azimuth_step_deg))
-    pairs = _near_pairs(cells, float(radius.max()))
-    if len(pairs):
-        d = np.hypot(*(cells[pairs[:, 0]] - cells[pairs[:, 1]]).T)
-        pairs = pairs[d <= np.maximum(radius[pairs[:, 0]], radius[pairs[:, 1]])]
-    comp = _components(m, pairs)[inverse]
+    comp = _components(m, _links(cells, radius))[inverse]
+    # A stable sort keeps each component's points in ascending order.
     order = np.argsort(comp, kind="stable")
-    bounds = np.flatnonzero(np.diff(comp[order])) + 1
-    groups = [np.sort(g) for g in np.split(order, bounds)]
+    edges = [0, *(np.flatnonzero(np.diff(comp[order])) + 1).tolist(), n]
+    groups = [order[a:b] for a, b in itertools.pairwise(edges)]
     groups = _merge_fitting(groups, xy, car_length_m, car_width_m, slack_m)
     parts: list[IntArray] = []
     for g in groups:
@@ -159,6 +158,45 @@ def cluster_labels(
     if all(len(m) and _fits(xy[m], car_length_m, car_width_m, slack_m) for m in members):
         return km_labels
     return labels
+
+
+_DENSE_CELLS = 160
+"""Up to this many cells, :func:`_links` measures all pairs at once (a scan has a few dozen)."""
+
+
+def _unique_inverse(key: IntArray) -> tuple[IntArray, int]:
+    """(index of each key among the distinct keys in ascending order, how many there are):
+    ``np.unique(key, return_inverse=True)``'s inverse without its bookkeeping."""
+    order = np.argsort(key, kind="stable")
+    sorted_key = key[order]
+    first = np.empty(len(key), dtype=bool)
+    first[:1] = True
+    np.not_equal(sorted_key[1:], sorted_key[:-1], out=first[1:])
+    rank = np.cumsum(first) - 1
+    inverse = np.empty(len(key), dtype=np.int64)
+    inverse[order] = rank
+    return inverse, int(rank[-1]) + 1
+
+
+def _links(cells: FloatArray, radius: FloatArray) -> IntArray:
+    """Index pairs (k, 2) of the ``cells`` closer than the larger of their two link ``radius`` [m].
+
+    Few cells: the whole distance matrix, a handful of NumPy calls. Many: a sweep along x
+    (:func:`_near_pairs`) first. The same pairs either way (in another order): a pair within
+    the larger radius is within the largest in x, and ``hypot`` is the same either way round.
+    """
+    m = len(cells)
+    if m <= _DENSE_CELLS:
+        x, y = cells[:, 0], cells[:, 1]
+        d = np.hypot(x[:, None] - x[None, :], y[:, None] - y[None, :])
+        i, j = np.nonzero(d <= np.maximum.outer(radius, radius))
+        upper = i < j
+        return np.column_stack((i[upper], j[upper]))
+    pairs = _near_pairs(cells, float(radius.max()))
+    if len(pairs):
+        d = np.hypot(*(cells[pairs[:, 0]] - cells[pairs[:, 1]]).T)
+        pairs = pairs[d <= np.maximum(radius[pairs[:, 0]], radius[pairs[:, 1]])]
+    return pairs
 
 
 def _near_pairs(xy: FloatArray, reach_m: float) -> IntArray:
@@ -187,7 +225,8 @@ def _components(n: int, pairs: npt.NDArray[np.integer]) -> IntArray:
     Every node takes the lowest node index it is linked to, then follows those pointers to their
     end (pointer jumping), until nothing changes: each node then holds its component's lowest node.
     """
-    root = np.arange(n)
+    nodes = np.arange(n)
+    root = nodes
     if len(pairs) == 0:
         return root
     i, j = pairs[:, 0], pairs[:, 1]
@@ -198,14 +237,15 @@ def _components(n: int, pairs: npt.NDArray[np.integer]) -> IntArray:
         np.minimum.at(new, j, low)
         while True:  # a pointer always goes to a lower node, so this ends
             jumped = new[new]
-            if np.array_equal(jumped, new):
+            if not (jumped != new).any():
                 break
             new = jumped
-        if np.array_equal(new, root):
+        if not (new != root).any():
             break
         root = new
-    _, labels = np.unique(root, return_inverse=True)
-    return np.asarray(labels, dtype=np.int64).reshape(-1)
+    # Each node holds its component's lowest node; number the lowest nodes in order.
+    rank = np.cumsum(root == nodes) - 1
+    return rank[root]
 
 
 def _kmeans_labels(xy: FloatArray, init: FloatArray, seed: int) -> IntArray:
@@ -322,6 +362,11 @@ def car_centre(
     xy = as_points(points_xy_m, "car_centre")[:, :2]
     if len(xy) == 0:
         raise UserError("a car cluster needs at least one point", where="car_centre")
+    return _centre(xy, car_length_m, car_width_m)
+
+
+def _centre(xy: FloatArray, car_length_m: float, car_width_m: float) -> tuple[float, float]:
+    """:func:`car_centre` of (n >= 1, 2+) points, unchecked."""
     n = len(xy)
     out = []
     for axis, size in ((0, car_length_m), (1, car_width_m)):
@@ -363,9 +408,7 @@ def cluster(
     )
     sizes = np.bincount(labels).tolist() if len(labels) else []
     centres = [
-        car_centre(pts[labels == c], car_length_m=car_length_m, car_width_m=car_width_m)
-        for c, size in enumerate(sizes)
-        if size >= min_points
+        _centre(pts[labels == c], car_length_m, car_width_m) for c, size in enumerate(sizes) if size >= min_points
     ]
     if not centres:
         return np.zeros((0, 2))

@@ -35,6 +35,9 @@ class EgoBox:
     z_max_m: float = 2.0
 
 
+_EGO_BOX = EgoBox()
+
+
 def as_points(points_m: npt.ArrayLike, where: str, dims: tuple[int, ...] = (2, 3)) -> FloatArray:
     """``points_m`` as an (n, d) float array with d in ``dims`` ((0, d) if empty); else a
     :class:`~ego_sim.errors.UserError` naming ``where``."""
@@ -66,7 +69,7 @@ def filter_points(
         max_range_m: horizontal range beyond which points are dropped [m].
     """
     pts = as_points(points_m, "filter_points", (3,))
-    box = ego_box or EgoBox()
+    box = ego_box or _EGO_BOX
     z = pts[:, 2]
     # Most of a scan is road: test the rest only on what is above it.
     pts = pts[(z > ground_z_m) & (z <= max_z_m)]

@@ -123,6 +123,8 @@ class Tracker:
         self._last_ego_speed_mps = 0.0
         self._h = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]])
         self._r = np.eye(2) * self.meas_std_m**2
+        self._q = np.zeros((4, 4))
+        self._q_dt = math.nan
 
     def _new_filter(self, xy: FloatArray, ego_speed_mps: float) -> KalmanFilter:
         return KalmanFilter(
@@ -130,21 +132,30 @@ class Tracker:
             np.diag([self.meas_std_m**2, self.meas_std_m**2, self.init_vel_std_mps**2, self.init_vel_std_mps**2]),
         )
 
+    def _process_noise(self, dt: float) -> FloatArray:
+        """Discrete white-noise acceleration, per axis: [[dt^4/4, dt^3/2], [dt^3/2, dt^2]] * accel_std^2
+        (kept for the last ``dt``: the scans come at one rate)."""
+        if self._q_dt != dt:
+            q1 = self.accel_std_mps2**2
+            q = np.zeros((4, 4))
+            for i in (0, 1):
+                q[i, i] = dt**4 / 4 * q1
+                q[i, i + 2] = q[i + 2, i] = dt**3 / 2 * q1
+                q[i + 2, i + 2] = dt**2 * q1
+            self._q, self._q_dt = q, dt
+        return self._q
+
     def _predict(self, dt: float, ego_speed_mps: float, ego_yaw_rate_radps: float) -> None:
+        if not self._tracks:
+            return
         c, s = math.cos(-ego_yaw_rate_radps * dt), math.sin(-ego_yaw_rate_radps * dt)
-        rot = np.array([[c, -s], [s, c]])
-        f = np.zeros((4, 4))
-        f[:2, :2] = rot
-        f[:2, 2:] = rot * dt
-        f[2:, 2:] = rot
-        u = -(rot @ np.array([ego_speed_mps * dt, 0.0]))
-        q1 = self.accel_std_mps2**2
-        # Discrete white-noise acceleration, per axis: [[dt^4/4, dt^3/2], [dt^3/2, dt^2]].
-        q = np.zeros((4, 4))
-        for i in (0, 1):
-            q[i, i] = dt**4 / 4 * q1
-            q[i, i + 2] = q[i + 2, i] = dt**3 / 2 * q1
-            q[i + 2, i + 2] = dt**2 * q1
+        # [[R, R dt], [0, R]] with R = [[c, -s], [s, c]]; (-s) * dt is -(s * dt) exactly.
+        cd, sd = c * dt, s * dt
+        f = np.array([[c, -s, cd, -sd], [s, c, sd, cd], [0.0, 0.0, c, -s], [0.0, 0.0, s, c]])
+        # -(R @ (v_e dt, 0)): the products with 0 add nothing.
+        vd = ego_speed_mps * dt
+        u = np.array([-(c * vd), -(s * vd)])
+        q = self._process_noise(dt)
         for t in self._tracks:
             t.kf.predict(f, q)
             t.kf.x[:2] += u
