@@ -138,27 +138,33 @@ def test_tracker_rejects_bad_input() -> None:
         tr.update(np.zeros((0, 2)), 0.5)
 
 
-def test_kalman_filter_matches_filterpy_bit_for_bit() -> None:
-    """filterpy (the field's Kalman library) is the reference: the same constant-velocity
-    filter driven through 50 noisy predict/update cycles gives the same state and covariance."""
+@pytest.mark.parametrize("yaw_rate_radps", [0.0, 0.3, -1.2])
+def test_cv_filter_matches_filterpy(yaw_rate_radps: float) -> None:
+    """filterpy (the field's Kalman library) is the reference: the tracker's float filter, driven
+    through 60 noisy predict/update cycles with the ego turning and moving, gives filterpy's state
+    and covariance to 1e-12 (with some scans missed: predictions in a row)."""
     from filterpy.kalman import KalmanFilter as Reference
 
     rng = np.random.default_rng(3)
-    dt = 0.1
-    f = np.eye(4)
-    f[0, 2] = f[1, 3] = dt
-    q = np.diag([0.01, 0.01, 0.1, 0.1])
-    h = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]])
-    r = np.eye(2) * 0.15**2
-    x0, p0 = np.array([10.0, 1.5, 2.0, 0.0]), np.diag([0.0225, 0.0225, 16.0, 16.0])
-    ours = tracking.KalmanFilter(x0.copy(), p0.copy())
+    dt, q1, r = 0.1, 1.0, 0.15**2
+    c, s = np.cos(-yaw_rate_radps * dt), np.sin(-yaw_rate_radps * dt)
+    rot = np.array([[c, -s], [s, c]])
+    f = np.block([[rot, rot * dt], [np.zeros((2, 2)), rot]])
+    q_pos, q_cross, q_vel = dt**4 / 4 * q1, dt**3 / 2 * q1, dt**2 * q1
+    q = np.block([[np.eye(2) * q_pos, np.eye(2) * q_cross], [np.eye(2) * q_cross, np.eye(2) * q_vel]])
+    ux, uy = -(c * 1.5), -(s * 1.5)  # the ego's 15 m/s over 0.1 s
+    ours = tracking.CVFilter(10.0, 1.5, 15.0, 0.0, r, 16.0)
     ref = Reference(dim_x=4, dim_z=2)
-    ref.x, ref.P, ref.F, ref.Q, ref.H, ref.R = x0.copy(), p0.copy(), f, q, h, r
-    for _ in range(50):
-        z = ref.x[:2] + rng.normal(0.0, 0.15, 2)
-        ours.predict(f, q)
+    ref.x, ref.P, ref.F, ref.Q = ours.x, ours.P, f, q
+    ref.H, ref.R = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]]), np.eye(2) * r
+    for step in range(60):
+        ours.predict(c, s, dt, q_pos, q_cross, q_vel, ux, uy)
         ref.predict()
-        ours.update(z, h, r)
-        ref.update(z)
-        np.testing.assert_array_equal(ours.x, ref.x)
-        np.testing.assert_array_equal(ours.P, ref.P)
+        ref.x[:2] += (ux, uy)
+        if step % 7 != 3:
+            z = ref.x[:2] + rng.normal(0.0, 0.15, 2)
+            ours.update(float(z[0]), float(z[1]), r)
+            ref.update(z)
+        np.testing.assert_allclose(ours.x, ref.x, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(ours.P, ref.P, rtol=1e-12, atol=1e-12)
+    assert ours.P[0, 0] < 0.5 * r  # the measurements did correct it

@@ -1,6 +1,6 @@
 """Car centres -> constant-velocity Kalman tracks (the paper's Sect. 4.2, third step).
 
-:class:`Tracker` keeps one constant-velocity Kalman filter (:class:`KalmanFilter`)
+:class:`Tracker` keeps one constant-velocity Kalman filter (:class:`CVFilter`)
 per car, associated frame to frame. The centres come from
 :func:`ego_sim.perception.clusters.cluster`, in the ego frame of ``ego_sim.types``:
 x forward, y left, origin at the ego's footprint centre [m].
@@ -41,42 +41,106 @@ from ego_sim.perception.points import as_points
 from ego_sim.types import FloatArray, Track
 
 
-class KalmanFilter:
-    """A linear Kalman filter: filterpy's ``KalmanFilter.predict`` / ``update`` (no control input,
-    no fading memory, the Joseph-form covariance update), the same NumPy calls in the same order,
-    so the same numbers bit for bit; without filterpy's bookkeeping and its import of SciPy's
-    statistics (about 0.4 s of a worker's start-up).
+class CVFilter:
+    """The tracker's Kalman filter on plain floats: state (x, y, vx, vy), ``F = [[R, R dt], [0, R]]``
+    (R a rotation), per-axis white-noise acceleration, a position measurement. The estimates
+    of filterpy's ``KalmanFilter.predict`` / ``update`` with those matrices, to rounding
+    (the tests hold them to 1e-12); several times faster, since NumPy's per-call cost
+    dominates 4 x 4 matrices, and without filterpy's import of SciPy's statistics.
 
-    Attributes:
-        x: the state (n,); P: its covariance (n, n).
+    The covariance is kept as its 10 distinct entries; the measurement update is
+    ``P - K S K^T`` (equal to the Joseph form for the optimal gain).
     """
 
-    __slots__ = ("P", "x")
+    __slots__ = ("pu", "puu", "puv", "pv", "pvv", "px", "pxu", "pxv", "pxx", "pxy", "py", "pyu", "pyv", "pyy")
 
-    def __init__(self, x: FloatArray, P: FloatArray) -> None:
-        self.x = x
-        self.P = P
+    def __init__(self, x_m: float, y_m: float, vx_mps: float, vy_mps: float, pos_var: float, vel_var: float) -> None:
+        self.px, self.py, self.pu, self.pv = x_m, y_m, vx_mps, vy_mps
+        # Covariance entries: x, y position; u, v velocity (x, y axes).
+        self.pxx, self.pxy, self.pyy = pos_var, 0.0, pos_var
+        self.pxu = self.pxv = self.pyu = self.pyv = 0.0
+        self.puu, self.puv, self.pvv = vel_var, 0.0, vel_var
 
-    def predict(self, F: FloatArray, Q: FloatArray) -> None:
-        """Propagate through ``x' = F x`` with process noise covariance ``Q``."""
-        self.x = np.dot(F, self.x)
-        self.P = np.dot(np.dot(F, self.P), F.T) + Q
+    @property
+    def x(self) -> FloatArray:
+        """The state (x, y, vx, vy) as an array."""
+        return np.array([self.px, self.py, self.pu, self.pv])
 
-    def update(self, z: FloatArray, H: FloatArray, R: FloatArray) -> None:
-        """Correct with the measurement ``z = H x + v``, ``v ~ N(0, R)``."""
-        y = z - np.dot(H, self.x)
-        PHT = np.dot(self.P, H.T)
-        S = np.dot(H, PHT) + R
-        K = np.dot(PHT, np.linalg.inv(S))
-        self.x = self.x + np.dot(K, y)
-        I_KH = np.eye(len(self.x)) - np.dot(K, H)
-        self.P = np.dot(np.dot(I_KH, self.P), I_KH.T) + np.dot(np.dot(K, R), K.T)
+    @property
+    def P(self) -> FloatArray:
+        """The covariance (4, 4) as an array."""
+        a, b, c, d = self.pxx, self.pxy, self.pxu, self.pxv
+        return np.array(
+            [
+                [a, b, c, d],
+                [b, self.pyy, self.pyu, self.pyv],
+                [c, self.pyu, self.puu, self.puv],
+                [d, self.pyv, self.puv, self.pvv],
+            ]
+        )
+
+    def predict(
+        self, c: float, s: float, dt: float, q_pos: float, q_cross: float, q_vel: float, ux: float, uy: float
+    ) -> None:
+        """``x' = F x + (ux, uy, 0, 0)``, ``P' = F P F^T + Q``; R = [[c, -s], [s, c]], Q per axis
+        [[q_pos, q_cross], [q_cross, q_vel]]."""
+        # A = [[I, dt I], [0, I]] first, then R on every 2 x 2 block.
+        x, y = self.px + dt * self.pu, self.py + dt * self.pv
+        self.px, self.py = c * x - s * y + ux, s * x + c * y + uy
+        self.pu, self.pv = c * self.pu - s * self.pv, s * self.pu + c * self.pv
+        pxu, pxv, pyu, pyv, puu, puv, pvv = self.pxu, self.pxv, self.pyu, self.pyv, self.puu, self.puv, self.pvv
+        # A P A^T: position block, cross block (rows x, y; columns u, v), velocity block unchanged.
+        axx = self.pxx + dt * (2.0 * pxu + dt * puu)
+        axy = self.pxy + dt * (pxv + pyu + dt * puv)
+        ayy = self.pyy + dt * (2.0 * pyv + dt * pvv)
+        cxu, cxv, cyu, cyv = pxu + dt * puu, pxv + dt * puv, pyu + dt * puv, pyv + dt * pvv
+        # R M R^T of each block, then Q.
+        cc, ss, cs = c * c, s * s, c * s
+        self.pxx = cc * axx - 2.0 * cs * axy + ss * ayy + q_pos
+        self.pyy = ss * axx + 2.0 * cs * axy + cc * ayy + q_pos
+        self.pxy = cs * (axx - ayy) + (cc - ss) * axy
+        # Cross block M = [[cxu, cxv], [cyu, cyv]]: R M R^T.
+        m11, m12 = c * cxu - s * cyu, c * cxv - s * cyv  # rows of R M
+        m21, m22 = s * cxu + c * cyu, s * cxv + c * cyv
+        self.pxu = c * m11 - s * m12 + q_cross
+        self.pxv = s * m11 + c * m12
+        self.pyu = c * m21 - s * m22
+        self.pyv = s * m21 + c * m22 + q_cross
+        self.puu = cc * puu - 2.0 * cs * puv + ss * pvv + q_vel
+        self.pvv = ss * puu + 2.0 * cs * puv + cc * pvv + q_vel
+        self.puv = cs * (puu - pvv) + (cc - ss) * puv
+
+    def update(self, zx: float, zy: float, r: float) -> None:
+        """Correct with a measured position (zx, zy), noise variance ``r`` per axis."""
+        s11, s12, s22 = self.pxx + r, self.pxy, self.pyy + r
+        det = s11 * s22 - s12 * s12
+        i11, i12, i22 = s22 / det, -s12 / det, s11 / det  # S^-1
+        # G = P H^T: the first two columns of P, one row per state; K = G S^-1.
+        g = ((self.pxx, self.pxy), (self.pxy, self.pyy), (self.pxu, self.pyu), (self.pxv, self.pyv))
+        k = [(a * i11 + b * i12, a * i12 + b * i22) for a, b in g]
+        ex, ey = zx - self.px, zy - self.py
+        self.px += k[0][0] * ex + k[0][1] * ey
+        self.py += k[1][0] * ex + k[1][1] * ey
+        self.pu += k[2][0] * ex + k[2][1] * ey
+        self.pv += k[3][0] * ex + k[3][1] * ey
+        # P - K S K^T = P - K G^T.
+        (kx, ky, ku, kv), (gx, gy, gu, gv) = k, g
+        self.pxx -= kx[0] * gx[0] + kx[1] * gx[1]
+        self.pxy -= kx[0] * gy[0] + kx[1] * gy[1]
+        self.pyy -= ky[0] * gy[0] + ky[1] * gy[1]
+        self.pxu -= kx[0] * gu[0] + kx[1] * gu[1]
+        self.pxv -= kx[0] * gv[0] + kx[1] * gv[1]
+        self.pyu -= ky[0] * gu[0] + ky[1] * gu[1]
+        self.pyv -= ky[0] * gv[0] + ky[1] * gv[1]
+        self.puu -= ku[0] * gu[0] + ku[1] * gu[1]
+        self.puv -= ku[0] * gv[0] + ku[1] * gv[1]
+        self.pvv -= kv[0] * gv[0] + kv[1] * gv[1]
 
 
 @dataclass(slots=True)
 class _TrackState:
     id: int
-    kf: KalmanFilter
+    kf: CVFilter
     born_s: float
     hits: int = 1
     misses: int = 0
@@ -121,44 +185,21 @@ class Tracker:
         self._next_id = 0
         self._last_time_s: float | None = None
         self._last_ego_speed_mps = 0.0
-        self._h = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]])
-        self._r = np.eye(2) * self.meas_std_m**2
-        self._q = np.zeros((4, 4))
-        self._q_dt = math.nan
+        self._r = self.meas_std_m**2
 
-    def _new_filter(self, xy: FloatArray, ego_speed_mps: float) -> KalmanFilter:
-        return KalmanFilter(
-            np.array([xy[0], xy[1], ego_speed_mps, 0.0]),
-            np.diag([self.meas_std_m**2, self.meas_std_m**2, self.init_vel_std_mps**2, self.init_vel_std_mps**2]),
-        )
-
-    def _process_noise(self, dt: float) -> FloatArray:
-        """Discrete white-noise acceleration, per axis: [[dt^4/4, dt^3/2], [dt^3/2, dt^2]] * accel_std^2
-        (kept for the last ``dt``: the scans come at one rate)."""
-        if self._q_dt != dt:
-            q1 = self.accel_std_mps2**2
-            q = np.zeros((4, 4))
-            for i in (0, 1):
-                q[i, i] = dt**4 / 4 * q1
-                q[i, i + 2] = q[i + 2, i] = dt**3 / 2 * q1
-                q[i + 2, i + 2] = dt**2 * q1
-            self._q, self._q_dt = q, dt
-        return self._q
+    def _new_filter(self, x_m: float, y_m: float, ego_speed_mps: float) -> CVFilter:
+        return CVFilter(x_m, y_m, ego_speed_mps, 0.0, self.meas_std_m**2, self.init_vel_std_mps**2)
 
     def _predict(self, dt: float, ego_speed_mps: float, ego_yaw_rate_radps: float) -> None:
-        if not self._tracks:
-            return
         c, s = math.cos(-ego_yaw_rate_radps * dt), math.sin(-ego_yaw_rate_radps * dt)
-        # [[R, R dt], [0, R]] with R = [[c, -s], [s, c]]; (-s) * dt is -(s * dt) exactly.
-        cd, sd = c * dt, s * dt
-        f = np.array([[c, -s, cd, -sd], [s, c, sd, cd], [0.0, 0.0, c, -s], [0.0, 0.0, s, c]])
-        # -(R @ (v_e dt, 0)): the products with 0 add nothing.
+        # The ego's displacement -(R (v_e dt, 0)).
         vd = ego_speed_mps * dt
-        u = np.array([-(c * vd), -(s * vd)])
-        q = self._process_noise(dt)
+        ux, uy = -(c * vd), -(s * vd)
+        q1 = self.accel_std_mps2**2
+        # Discrete white-noise acceleration, per axis: [[dt^4/4, dt^3/2], [dt^3/2, dt^2]].
+        q_pos, q_cross, q_vel = dt**4 / 4 * q1, dt**3 / 2 * q1, dt**2 * q1
         for t in self._tracks:
-            t.kf.predict(f, q)
-            t.kf.x[:2] += u
+            t.kf.predict(c, s, dt, q_pos, q_cross, q_vel, ux, uy)
 
     def update(
         self,
@@ -195,11 +236,11 @@ class Tracker:
         matched_t: set[int] = set()
         matched_z: set[int] = set()
         if self._tracks and len(z):
-            pred = np.array([t.kf.x[:2] for t in self._tracks])
+            pred = np.array([(t.kf.px, t.kf.py) for t in self._tracks])
             cost = np.hypot(pred[:, None, 0] - z[None, :, 0], pred[:, None, 1] - z[None, :, 1])
             for r, c in min_cost_matching(cost):
                 if cost[r, c] <= self.gate_m:
-                    self._tracks[r].kf.update(z[c], self._h, self._r)
+                    self._tracks[r].kf.update(float(z[c, 0]), float(z[c, 1]), self._r)
                     self._tracks[r].hits += 1
                     self._tracks[r].misses = 0
                     matched_t.add(int(r))
@@ -214,7 +255,7 @@ class Tracker:
             survivors.append(t)
         for c in range(len(z)):
             if c not in matched_z:
-                kf = self._new_filter(z[c], float(ego_speed_mps))
+                kf = self._new_filter(float(z[c, 0]), float(z[c, 1]), float(ego_speed_mps))
                 survivors.append(_TrackState(self._next_id, kf, float(time_s)))
                 self._next_id += 1
         self._tracks = survivors
@@ -227,10 +268,10 @@ class Tracker:
         return [
             Track(
                 id=t.id,
-                x_m=float(t.kf.x[0]),
-                y_m=float(t.kf.x[1]),
-                vx_mps=float(t.kf.x[2]) - v_e,
-                vy_mps=float(t.kf.x[3]),
+                x_m=t.kf.px,
+                y_m=t.kf.py,
+                vx_mps=t.kf.pu - v_e,
+                vy_mps=t.kf.pv,
                 age_s=now - t.born_s,
             )
             for t in self._tracks
