@@ -137,9 +137,30 @@ def test_components_numbered_by_lowest_node() -> None:
     assert clusters._components(3, np.zeros((0, 2), dtype=np.int64)).tolist() == [0, 1, 2]
 
 
-def test_unique_inverse_is_numpys() -> None:
+def test_runs_of_equal_keys() -> None:
     key = np.random.default_rng(2).integers(-5, 5, size=40)
-    inverse, m = clusters._unique_inverse(key)
-    keys, expected = np.unique(key, return_inverse=True)
-    assert m == len(keys)
-    assert inverse.tolist() == expected.tolist()
+    order, first = clusters._runs(key)
+    starts = np.flatnonzero(first)
+    keys, index, counts = np.unique(key, return_index=True, return_counts=True)
+    assert key[order][starts].tolist() == keys.tolist()
+    assert np.diff(starts, append=len(key)).tolist() == counts.tolist()
+    assert order[starts].tolist() == index.tolist()  # stable: each run starts at its key's first point
+
+
+@pytest.mark.parametrize("car", [(22.0, 3.2), (0.0, 3.2), (-13.0, -3.2), (8.0, 0.0)])
+def test_one_car_shortcut_gives_the_rules_answer(car: tuple[float, float], monkeypatch: pytest.MonkeyPatch) -> None:
+    """A cloud that fits one car is one cluster straight away: what linking, merging and splitting give."""
+    kept = filter_points(_scan([car], 1))
+    quick = clusters.cluster_labels(kept, 0)
+    monkeypatch.setattr(clusters, "_one_car", lambda *_: False)
+    np.testing.assert_array_equal(clusters.cluster_labels(kept, 0), quick)
+    assert quick.tolist() == [0] * len(kept)
+
+
+def test_far_car_side_face_rejoined_next_to_another_car() -> None:
+    """With a second car in the scan (no one-car shortcut) the merge rule still rejoins the far car's face."""
+    kept = filter_points(_scan([(22.0, 3.2), (-12.0, 0.0)]))
+    labels = clusters.cluster_labels(kept, 0)
+    far = kept[:, 0] > 10.0
+    assert len(np.unique(labels)) == 2
+    assert len(np.unique(labels[far])) == 1

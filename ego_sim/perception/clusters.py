@@ -89,6 +89,12 @@ def _fits(xy: FloatArray, length_m: float, width_m: float, slack_m: float) -> bo
     return bool(ext[0] <= length_m + slack_m and ext[1] <= width_m + slack_m)
 
 
+def _one_car(xy: FloatArray, length_m: float, width_m: float, slack_m: float) -> bool:
+    """Whether the whole cloud fits one car's footprint: then so does every union of its groups,
+    the merge joins them all and nothing is split, so the rule's answer is one cluster."""
+    return _fits(xy, length_m, width_m, slack_m)
+
+
 def cluster_labels(
     points_m: npt.ArrayLike,
     rng_or_seed: int | np.random.Generator,
@@ -118,26 +124,40 @@ def cluster_labels(
         return np.zeros(0, dtype=np.int64)
     seed = _seed_of(rng_or_seed)
     xy = pts[:, :2]
+    if _one_car(xy, car_length_m, car_width_m, slack_m):
+        return np.zeros(n, dtype=np.int64)
     # Two points link if closer than the larger of their link radii.
     # Link on a 0.25 m grid (cell means) rather than point pairs: a near car's dense
     # side face has hundreds of points on a few dozen cells.
     ij = np.floor(xy / _GRID_M).astype(np.int64)
     # One integer per cell (cells within +-2**20 * 0.25 m of the ego).
     key = (ij[:, 0] + (1 << 20)) * (1 << 21) + (ij[:, 1] + (1 << 20))
-    inverse, m = _unique_inverse(key)
+    order, first = _runs(key)
+    rank = np.cumsum(first) - 1
+    m = int(rank[-1]) + 1
+    inverse = np.empty(n, dtype=np.int64)
+    inverse[order] = rank
     counts = np.bincount(inverse, minlength=m).astype(np.float64)
     cells = np.column_stack([np.bincount(inverse, weights=xy[:, i], minlength=m) / counts for i in (0, 1)])
     radius = np.maximum(link_m, 1.5 * np.hypot(cells[:, 0], cells[:, 1]) * math.radians(azimuth_step_deg))
     comp = _components(m, _links(cells, radius))[inverse]
     # A stable sort keeps each component's points in ascending order.
-    order = np.argsort(comp, kind="stable")
-    edges = [0, *(np.flatnonzero(np.diff(comp[order])) + 1).tolist(), n]
+    order, first = _runs(comp)
+    starts = np.flatnonzero(first)
+    edges = [*starts.tolist(), n]
     groups = [order[a:b] for a, b in itertools.pairwise(edges)]
-    groups = _merge_fitting(groups, xy, car_length_m, car_width_m, slack_m)
+    by_group = xy[order]
+    lo = np.minimum.reduceat(by_group, starts, axis=0).tolist()
+    hi = np.maximum.reduceat(by_group, starts, axis=0).tolist()
+    max_x, max_y = car_length_m + slack_m, car_width_m + slack_m
+    groups, lo, hi = _merge_fitting(groups, lo, hi, max_x, max_y)
     parts: list[IntArray] = []
-    for g in groups:
-        parts.extend(_split_oversize(g, xy, car_length_m, car_width_m, slack_m, max_k))
-    parts = _merge_fitting(parts, xy, car_length_m, car_width_m, slack_m)
+    for g, g_lo, g_hi in zip(groups, lo, hi, strict=True):
+        if g_hi[0] - g_lo[0] <= max_x and g_hi[1] - g_lo[1] <= max_y:  # fits a car
+            parts.append(g)
+        else:
+            parts.extend(_split_oversize(g, xy, car_length_m, car_width_m, slack_m, max_k))
+    parts = _merge_fitting(parts, *_extents(parts, xy), max_x, max_y)[0]
     parts.sort(key=lambda g: int(g.min()))
     labels = np.empty(n, dtype=np.int64)
     for c, g in enumerate(parts):
@@ -164,18 +184,14 @@ _DENSE_CELLS = 160
 """Up to this many cells, :func:`_links` measures all pairs at once (a scan has a few dozen)."""
 
 
-def _unique_inverse(key: IntArray) -> tuple[IntArray, int]:
-    """(index of each key among the distinct keys in ascending order, how many there are):
-    ``np.unique(key, return_inverse=True)``'s inverse without its bookkeeping."""
+def _runs(key: IntArray) -> tuple[IntArray, npt.NDArray[np.bool_]]:
+    """(the stable sort order of ``key`` (n >= 1,), whether each place in it starts a run of equal keys)."""
     order = np.argsort(key, kind="stable")
     sorted_key = key[order]
     first = np.empty(len(key), dtype=bool)
     first[:1] = True
     np.not_equal(sorted_key[1:], sorted_key[:-1], out=first[1:])
-    rank = np.cumsum(first) - 1
-    inverse = np.empty(len(key), dtype=np.int64)
-    inverse[order] = rank
-    return inverse, int(rank[-1]) + 1
+    return order, first
 
 
 def _links(cells: FloatArray, radius: FloatArray) -> IntArray:
@@ -276,24 +292,28 @@ def _single_thread() -> contextlib.AbstractContextManager[object]:
     return _thread_controller().limit(limits=1, user_api="openmp")
 
 
-def _merge_fitting(
-    groups: list[IntArray], xy: FloatArray, length_m: float, width_m: float, slack_m: float
-) -> list[IntArray]:
-    """Merge, nearest pairs first, groups whose union fits one car's footprint.
-
-    The nearest pair is the one whose union's extents (x plus y) are smallest; of equal ones,
-    the first in the order of the groups. A scan has a handful of groups: plain floats.
-    """
-    groups = list(groups)
-    if len(groups) < 2:
-        return groups
-    max_x, max_y = length_m + slack_m, width_m + slack_m
+def _extents(groups: list[IntArray], xy: FloatArray) -> tuple[list[list[float]], list[list[float]]]:
+    """Each group's lowest and highest (x, y) [m]."""
+    if not groups:
+        return [], []
     # Every group's extent at once: its points one group after the other.
     sizes = np.array([len(g) for g in groups], dtype=np.int64)
     first = np.cumsum(sizes) - sizes
     members = xy[np.concatenate(groups)]
-    lo = np.minimum.reduceat(members, first, axis=0).tolist()
-    hi = np.maximum.reduceat(members, first, axis=0).tolist()
+    return np.minimum.reduceat(members, first, axis=0).tolist(), np.maximum.reduceat(members, first, axis=0).tolist()
+
+
+def _merge_fitting(
+    groups: list[IntArray], lo: list[list[float]], hi: list[list[float]], max_x: float, max_y: float
+) -> tuple[list[IntArray], list[list[float]], list[list[float]]]:
+    """Merge, nearest pairs first, groups whose union fits one car's footprint (x extent at most
+    ``max_x``, y at most ``max_y`` [m]); the groups with their extents ``lo``, ``hi`` (see
+    :func:`_extents`), both updated.
+
+    The nearest pair is the one whose union's extents (x plus y) are smallest; of equal ones,
+    the first in the order of the groups. A scan has a handful of groups: plain floats.
+    """
+    groups, lo, hi = list(groups), list(lo), list(hi)
     while len(groups) > 1:
         best, pick = math.inf, None
         n = len(groups)
@@ -311,7 +331,7 @@ def _merge_fitting(
         lo[i] = [min(lo[i][0], lo[j][0]), min(lo[i][1], lo[j][1])]
         hi[i] = [max(hi[i][0], hi[j][0]), max(hi[i][1], hi[j][1])]
         del groups[j], lo[j], hi[j]
-    return groups
+    return groups, lo, hi
 
 
 def _split_oversize(

@@ -72,7 +72,8 @@ def filter_points(
     box = ego_box or _EGO_BOX
     z = pts[:, 2]
     # Most of a scan is road: test the rest only on what is above it.
-    pts = pts[(z > ground_z_m) & (z <= max_z_m)]
+    # (compress: the same rows as a boolean index, with less overhead per call)
+    pts = pts.compress((z > ground_z_m) & (z <= max_z_m), axis=0)
     x, y, z = pts[:, 0], pts[:, 1], pts[:, 2]
     inside = (x >= box.x_min_m) & (x <= box.x_max_m) & (y >= box.y_min_m) & (y <= box.y_max_m) & (z <= box.z_max_m)
-    return pts[~inside & (np.hypot(x, y) <= max_range_m)]
+    return pts.compress(~inside & (np.hypot(x, y) <= max_range_m), axis=0)
