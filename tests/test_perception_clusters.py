@@ -164,3 +164,29 @@ def test_far_car_side_face_rejoined_next_to_another_car() -> None:
     far = kept[:, 0] > 10.0
     assert len(np.unique(labels)) == 2
     assert len(np.unique(labels[far])) == 1
+
+
+def _blobs(seed: int, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Points around ``k`` centres 3.5 m apart in x (overlapping clouds), and a start a metre off each."""
+    rng = np.random.default_rng(seed)
+    centres = np.column_stack([np.arange(k) * 3.5 - 10.0, rng.choice([-3.2, 0.0, 3.2], k)])
+    xy = np.vstack([c + rng.normal(0.0, 1.5, size=(60, 2)) for c in centres])
+    return xy, centres + rng.normal(0.0, 1.0, size=centres.shape)
+
+
+@pytest.mark.parametrize(("seed", "k"), [(0, 2), (1, 3), (2, 4), (3, 4), (4, 5)])
+def test_lloyd_steps_give_scikit_learns_labels(seed: int, k: int) -> None:
+    """Lloyd's steps here end where scikit-learn's K-means (the reference) ends, from the same start."""
+    xy, init = _blobs(seed, k)
+    ours = clusters._lloyd_labels(xy, init)
+    assert ours is not None
+    reference = clusters._kmeans_labels(xy, init, 0)
+    np.testing.assert_array_equal(ours, reference)
+    assert not np.array_equal(ours, clusters._clear_nearest(xy, init))  # Lloyd moved some points
+
+
+def test_lloyd_steps_defer_a_tie_to_scikit_learn() -> None:
+    """A point halfway between two centres: rounding decides it, so no labels here."""
+    xy = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [3.0, 0.0], [4.0, 0.0]])
+    assert clusters._lloyd_labels(xy, np.array([[0.5, 0.0], [3.5, 0.0]])) is None
+    assert clusters._lloyd_labels(xy, np.array([[0.0, 0.0], [3.0, 0.0]])) is not None

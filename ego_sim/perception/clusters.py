@@ -25,7 +25,9 @@ So k = the number of car-sized groups, and K-means (scikit-learn) then
 clusters the whole cloud with that k, started from the groups' means
 (``n_init = 1``, ``random_state`` from the caller's seed: the same input gives
 the same labels; when Lloyd's first assignment step from those means already
-reproduces the groups, K-means has converged and scikit-learn is not called).
+reproduces the groups, K-means has converged and scikit-learn is not called; nor
+is it while no point is near a tie between two centres: then Lloyd's steps taken
+here give scikit-learn's labels).
 K-means' labels are kept if every cluster still fits a car;
 otherwise (K-means' Voronoi cells can steal the end of a long side face from
 a car near another) the groups' labels are. With k = 1 the K-means solution
@@ -173,7 +175,9 @@ def cluster_labels(
     d2 = ((xy[:, None, :] - init[None, :, :]) ** 2).sum(axis=2)
     if np.array_equal(np.argmin(d2, axis=1), labels):
         return labels
-    km_labels = _kmeans_labels(xy, init, seed)
+    km_labels = _lloyd_labels(xy, init)
+    if km_labels is None:
+        km_labels = _kmeans_labels(xy, init, seed)
     members = [np.flatnonzero(km_labels == c) for c in range(k)]
     if all(len(m) and _fits(xy[m], car_length_m, car_width_m, slack_m) for m in members):
         return km_labels
@@ -262,6 +266,64 @@ def _components(n: int, pairs: npt.NDArray[np.integer]) -> IntArray:
     # Each node holds its component's lowest node; number the lowest nodes in order.
     rank = np.cumsum(root == nodes) - 1
     return rank[root]
+
+
+_CLEAR_M2 = 1e-6
+"""A point is clearly nearest one centre if the next is farther by more than this [m^2]: far
+beyond the rounding of any way of computing the distances (~1e-12 m^2 at 60 m)."""
+
+
+def _clear_nearest(xy: FloatArray, centres: FloatArray) -> IntArray | None:
+    """Each point's nearest of ``centres`` (k >= 2), or None if a point is not clearly nearer one."""
+    d2 = ((xy[:, None, :] - centres[None, :, :]) ** 2).sum(axis=2)
+    two = np.partition(d2, 1, axis=1)
+    if (two[:, 1] - two[:, 0] <= _CLEAR_M2).any():
+        return None
+    return np.argmin(d2, axis=1)
+
+
+_KMEANS_TOL = 1e-4
+"""scikit-learn's K-means ``tol``: Lloyd stops once the centres move (sum of squares) by at most
+this times the data's mean variance per axis."""
+
+_KMEANS_MAX_ITER = 20
+"""Lloyd's iterations at most (as :func:`_kmeans_labels` asks scikit-learn for)."""
+
+
+def _lloyd_labels(xy: FloatArray, init: FloatArray) -> IntArray | None:
+    """scikit-learn's K-means labels from ``init`` (:func:`_kmeans_labels`) by its own steps,
+    or None where its rounding could decide them.
+
+    scikit-learn's Lloyd: assign every point to its nearest centre, move each centre to its
+    points' mean; stop when the assignment repeats (strict convergence) or the centres moved
+    by at most the tolerance (then assign once more), or after 20 iterations (likewise). Its
+    distances and means round differently from these, by ~1e-12 m^2 at most; so while every
+    point is clearly nearest one centre (:data:`_CLEAR_M2`), no cluster is empty (scikit-learn
+    would move its centre elsewhere) and no centre shift is near the tolerance, its steps and
+    these assign the same. A scan's K-means mostly ends so: this spares its ~7 ms (and
+    scikit-learn's import).
+    """
+    k = len(init)
+    tol = float(np.var(xy, axis=0).mean()) * _KMEANS_TOL
+    centres, old = init, None
+    for _ in range(_KMEANS_MAX_ITER):
+        labels = _clear_nearest(xy, centres)
+        if labels is None:
+            return None
+        counts = np.bincount(labels, minlength=k)
+        if not counts.all():
+            return None
+        means = np.column_stack([np.bincount(labels, weights=xy[:, i], minlength=k) / counts for i in (0, 1)])
+        shift = float(((means - centres) ** 2).sum())
+        centres = means
+        if old is not None and np.array_equal(labels, old):
+            return labels
+        if abs(shift - tol) <= 1e-6 * tol + 1e-12:
+            return None
+        if shift <= tol:
+            break
+        old = labels
+    return _clear_nearest(xy, centres)
 
 
 def _kmeans_labels(xy: FloatArray, init: FloatArray, seed: int) -> IntArray:
