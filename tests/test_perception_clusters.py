@@ -114,3 +114,79 @@ def test_near_pairs_holds_every_pair_within_reach() -> None:
     assert close
     assert close <= found
     assert all(abs(xy[i, 0] - xy[j, 0]) <= 1.5 + 1e-9 for i, j in found)
+
+
+def test_links_dense_and_swept_find_the_same_pairs(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The whole distance matrix (few cells) and the sweep along x (many) link the same cells."""
+    rng = np.random.default_rng(7)
+    cells = rng.normal(0.0, 6.0, size=(120, 2))
+    radius = np.maximum(1.0, 1.5 * np.hypot(cells[:, 0], cells[:, 1]) * np.radians(1.0))
+    dense = {tuple(p) for p in clusters._links(cells, radius).tolist()}
+    monkeypatch.setattr(clusters, "_DENSE_CELLS", 0)
+    swept = {tuple(sorted(p)) for p in clusters._links(cells, radius).tolist()}
+    d = np.hypot(cells[:, None, 0] - cells[None, :, 0], cells[:, None, 1] - cells[None, :, 1])
+    within = {(i, j) for i, j in zip(*np.nonzero(d <= np.maximum.outer(radius, radius)), strict=True) if i < j}
+    assert within
+    assert dense == swept == within
+
+
+def test_components_numbered_by_lowest_node() -> None:
+    # 0-3-5, 1-4, 2 alone: numbered in the order of each component's lowest node.
+    labels = clusters._components(6, np.array([[3, 5], [0, 3], [4, 1]]))
+    assert labels.tolist() == [0, 1, 2, 0, 1, 0]
+    assert clusters._components(3, np.zeros((0, 2), dtype=np.int64)).tolist() == [0, 1, 2]
+
+
+def test_runs_of_equal_keys() -> None:
+    key = np.random.default_rng(2).integers(-5, 5, size=40)
+    order, first = clusters._runs(key)
+    starts = np.flatnonzero(first)
+    keys, index, counts = np.unique(key, return_index=True, return_counts=True)
+    assert key[order][starts].tolist() == keys.tolist()
+    assert np.diff(starts, append=len(key)).tolist() == counts.tolist()
+    assert order[starts].tolist() == index.tolist()  # stable: each run starts at its key's first point
+
+
+@pytest.mark.parametrize("car", [(22.0, 3.2), (0.0, 3.2), (-13.0, -3.2), (8.0, 0.0)])
+def test_one_car_shortcut_gives_the_rules_answer(car: tuple[float, float], monkeypatch: pytest.MonkeyPatch) -> None:
+    """A cloud that fits one car is one cluster straight away: what linking, merging and splitting give."""
+    kept = filter_points(_scan([car], 1))
+    quick = clusters.cluster_labels(kept, 0)
+    monkeypatch.setattr(clusters, "_one_car", lambda *_: False)
+    np.testing.assert_array_equal(clusters.cluster_labels(kept, 0), quick)
+    assert quick.tolist() == [0] * len(kept)
+
+
+def test_far_car_side_face_rejoined_next_to_another_car() -> None:
+    """With a second car in the scan (no one-car shortcut) the merge rule still rejoins the far car's face."""
+    kept = filter_points(_scan([(22.0, 3.2), (-12.0, 0.0)]))
+    labels = clusters.cluster_labels(kept, 0)
+    far = kept[:, 0] > 10.0
+    assert len(np.unique(labels)) == 2
+    assert len(np.unique(labels[far])) == 1
+
+
+def _blobs(seed: int, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Points around ``k`` centres 3.5 m apart in x (overlapping clouds), and a start a metre off each."""
+    rng = np.random.default_rng(seed)
+    centres = np.column_stack([np.arange(k) * 3.5 - 10.0, rng.choice([-3.2, 0.0, 3.2], k)])
+    xy = np.vstack([c + rng.normal(0.0, 1.5, size=(60, 2)) for c in centres])
+    return xy, centres + rng.normal(0.0, 1.0, size=centres.shape)
+
+
+@pytest.mark.parametrize(("seed", "k"), [(0, 2), (1, 3), (2, 4), (3, 4), (4, 5)])
+def test_lloyd_steps_give_scikit_learns_labels(seed: int, k: int) -> None:
+    """Lloyd's steps here end where scikit-learn's K-means (the reference) ends, from the same start."""
+    xy, init = _blobs(seed, k)
+    ours = clusters._lloyd_labels(xy, init)
+    assert ours is not None
+    reference = clusters._kmeans_labels(xy, init, 0)
+    np.testing.assert_array_equal(ours, reference)
+    assert not np.array_equal(ours, clusters._clear_nearest(xy, init))  # Lloyd moved some points
+
+
+def test_lloyd_steps_defer_a_tie_to_scikit_learn() -> None:
+    """A point halfway between two centres: rounding decides it, so no labels here."""
+    xy = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [3.0, 0.0], [4.0, 0.0]])
+    assert clusters._lloyd_labels(xy, np.array([[0.5, 0.0], [3.5, 0.0]])) is None
+    assert clusters._lloyd_labels(xy, np.array([[0.0, 0.0], [3.0, 0.0]])) is not None

@@ -25,7 +25,9 @@ So k = the number of car-sized groups, and K-means (scikit-learn) then
 clusters the whole cloud with that k, started from the groups' means
 (``n_init = 1``, ``random_state`` from the caller's seed: the same input gives
 the same labels; when Lloyd's first assignment step from those means already
-reproduces the groups, K-means has converged and scikit-learn is not called).
+reproduces the groups, K-means has converged and scikit-learn is not called; nor
+is it while no point is near a tie between two centres: then Lloyd's steps taken
+here give scikit-learn's labels).
 K-means' labels are kept if every cluster still fits a car;
 otherwise (K-means' Voronoi cells can steal the end of a long side face from
 a car near another) the groups' labels are. With k = 1 the K-means solution
@@ -50,6 +52,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import itertools
 import math
 from typing import Any
 
@@ -76,6 +79,8 @@ def car_size_m(length_m: float | None = None, width_m: float | None = None) -> t
 
 
 def _seed_of(rng_or_seed: int | np.random.Generator) -> int:
+    if isinstance(rng_or_seed, int):  # the episode's case: a plain int is tested first
+        return rng_or_seed & 0x7FFFFFFF
     if isinstance(rng_or_seed, np.random.Generator):
         return int(rng_or_seed.integers(0, 2**31 - 1))
     return int(rng_or_seed) & 0x7FFFFFFF
@@ -84,6 +89,12 @@ def _seed_of(rng_or_seed: int | np.random.Generator) -> int:
 def _fits(xy: FloatArray, length_m: float, width_m: float, slack_m: float) -> bool:
     ext = xy.max(axis=0) - xy.min(axis=0)
     return bool(ext[0] <= length_m + slack_m and ext[1] <= width_m + slack_m)
+
+
+def _one_car(xy: FloatArray, length_m: float, width_m: float, slack_m: float) -> bool:
+    """Whether the whole cloud fits one car's footprint: then so does every union of its groups,
+    the merge joins them all and nothing is split, so the rule's answer is one cluster."""
+    return _fits(xy, length_m, width_m, slack_m)
 
 
 def cluster_labels(
@@ -115,30 +126,40 @@ def cluster_labels(
         return np.zeros(0, dtype=np.int64)
     seed = _seed_of(rng_or_seed)
     xy = pts[:, :2]
+    if _one_car(xy, car_length_m, car_width_m, slack_m):
+        return np.zeros(n, dtype=np.int64)
     # Two points link if closer than the larger of their link radii.
     # Link on a 0.25 m grid (cell means) rather than point pairs: a near car's dense
     # side face has hundreds of points on a few dozen cells.
     ij = np.floor(xy / _GRID_M).astype(np.int64)
     # One integer per cell (cells within +-2**20 * 0.25 m of the ego).
     key = (ij[:, 0] + (1 << 20)) * (1 << 21) + (ij[:, 1] + (1 << 20))
-    cell_keys, inverse = np.unique(key, return_inverse=True)
-    m = len(cell_keys)
+    order, first = _runs(key)
+    rank = np.cumsum(first) - 1
+    m = int(rank[-1]) + 1
+    inverse = np.empty(n, dtype=np.int64)
+    inverse[order] = rank
     counts = np.bincount(inverse, minlength=m).astype(np.float64)
     cells = np.column_stack([np.bincount(inverse, weights=xy[:, i], minlength=m) / counts for i in (0, 1)])
     radius = np.maximum(link_m, 1.5 * np.hypot(cells[:, 0], cells[:, 1]) * math.radians(azimuth_step_deg))
-    pairs = _near_pairs(cells, float(radius.max()))
-    if len(pairs):
-        d = np.hypot(*(cells[pairs[:, 0]] - cells[pairs[:, 1]]).T)
-        pairs = pairs[d <= np.maximum(radius[pairs[:, 0]], radius[pairs[:, 1]])]
-    comp = _components(m, pairs)[inverse]
-    order = np.argsort(comp, kind="stable")
-    bounds = np.flatnonzero(np.diff(comp[order])) + 1
-    groups = [np.sort(g) for g in np.split(order, bounds)]
-    groups = _merge_fitting(groups, xy, car_length_m, car_width_m, slack_m)
+    comp = _components(m, _links(cells, radius))[inverse]
+    # A stable sort keeps each component's points in ascending order.
+    order, first = _runs(comp)
+    starts = np.flatnonzero(first)
+    edges = [*starts.tolist(), n]
+    groups = [order[a:b] for a, b in itertools.pairwise(edges)]
+    by_group = xy[order]
+    lo = np.minimum.reduceat(by_group, starts, axis=0).tolist()
+    hi = np.maximum.reduceat(by_group, starts, axis=0).tolist()
+    max_x, max_y = car_length_m + slack_m, car_width_m + slack_m
+    groups, lo, hi = _merge_fitting(groups, lo, hi, max_x, max_y)
     parts: list[IntArray] = []
-    for g in groups:
-        parts.extend(_split_oversize(g, xy, car_length_m, car_width_m, slack_m, max_k))
-    parts = _merge_fitting(parts, xy, car_length_m, car_width_m, slack_m)
+    for g, g_lo, g_hi in zip(groups, lo, hi, strict=True):
+        if g_hi[0] - g_lo[0] <= max_x and g_hi[1] - g_lo[1] <= max_y:  # fits a car
+            parts.append(g)
+        else:
+            parts.extend(_split_oversize(g, xy, car_length_m, car_width_m, slack_m, max_k))
+    parts = _merge_fitting(parts, *_extents(parts, xy), max_x, max_y)[0]
     parts.sort(key=lambda g: int(g.min()))
     labels = np.empty(n, dtype=np.int64)
     for c, g in enumerate(parts):
@@ -154,11 +175,48 @@ def cluster_labels(
     d2 = ((xy[:, None, :] - init[None, :, :]) ** 2).sum(axis=2)
     if np.array_equal(np.argmin(d2, axis=1), labels):
         return labels
-    km_labels = _kmeans_labels(xy, init, seed)
+    km_labels = _lloyd_labels(xy, init)
+    if km_labels is None:
+        km_labels = _kmeans_labels(xy, init, seed)
     members = [np.flatnonzero(km_labels == c) for c in range(k)]
     if all(len(m) and _fits(xy[m], car_length_m, car_width_m, slack_m) for m in members):
         return km_labels
     return labels
+
+
+_DENSE_CELLS = 160
+"""Up to this many cells, :func:`_links` measures all pairs at once (a scan has a few dozen)."""
+
+
+def _runs(key: IntArray) -> tuple[IntArray, npt.NDArray[np.bool_]]:
+    """(the stable sort order of ``key`` (n >= 1,), whether each place in it starts a run of equal keys)."""
+    order = np.argsort(key, kind="stable")
+    sorted_key = key[order]
+    first = np.empty(len(key), dtype=bool)
+    first[:1] = True
+    np.not_equal(sorted_key[1:], sorted_key[:-1], out=first[1:])
+    return order, first
+
+
+def _links(cells: FloatArray, radius: FloatArray) -> IntArray:
+    """Index pairs (k, 2) of the ``cells`` closer than the larger of their two link ``radius`` [m].
+
+    Few cells: the whole distance matrix, a handful of NumPy calls. Many: a sweep along x
+    (:func:`_near_pairs`) first. The same pairs either way (in another order): a pair within
+    the larger radius is within the largest in x, and ``hypot`` is the same either way round.
+    """
+    m = len(cells)
+    if m <= _DENSE_CELLS:
+        x, y = cells[:, 0], cells[:, 1]
+        d = np.hypot(x[:, None] - x[None, :], y[:, None] - y[None, :])
+        i, j = np.nonzero(d <= np.maximum.outer(radius, radius))
+        upper = i < j
+        return np.column_stack((i[upper], j[upper]))
+    pairs = _near_pairs(cells, float(radius.max()))
+    if len(pairs):
+        d = np.hypot(*(cells[pairs[:, 0]] - cells[pairs[:, 1]]).T)
+        pairs = pairs[d <= np.maximum(radius[pairs[:, 0]], radius[pairs[:, 1]])]
+    return pairs
 
 
 def _near_pairs(xy: FloatArray, reach_m: float) -> IntArray:
@@ -187,7 +245,8 @@ def _components(n: int, pairs: npt.NDArray[np.integer]) -> IntArray:
     Every node takes the lowest node index it is linked to, then follows those pointers to their
     end (pointer jumping), until nothing changes: each node then holds its component's lowest node.
     """
-    root = np.arange(n)
+    nodes = np.arange(n)
+    root = nodes
     if len(pairs) == 0:
         return root
     i, j = pairs[:, 0], pairs[:, 1]
@@ -198,14 +257,73 @@ def _components(n: int, pairs: npt.NDArray[np.integer]) -> IntArray:
         np.minimum.at(new, j, low)
         while True:  # a pointer always goes to a lower node, so this ends
             jumped = new[new]
-            if np.array_equal(jumped, new):
+            if not (jumped != new).any():
                 break
             new = jumped
-        if np.array_equal(new, root):
+        if not (new != root).any():
             break
         root = new
-    _, labels = np.unique(root, return_inverse=True)
-    return np.asarray(labels, dtype=np.int64).reshape(-1)
+    # Each node holds its component's lowest node; number the lowest nodes in order.
+    rank = np.cumsum(root == nodes) - 1
+    return rank[root]
+
+
+_CLEAR_M2 = 1e-6
+"""A point is clearly nearest one centre if the next is farther by more than this [m^2]: far
+beyond the rounding of any way of computing the distances (~1e-12 m^2 at 60 m)."""
+
+
+def _clear_nearest(xy: FloatArray, centres: FloatArray) -> IntArray | None:
+    """Each point's nearest of ``centres`` (k >= 2), or None if a point is not clearly nearer one."""
+    d2 = ((xy[:, None, :] - centres[None, :, :]) ** 2).sum(axis=2)
+    two = np.partition(d2, 1, axis=1)
+    if (two[:, 1] - two[:, 0] <= _CLEAR_M2).any():
+        return None
+    return np.argmin(d2, axis=1)
+
+
+_KMEANS_TOL = 1e-4
+"""scikit-learn's K-means ``tol``: Lloyd stops once the centres move (sum of squares) by at most
+this times the data's mean variance per axis."""
+
+_KMEANS_MAX_ITER = 20
+"""Lloyd's iterations at most (as :func:`_kmeans_labels` asks scikit-learn for)."""
+
+
+def _lloyd_labels(xy: FloatArray, init: FloatArray) -> IntArray | None:
+    """scikit-learn's K-means labels from ``init`` (:func:`_kmeans_labels`) by its own steps,
+    or None where its rounding could decide them.
+
+    scikit-learn's Lloyd: assign every point to its nearest centre, move each centre to its
+    points' mean; stop when the assignment repeats (strict convergence) or the centres moved
+    by at most the tolerance (then assign once more), or after 20 iterations (likewise). Its
+    distances and means round differently from these, by ~1e-12 m^2 at most; so while every
+    point is clearly nearest one centre (:data:`_CLEAR_M2`), no cluster is empty (scikit-learn
+    would move its centre elsewhere) and no centre shift is near the tolerance, its steps and
+    these assign the same. A scan's K-means mostly ends so: this spares its ~7 ms (and
+    scikit-learn's import).
+    """
+    k = len(init)
+    tol = float(np.var(xy, axis=0).mean()) * _KMEANS_TOL
+    centres, old = init, None
+    for _ in range(_KMEANS_MAX_ITER):
+        labels = _clear_nearest(xy, centres)
+        if labels is None:
+            return None
+        counts = np.bincount(labels, minlength=k)
+        if not counts.all():
+            return None
+        means = np.column_stack([np.bincount(labels, weights=xy[:, i], minlength=k) / counts for i in (0, 1)])
+        shift = float(((means - centres) ** 2).sum())
+        centres = means
+        if old is not None and np.array_equal(labels, old):
+            return labels
+        if abs(shift - tol) <= 1e-6 * tol + 1e-12:
+            return None
+        if shift <= tol:
+            break
+        old = labels
+    return _clear_nearest(xy, centres)
 
 
 def _kmeans_labels(xy: FloatArray, init: FloatArray, seed: int) -> IntArray:
@@ -236,24 +354,28 @@ def _single_thread() -> contextlib.AbstractContextManager[object]:
     return _thread_controller().limit(limits=1, user_api="openmp")
 
 
-def _merge_fitting(
-    groups: list[IntArray], xy: FloatArray, length_m: float, width_m: float, slack_m: float
-) -> list[IntArray]:
-    """Merge, nearest pairs first, groups whose union fits one car's footprint.
-
-    The nearest pair is the one whose union's extents (x plus y) are smallest; of equal ones,
-    the first in the order of the groups. A scan has a handful of groups: plain floats.
-    """
-    groups = list(groups)
-    if len(groups) < 2:
-        return groups
-    max_x, max_y = length_m + slack_m, width_m + slack_m
+def _extents(groups: list[IntArray], xy: FloatArray) -> tuple[list[list[float]], list[list[float]]]:
+    """Each group's lowest and highest (x, y) [m]."""
+    if not groups:
+        return [], []
     # Every group's extent at once: its points one group after the other.
     sizes = np.array([len(g) for g in groups], dtype=np.int64)
     first = np.cumsum(sizes) - sizes
     members = xy[np.concatenate(groups)]
-    lo = np.minimum.reduceat(members, first, axis=0).tolist()
-    hi = np.maximum.reduceat(members, first, axis=0).tolist()
+    return np.minimum.reduceat(members, first, axis=0).tolist(), np.maximum.reduceat(members, first, axis=0).tolist()
+
+
+def _merge_fitting(
+    groups: list[IntArray], lo: list[list[float]], hi: list[list[float]], max_x: float, max_y: float
+) -> tuple[list[IntArray], list[list[float]], list[list[float]]]:
+    """Merge, nearest pairs first, groups whose union fits one car's footprint (x extent at most
+    ``max_x``, y at most ``max_y`` [m]); the groups with their extents ``lo``, ``hi`` (see
+    :func:`_extents`), both updated.
+
+    The nearest pair is the one whose union's extents (x plus y) are smallest; of equal ones,
+    the first in the order of the groups. A scan has a handful of groups: plain floats.
+    """
+    groups, lo, hi = list(groups), list(lo), list(hi)
     while len(groups) > 1:
         best, pick = math.inf, None
         n = len(groups)
@@ -271,7 +393,7 @@ def _merge_fitting(
         lo[i] = [min(lo[i][0], lo[j][0]), min(lo[i][1], lo[j][1])]
         hi[i] = [max(hi[i][0], hi[j][0]), max(hi[i][1], hi[j][1])]
         del groups[j], lo[j], hi[j]
-    return groups
+    return groups, lo, hi
 
 
 def _split_oversize(
@@ -322,6 +444,11 @@ def car_centre(
     xy = as_points(points_xy_m, "car_centre")[:, :2]
     if len(xy) == 0:
         raise UserError("a car cluster needs at least one point", where="car_centre")
+    return _centre(xy, car_length_m, car_width_m)
+
+
+def _centre(xy: FloatArray, car_length_m: float, car_width_m: float) -> tuple[float, float]:
+    """:func:`car_centre` of (n >= 1, 2+) points, unchecked."""
     n = len(xy)
     out = []
     for axis, size in ((0, car_length_m), (1, car_width_m)):
@@ -363,9 +490,7 @@ def cluster(
     )
     sizes = np.bincount(labels).tolist() if len(labels) else []
     centres = [
-        car_centre(pts[labels == c], car_length_m=car_length_m, car_width_m=car_width_m)
-        for c, size in enumerate(sizes)
-        if size >= min_points
+        _centre(pts[labels == c], car_length_m, car_width_m) for c, size in enumerate(sizes) if size >= min_points
     ]
     if not centres:
         return np.zeros((0, 2))
