@@ -22,11 +22,12 @@ from ego_sim.campaign.worker import WALL_CLOCK_COLUMNS
 from ego_sim.paths import DEFAULT_RULES
 from ego_sim.spec import EpisodeSpec
 
+# 120 s with sensors on take several seconds of wall time (ground truth: under one on a warm worker).
 TIMEOUT_SPEC = f"""
 name = "timeouts"
 kind = "paper"
 rules = "{DEFAULT_RULES}"
-perception = "ground_truth"
+perception = "sensors"
 duration_s = 120.0
 seed = 5
 episode_timeout_s = 1.0

@@ -52,6 +52,7 @@ def test_a_campaign_whose_episodes_failed_exits_1_after_writing_everything(
     _, err = capsys.readouterr()
     assert status == 1
     assert "ego-sim campaign: 2 episodes failed" in err
+    assert "played again" not in err  # a timed-out episode is not filmed: it would only time out again
     assert [r["status"] for r in csv_rows(out / "episodes.csv")] == ["failed", "failed"]
     assert (out / "report.html").is_file()
     # A resume that leaves the failed episodes alone still ends with 1: the campaign holds failures.

@@ -270,8 +270,12 @@ def _died_row(spec: EpisodeSpec, process: subprocess.Popen[bytes], wall_time_s: 
     return failed_row(spec, f"worker process died ({_exit_text(process.returncode)})", wall_time_s)
 
 
+TIMED_OUT = "timed out"
+"""How the ``error`` of an episode that ran past its timeout begins."""
+
+
 def _timed_out_row(spec: EpisodeSpec, timeout_s: float, wall_time_s: float) -> Row:
-    return failed_row(spec, f"timed out after {timeout_s:g} s wall time", wall_time_s)
+    return failed_row(spec, f"{TIMED_OUT} after {timeout_s:g} s wall time", wall_time_s)
 
 
 def _poll_s(busy: list[_Slot], timeout_s: float) -> float:

@@ -25,7 +25,7 @@ from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from ego_sim.campaign.executors import Executor
+from ego_sim.campaign.executors import TIMED_OUT, Executor
 from ego_sim.campaign.worker import Row
 from ego_sim.spec import EpisodeSpec
 
@@ -101,8 +101,10 @@ def film_failures(
     episodes: Sequence[EpisodeSpec], rows: Mapping[str, Mapping[str, str]], executor: Executor, out_dir: Path
 ) -> list[Path]:
     """Play again, filmed, every episode whose row in ``rows`` (episode id -> row) failed or crashed and
-    that has no video yet; returns the videos written. A second play that does not reproduce its row is
-    logged as a warning (its video is kept: it shows what happened the second time)."""
+    that has no video yet, except those that ran past their timeout (filmed, they would only run past it
+    again, and a killed encoder leaves no playable file); returns the videos written. A second play that
+    does not reproduce its row is logged as a warning (its video is kept: it shows what happened the
+    second time)."""
     from ego_sim.report.episodes import VIDEOS_DIR
 
     root = out_dir / VIDEOS_DIR
@@ -110,6 +112,7 @@ def film_failures(
         e
         for e in episodes
         if _episode_id(e) in rows and worth_keeping(dict(rows[_episode_id(e)]))
+        and not str(rows[_episode_id(e)].get("error") or "").startswith(TIMED_OUT)
         and not (root / f"{_episode_id(e)}.mp4").exists()
     ]  # fmt: skip
     if not todo:
@@ -119,10 +122,15 @@ def film_failures(
     for index, row in executor.run(filmed):
         episode_id = _episode_id(filmed[index])
         stored = rows[episode_id]
-        differs = [k for k in _REPLAYED if str(row.get(k, "")) != str(stored.get(k, ""))]
+        differs = [k for k in _REPLAYED if _text(row.get(k)) != _text(stored.get(k))]
         if differs:
             log.warning("%s played again for its video gave other %s", episode_id, ", ".join(differs))
         video = filmed[index].video_path
         if video is not None and video.exists():
             written.append(video)
     return written
+
+
+def _text(value: object) -> str:
+    """A row's value as episodes.csv holds it: a missing value (None) is an empty cell."""
+    return "" if value is None else str(value)
