@@ -308,3 +308,25 @@ def test_reset_after_the_pool_grew_compiles_the_first_size_again() -> None:
     assert world.pool_size == 2
     assert world.pool_slots() == {}
     assert _play(world, 215.0) == _play(World(ROAD, ego_start=start(x_m=200.0), pool_size=2), 215.0)
+
+
+def test_steps_that_skip_the_contact_check_far_from_traffic_change_nothing(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Far from every box a step runs its physics steps in one call (no contact can occur in them): the
+    poses and contacts of cars approaching, passing beside and running into the ego are those of a world
+    that looks for contacts after every physics step."""
+    shortcut = World(ROAD, ego_start=start(x_m=120.0, y_m=-1.6))
+    skipped = []
+    may_touch = World._may_touch
+
+    def counted(self: World, duration_s: float) -> bool:
+        touch = may_touch(self, duration_s)
+        skipped.append(not touch)
+        return touch
+
+    monkeypatch.setattr(World, "_may_touch", counted)
+    fast = _play(shortcut, 135.0)
+    monkeypatch.setattr(World, "_may_touch", lambda self, duration_s: True)
+    careful = _play(World(ROAD, ego_start=start(x_m=120.0, y_m=-1.6)), 135.0)
+    assert fast == careful
+    assert len(fast) > 60  # a contact was recorded beside the 60 poses
+    assert 0 < sum(skipped) < len(skipped)  # some steps far from the cars, some near

@@ -58,6 +58,14 @@ from ego_sim.world.scene import CarParams
 
 _MIN_DT_S = 1e-4
 _MAX_DT_S = 0.01  # MuJoCo's default contact time constant is 0.02 s; stability needs dt <= half of it
+_REACH_ACCEL_MPS2 = 50.0
+"""More than the ego can accelerate by in any direction outside a crash (it brakes at about 6 m/s^2) [m/s^2]."""
+_REACH_YAW_RATE_MARGIN_RADPS = 2.0
+"""More than its yaw rate can gain within one step [rad/s]."""
+_REACH_MIN_UP = 0.99
+"""The chassis' tilt (cosine) past which the footprint test is not trusted (it stays within milliradians)."""
+_REACH_MARGIN_M = 0.25
+"""Room for the chassis' roll, pitch and rounding around its bounding sphere [m]."""
 
 
 @functools.lru_cache(maxsize=64)
@@ -184,6 +192,7 @@ class World:
         m.stat.meaninertia = total / m.nv
         mujoco.mj_resetData(m, d)
         self._slot_of, self._id_of, self._contacts = {}, {}, {}
+        self._boxes_xyr.clear()
         self._size_lw_list = [(0.0, 0.0)] * self.pool_size
         self._free = list(range(self.pool_size))
         heapq.heapify(self._free)
@@ -221,6 +230,13 @@ class World:
         if m.jnt_qposadr[root] != 0 or m.jnt_dofadr[root] != 0:
             raise RuntimeError("the ego's free joint must come first in qpos and qvel")
         self._chassis_geom = gid("ego_chassis")
+        # The chassis box's half length and width and half diagonal of its footprint [m] (centred on the body's z axis).
+        chx, chy = (float(v) for v in m.geom_size[self._chassis_geom, 0:2])
+        if np.hypot(*m.geom_pos[self._chassis_geom, 0:2]) > 0:
+            raise RuntimeError("the chassis geom must sit on the ego body's vertical axis")
+        self._chassis_half = (chx, chy, math.hypot(chx, chy))
+        # Each mirrored box's centre x, y and half extents along x and y of its footprint [m].
+        self._boxes_xyr: list[tuple[float, float, float, float]] = []
         self._ego_cam = int(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, "ego_cam"))
         self._topdown_cam = int(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, "topdown"))
         self._lidar_site = int(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "lidar"))
@@ -341,13 +357,40 @@ class World:
         self._target_time_s += duration_s
         n = max(1, round((self._target_time_s - d.time) / self.physics_dt_s))
         self._apply_controls(controls)
-        self._contacts = {}
-        hits = self._hits
-        for _ in range(n):
-            mujoco.mj_step(m, d)
-            if hits[0] > 0:
-                self._record_contacts()
+        if self._contacts:
+            self._contacts = {}
+        if self._may_touch(n * self.physics_dt_s):
+            hits = self._hits
+            for _ in range(n):
+                mujoco.mj_step(m, d)
+                if hits[0] > 0:
+                    self._record_contacts()
+        else:  # no traffic box within reach: no contact in any of the n steps, so no need to look after each
+            mujoco.mj_step(m, d, n)
         self._dirty = True
+
+    def _may_touch(self, duration_s: float) -> bool:
+        """Whether the chassis can reach a traffic box within ``duration_s`` [s]; when False, no contact
+        can occur in the step. Compares footprints' bounding rectangles along x and y: each box's (it
+        stands still during the step: a mocap body) with the chassis' at its yaw now, grown by how far
+        its corners can move in the step (its velocity and yaw rate now, plus generous bounds on what
+        they can gain in it, ``_REACH_*``). A chassis tilted past ``_REACH_MIN_UP`` may always touch."""
+        boxes = self._boxes_xyr
+        if not boxes:
+            return False
+        px, py, _pz, w, x, y, z = self._qpos[0:7].tolist()
+        vx, vy, _vz, _ox, _oy, oz = self._qvel[0:6].tolist()
+        if 1.0 - 2.0 * (x * x + y * y) < _REACH_MIN_UP:  # the body's z axis far from vertical
+            return True
+        c = abs(1.0 - 2.0 * (y * y + z * z))  # |cos yaw|, |sin yaw| of the chassis' x axis
+        s = abs(2.0 * (w * z + x * y))
+        hx, hy, half_diag = self._chassis_half
+        # How far any point of the chassis can move in the step, beyond its velocity now: along x or y [m].
+        turn = (abs(oz) + _REACH_YAW_RATE_MARGIN_RADPS) * duration_s * half_diag
+        extra = 0.5 * _REACH_ACCEL_MPS2 * duration_s * duration_s + turn + _REACH_MARGIN_M
+        ex = hx * c + hy * s + abs(vx) * duration_s + extra
+        ey = hx * s + hy * c + abs(vy) * duration_s + extra
+        return any(abs(bx - px) <= ex + ax and abs(by - py) <= ey + ay for bx, by, ax, ay in boxes)
 
     def _apply_controls(self, controls: Controls) -> None:
         car = self.car
@@ -451,6 +494,7 @@ class World:
             heapq.heappush(self._free, slot)
         self._dirty = True
         if not vehicles:
+            self._boxes_xyr = []
             return
         new = [v.id for v in vehicles if v.id not in self._slot_of]
         if len(new) > len(self._free):
@@ -486,6 +530,12 @@ class World:
             self._resize(r[:, 0].astype(np.int64), r[:, 1], r[:, 2])
         if new_slots:
             self._set_active(np.array(new_slots, dtype=np.int64), on=True)
+        boxes = []
+        for v in vehicles:
+            c, s = abs(cos(v.heading_rad)), abs(sin(v.heading_rad))
+            hl, hw = v.length_m / 2, v.width_m / 2
+            boxes.append((v.x_m, v.y_m, hl * c + hw * s, hl * s + hw * c))
+        self._boxes_xyr = boxes
 
     def pool_slots(self) -> dict[str, int]:
         """Vehicle id -> pool slot of the cars mirrored now."""
