@@ -94,8 +94,9 @@ class RoadGeometry:
 
     def lane_of(self, y_m: float) -> int:
         """The lane index whose strip contains ``y_m``, or -1 off the road."""
-        k = math.floor((y_m - self.right_edge_y_m) / self.lane_width_m)
-        return k if 0 <= k < self.n_lanes else -1
+        centres, width = self.lane_center_y_m, self.lane_width_m  # (right_edge_y_m and n_lanes, inlined: per step)
+        k = math.floor((y_m - (centres[0] - width / 2)) / width)
+        return k if 0 <= k < len(centres) else -1
 
     def lane_borders_y_m(self, lane: int) -> tuple[float, float]:
         """(right border y, left border y) of ``lane`` [m]."""

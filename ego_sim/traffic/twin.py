@@ -64,11 +64,11 @@ def overlapped_lane(road: RoadGeometry, pose: EgoPose, length_m: float, width_m:
     half_y_m = length_m / 2 * abs(s) + width_m / 2 * abs(c)  # half the footprint's y extent
     low, high = pose.y_m - half_y_m, pose.y_m + half_y_m
     best, best_depth = None, 0.0
-    for lane in range(road.n_lanes):
+    half_w = road.lane_width_m / 2  # each lane's borders: its centre -+ half_w (road.lane_borders_y_m, inlined)
+    for lane, centre in enumerate(road.lane_center_y_m):
         if lane == twin_lane:
             continue
-        right_m, left_m = road.lane_borders_y_m(lane)
-        depth = min(high, left_m) - max(low, right_m)
+        depth = min(high, centre + half_w) - max(low, centre - half_w)
         if depth > best_depth:
             best, best_depth = lane, depth
     return best

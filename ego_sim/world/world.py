@@ -237,6 +237,8 @@ class World:
         self._chassis_half = (chx, chy, math.hypot(chx, chy))
         # Each mirrored box's centre x, y and half extents along x and y of its footprint [m].
         self._boxes_xyr: list[tuple[float, float, float, float]] = []
+        self._mirrored_slots: tuple[int, ...] = ()  # the pool slots the last mirror wrote, in its order,
+        self._mirrored_mocap = np.zeros(0, dtype=np.int64)  # and their mocap indices
         self._ego_cam = int(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, "ego_cam"))
         self._topdown_cam = int(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, "topdown"))
         self._lidar_site = int(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "lidar"))
@@ -509,20 +511,31 @@ class World:
             new_slots.append(slot)
         slot_of, sizes = self._slot_of, self._size_lw_list
         hz = scene.TRAFFIC_HEIGHT_M / 2
-        cos, sin = math.cos, math.sin
-        slots, rows, resized = [], [], []
+        cos, sin, isfinite = math.cos, math.sin, math.isfinite
+        slots, rows, resized, boxes = [], [], [], []
+        total = 0.0
         for v in vehicles:
             k = slot_of[v.id]
             slots.append(k)
-            rows.append((v.x_m, v.y_m, hz, cos(v.heading_rad / 2), 0.0, 0.0, sin(v.heading_rad / 2)))
-            if sizes[k] != (v.length_m, v.width_m):
-                if not (v.length_m > 0 and v.width_m > 0 and math.isfinite(v.length_m * v.width_m)):
-                    raise EpisodeError(f"mirror(): vehicle {v.id} has a bad size {v.length_m} x {v.width_m} m")
-                resized.append((k, v.length_m, v.width_m))
-        a = np.array(rows, dtype=np.float64)
-        if not math.isfinite(float(a.sum())):
+            x, y, h, length, width = v.x_m, v.y_m, v.heading_rad, v.length_m, v.width_m
+            ch, sh = cos(h / 2), sin(h / 2)
+            rows.append((x, y, hz, ch, 0.0, 0.0, sh))
+            total += x + y + ch + sh
+            if sizes[k] != (length, width):
+                if not (length > 0 and width > 0 and isfinite(length * width)):
+                    raise EpisodeError(f"mirror(): vehicle {v.id} has a bad size {length} x {width} m")
+                resized.append((k, length, width))
+            # |cos h| and |sin h| from the half angle's: the footprint's half extents along x and y [m]
+            c, s = abs(1.0 - 2.0 * sh * sh), abs(2.0 * sh * ch)
+            hl, hw = length / 2, width / 2
+            boxes.append((x, y, hl * c + hw * s, hl * s + hw * c))
+        if not isfinite(total):
             raise EpisodeError("mirror(): a vehicle has a non-finite pose")
-        mocap = self._pool_mocap[slots]
+        a = np.array(rows, dtype=np.float64)
+        key = tuple(slots)
+        if key != self._mirrored_slots:
+            self._mirrored_slots, self._mirrored_mocap = key, self._pool_mocap[slots]
+        mocap = self._mirrored_mocap
         self._mocap_pos[mocap] = a[:, 0:3]
         self._mocap_quat[mocap] = a[:, 3:7]
         if resized:
@@ -530,11 +543,6 @@ class World:
             self._resize(r[:, 0].astype(np.int64), r[:, 1], r[:, 2])
         if new_slots:
             self._set_active(np.array(new_slots, dtype=np.int64), on=True)
-        boxes = []
-        for v in vehicles:
-            c, s = abs(cos(v.heading_rad)), abs(sin(v.heading_rad))
-            hl, hw = v.length_m / 2, v.width_m / 2
-            boxes.append((v.x_m, v.y_m, hl * c + hw * s, hl * s + hw * c))
         self._boxes_xyr = boxes
 
     def pool_slots(self) -> dict[str, int]:
