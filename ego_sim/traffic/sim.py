@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 import shutil
 import tempfile
 from pathlib import Path
@@ -42,8 +43,6 @@ from ego_sim.traffic.conventions import (
     HIDDEN_IDS,
     LC_MODE_TRACI_NO_COLLISION,
     SHADOW_ID,
-    centre_from_front,
-    heading_from_sumo_angle,
     lane_id,
     processing_options,
 )
@@ -51,6 +50,9 @@ from ego_sim.traffic.net import read_road, vtypes_path
 from ego_sim.traffic.replay import FCD_PRECISION, SumoOutput
 from ego_sim.traffic.twin import EgoTwin
 from ego_sim.types import EgoPose, RoadGeometry, SsmSummary, SumoCollision, VehicleState
+
+_PI = math.pi
+_TWO_PI = 2.0 * math.pi  # as ego_sim.traffic.conventions' heading_from_sumo_angle uses it
 
 log = logging.getLogger(__name__)
 
@@ -376,7 +378,7 @@ class Traffic:
         except libsumo.TraCIException as exc:
             raise EpisodeError(f"SUMO step failed at t={self._time_s:.2f} s: {exc}") from exc
         state = self._state
-        return tuple(state(vid, r) for vid, r in results.items() if vid not in HIDDEN_IDS)
+        return tuple([state(vid, r) for vid, r in results.items() if vid not in HIDDEN_IDS])
 
     def _collect(self, sim: dict[int, Any]) -> dict[str, dict[int, Any]]:
         """Book-keeping after a step (new subscriptions, lost vehicles, collisions); the vehicles' raw results."""
@@ -426,18 +428,14 @@ class Traffic:
     def _state(self, vid: str, r: dict[int, Any]) -> VehicleState:
         length_m, width_m = self._size_m[vid]
         front_x_m, front_y_m = r[_POS]
-        h = heading_from_sumo_angle(r[_ANGLE])
-        x_m, y_m = centre_from_front(front_x_m, front_y_m, h, length_m)
+        # heading_from_sumo_angle and centre_from_front written out: this runs for every car at every step
+        h = _PI - (_PI - math.radians(90.0 - r[_ANGLE])) % _TWO_PI
+        half = length_m / 2
+        lane = r[_LANE]
         return VehicleState(
-            id=vid,
-            x_m=x_m,
-            y_m=y_m,
-            heading_rad=h,
-            speed_mps=r[_SPEED],
-            length_m=length_m,
-            width_m=width_m,
-            lane=lane if 0 <= (lane := r[_LANE]) < self._road.n_lanes else -1,  # off any lane: SUMO's INVALID_INT
-        )
+            vid, front_x_m - half * math.cos(h), front_y_m - half * math.sin(h), h, r[_SPEED], length_m, width_m,
+            lane if 0 <= lane < len(self._road.lane_center_y_m) else -1,  # off any lane: SUMO's INVALID_INT
+        )  # fmt: skip
 
     def _read_collisions(self) -> list[SumoCollision]:
         return [
