@@ -251,7 +251,6 @@ class Recorder:
             r.timeline.append((round(t, 3), command.behavior))
         self._steps += 1
         self._speed_sum += pose.speed_mps
-        gap = gap_ahead(pose, vehicles, road)
         self._min_ttc = min(self._min_ttc, footprint_ttc(pose, vehicles))
         self._motion.step(t, pose.speed_mps)
         if self.until == "manoeuvre_done":
@@ -271,7 +270,8 @@ class Recorder:
             row: list[object] = [
                 f"{t:.3f}", f"{pose.x_m:.4f}", f"{pose.y_m:.4f}", f"{pose.heading_rad:.5f}", f"{pose.speed_mps:.4f}",
                 lane, command.behavior, command.phase, *truth.config(),
-                self._policy_state, _fmt(gap), f"{command.speed_mps:.4f}", f"{steer_rad:.5f}",
+                self._policy_state, _fmt(gap_ahead(pose, vehicles, road)), f"{command.speed_mps:.4f}",
+                f"{steer_rad:.5f}",
             ]  # fmt: skip
             if self.sensors:
                 row += [s.occupancy.config(), _fmt(errors[0]), _fmt(errors[1]), _format_tracks(obs.tracks, pose)]

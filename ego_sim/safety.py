@@ -82,19 +82,23 @@ def footprint_ttc(ego: EgoPose, vehicles: Sequence[VehicleState]) -> float:
     car behind that is faster counts as well as a slower one ahead. ``inf``
     when no such car closes in; 0 when one already touches.
     """
-    e = _box(ego)
-    e_half_x, e_half_y = e.half_extent(0.0), e.half_extent(math.pi / 2)
-    e_vx = ego.speed_mps * math.cos(ego.heading_rad)
+    # _Box.half_extent along x (0 rad) and y (pi / 2) written out: this runs at every step for every car.
+    cos, sin, half_pi = math.cos, math.sin, math.pi / 2
+    h, e_half_l, e_half_w = ego.heading_rad, ego.length_m / 2, ego.width_m / 2
+    e_x, e_y = ego.x_m, ego.y_m
+    e_half_x = e_half_l * abs(cos(h)) + e_half_w * abs(sin(h))
+    e_half_y = e_half_l * abs(cos(h - half_pi)) + e_half_w * abs(sin(h - half_pi))
+    e_vx = ego.speed_mps * cos(h)
     best = math.inf
     for v in vehicles:
-        o = _box(v)
-        if abs(o.y_m - e.y_m) >= e_half_y + o.half_extent(math.pi / 2):
+        vh, o_half_l, o_half_w = v.heading_rad, v.length_m / 2, v.width_m / 2
+        if abs(v.y_m - e_y) >= e_half_y + (o_half_l * abs(cos(vh - half_pi)) + o_half_w * abs(sin(vh - half_pi))):
             continue  # side by side, their paths do not overlap
-        dx = o.x_m - e.x_m
-        gap_m = abs(dx) - e_half_x - o.half_extent(0.0)
+        dx = v.x_m - e_x
+        gap_m = abs(dx) - e_half_x - (o_half_l * abs(cos(vh)) + o_half_w * abs(sin(vh)))
         if gap_m <= 0.0:
             return 0.0
-        o_vx = v.speed_mps * math.cos(v.heading_rad)
+        o_vx = v.speed_mps * cos(vh)
         closing_mps = e_vx - o_vx if dx > 0 else o_vx - e_vx
         if closing_mps > 1e-6:
             best = min(best, gap_m / closing_mps)

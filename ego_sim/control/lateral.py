@@ -229,5 +229,6 @@ class LaneKeeper:
             return self._steer_rad  # no border recognised in this frame: hold the last command
         e_rho, e_theta = self.errors = lane_errors(self._seen, self._target_m, self.spec)
         k_rho, k_theta = self._gains
-        self._steer_rad = float(np.clip(k_rho * e_rho + k_theta * e_theta, -self.max_steer_rad, self.max_steer_rad))
+        lim = self.max_steer_rad  # np.clip's result on a scalar, at a tenth of its cost
+        self._steer_rad = float(min(max(k_rho * e_rho + k_theta * e_theta, -lim), lim))
         return self._steer_rad

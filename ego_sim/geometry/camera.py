@@ -37,7 +37,6 @@ as it must; the linear design gives +0.12) with this origin, but -0.04 rad
 
 from __future__ import annotations
 
-import functools
 import math
 
 import numpy as np
@@ -50,14 +49,12 @@ Line = tuple[float, float]
 """An image line ``(rho [px], theta [rad])`` in this module's convention."""
 
 
-@functools.lru_cache(maxsize=16)  # the control loop asks several times per camera frame for the same spec
 def intrinsics(spec: CameraSpec) -> tuple[float, float, float]:
     """``(f_px, cu_px, cv_px)``: focal length and principal point [px] (OpenCV pixel-centre coordinates)."""
     f_px = (spec.height_px / 2.0) / math.tan(math.radians(spec.fovy_deg) / 2.0)
     return f_px, (spec.width_px - 1) / 2.0, (spec.height_px - 1) / 2.0
 
 
-@functools.lru_cache(maxsize=16)
 def line_origin(spec: CameraSpec) -> tuple[float, float]:
     """The origin ``(u0, v0)`` [px] of this module's ``rho``: the centre of the bottom row."""
     return (spec.width_px - 1) / 2.0, float(spec.height_px - 1)
