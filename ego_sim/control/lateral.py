@@ -26,8 +26,9 @@ manoeuvre through the same law. Nothing here reads ground truth: only
 
 from __future__ import annotations
 
+import functools
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -36,6 +37,8 @@ from ego_sim.errors import UserError
 from ego_sim.geometry.camera import Line, ground_line_from_image_line, image_line_of_ground_line
 from ego_sim.types import CameraSpec, FloatArray, LaneEstimate
 
+_DESIRED_CACHE_SIZE = 64
+"""Desired lines a LaneKeeper remembers (a lane change passes through many targets: it starts over)."""
 ASSOCIATION_GATE_M = 0.9
 """A seen border farther than this from every known road border is ignored [m]."""
 
@@ -49,7 +52,12 @@ def _mean(values: Sequence[float]) -> float:
     return total / len(values)
 
 
-def lane_errors(seen: Sequence[tuple[Line, float]], target_m: float, spec: CameraSpec) -> tuple[float, float]:
+def lane_errors(
+    seen: Sequence[tuple[Line, float]],
+    target_m: float,
+    spec: CameraSpec,
+    desired: Callable[[float], Line] | None = None,
+) -> tuple[float, float]:
     """Eq. 8's errors ``(e_rho [px], e_theta [rad])``: desired minus observed, averaged over ``seen``.
 
     Args:
@@ -58,10 +66,14 @@ def lane_errors(seen: Sequence[tuple[Line, float]], target_m: float, spec: Camer
         target_m: where the ego's centre should be, on the same axis [m]. Each border's
             desired line is the road border as a car there, aligned with the road, sees it.
         spec: the camera.
+        desired: the desired line of a border at a lateral offset [m] from the target (default: its image
+            line through ``spec``, :func:`~ego_sim.geometry.camera.image_line_of_ground_line`), e.g. cached.
     """
+    if desired is None:
+        desired = functools.partial(image_line_of_ground_line, spec=spec)
     e_rho = e_theta = 0.0
     for (rho, theta), border_m in seen:
-        rho_d, theta_d = image_line_of_ground_line(border_m - target_m, spec)
+        rho_d, theta_d = desired(border_m - target_m)
         e_rho += rho_d - rho
         e_theta += theta_d - theta
     return e_rho / len(seen), e_theta / len(seen)
@@ -168,6 +180,7 @@ class LaneKeeper:
     _gains: tuple[float, float] = field(default=(0.0, 0.0))
     _seen: list[tuple[Line, float]] = field(default_factory=list)
     _steer_rad: float = 0.0
+    _desired: dict[float, Line] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self._gains = lateral_gains(self.spec, self.lane_width_m, wheelbase_m=self.wheelbase_m)
@@ -220,6 +233,16 @@ class LaneKeeper:
         """The borders the law is steering to see: those recognised in the last frame, from the target."""
         return [image_line_of_ground_line(b - self._target_m, self.spec) for _, b in self._seen]
 
+    def _desired_line(self, y_m: float) -> Line:
+        """The image line of a road line ``y_m`` [m] to the left, aligned with the road; remembered (the target
+        and borders repeat from frame to frame while the car follows its lane)."""
+        line = self._desired.get(y_m)
+        if line is None:
+            if len(self._desired) >= _DESIRED_CACHE_SIZE:
+                self._desired.clear()
+            line = self._desired[y_m] = image_line_of_ground_line(y_m, self.spec)
+        return line
+
     def steer(self, target_lane: int, dt_s: float) -> float:
         """The steering angle to hold for the next ``dt_s`` [s] toward ``target_lane`` [rad]."""
         goal = target_lane * self.lane_width_m
@@ -227,7 +250,7 @@ class LaneKeeper:
         self._target_m = min(self._target_m + step, max(self._target_m - step, goal))
         if not self._seen:
             return self._steer_rad  # no border recognised in this frame: hold the last command
-        e_rho, e_theta = self.errors = lane_errors(self._seen, self._target_m, self.spec)
+        e_rho, e_theta = self.errors = lane_errors(self._seen, self._target_m, self.spec, self._desired_line)
         k_rho, k_theta = self._gains
         lim = self.max_steer_rad  # np.clip's result on a scalar, at a tenth of its cost
         self._steer_rad = float(min(max(k_rho * e_rho + k_theta * e_theta, -lim), lim))
