@@ -58,7 +58,7 @@ def classify(xy_m: FloatArray, lane_width_m: float, geometry: RegionGeometry) ->
     """Region of each row of ``xy_m`` ((n, 2) ego-frame centres [m])."""
     out: list[str | None] = []
     half = lane_width_m / 2
-    for x, y in np.asarray(xy_m, dtype=float).reshape(-1, 2):
+    for x, y in np.asarray(xy_m, dtype=float).reshape(-1, 2).tolist():  # Python floats: the same values, faster
         if abs(y) < half:
             side = ""
         elif half <= y < 3 * half:

@@ -52,9 +52,9 @@ class Policy:
 
     def index(self, state: Mapping[str, bool]) -> int:
         """Row of ``state`` (a value for every fluent, no other keys)."""
-        missing = [f for f in self.fluents if f not in state]
-        unknown = [k for k in state if k not in self.fluents]
-        if missing or unknown:
+        if state.keys() != set(self.fluents):  # (one set comparison: this runs at every decision, twice)
+            missing = [f for f in self.fluents if f not in state]
+            unknown = [k for k in state if k not in self.fluents]
             raise ValueError(
                 f"a state gives every fluent of {list(self.fluents)} a value"
                 + (f"; missing {missing}" if missing else "")
