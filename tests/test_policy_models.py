@@ -123,3 +123,14 @@ def test_the_three_lane_model_matches_mdpproblog(policies: dict[str, Policy]) ->
             q.append(mdp.reward(state, action) + 0.9 * float(successor @ policy.values))
         assert np.array(q) == pytest.approx(policy.q[k], abs=1e-6)
         assert policy.actions[int(np.argmax(q))] == policy.actions[int(policy.choice[k])]
+
+
+def test_a_state_missing_a_fluent_or_naming_another_is_refused(policies: dict[str, Policy]) -> None:
+    policy = next(iter(policies.values()))
+    full = dict.fromkeys(policy.fluents, True)
+    assert policy.index(full) == (1 << len(policy.fluents)) - 1
+    first = policy.fluents[0]
+    with pytest.raises(ValueError, match=f"missing \\['{first}'\\]"):
+        policy.index({k: v for k, v in full.items() if k != first})
+    with pytest.raises(ValueError, match="unknown \\['free_nowhere'\\]"):
+        policy.index({**full, "free_nowhere": False})
