@@ -199,6 +199,55 @@ def _roi_edges(
     return edges
 
 
+@dataclass(frozen=True, slots=True)
+class _HoughGeometry:
+    """What :func:`_rough_lines` derives from the camera and the tuning alone (per frame it is the same).
+
+    ``rows``: rows from just below the horizon to the bottom one at which each line's column is taken
+    [px], ``dv``: their offsets from the line origin's row [px] (1 x 5), ``tol_px``: the suppression
+    tolerance on the lower four [px] and its negative, ``vp_band_px``: how far from the centre column a
+    road line may cross the first of them [px].
+    """
+
+    votes: int
+    u0: float
+    v0: float
+    cu: float
+    steep_rad: float
+    dv: FloatArray
+    tol_px: FloatArray
+    neg_tol_px: FloatArray
+    vp_band_px: float
+
+
+@functools.lru_cache(maxsize=16)
+def _hough_geometry(spec: CameraSpec, params: LaneDetectorParams) -> _HoughGeometry:
+    """:class:`_HoughGeometry` of ``spec`` and ``params`` (read-only arrays)."""
+    h = spec.height_px
+    f_px, cu, _ = intrinsics(spec)
+    vh = horizon_row(spec)
+    v_bot = float(h - 1)
+    u0, v0 = line_origin(spec)
+    rows = vh + np.array([0.0, 0.3, 0.55, 0.8, 1.0]) * (v_bot - vh)
+    frac = (rows[1:] - vh) / (v_bot - vh)
+    tol_px = np.maximum(3.0, params.nms_half_width_m * _px_per_m_at_bottom(spec) * frac)
+    geometry = _HoughGeometry(
+        votes=params.hough_votes if params.hough_votes is not None else max(10, int(0.08 * h)),
+        u0=u0,
+        v0=v0,
+        cu=cu,
+        steep_rad=math.radians(80.0),
+        dv=(rows - v0)[None, :],
+        tol_px=tol_px,
+        neg_tol_px=-tol_px,
+        # Road lines vanish near the horizon's centre (ego heading within about 12 deg of the road).
+        vp_band_px=f_px * math.tan(math.radians(params.max_heading_deg)) / math.cos(spec.pitch_down_rad) + 6.0,
+    )
+    for a in (geometry.dv, geometry.tol_px, geometry.neg_tol_px):
+        a.flags.writeable = False
+    return geometry
+
+
 def _rough_lines(edges: npt.NDArray[np.uint8], spec: CameraSpec, params: LaneDetectorParams) -> list[Line]:
     """The distinct Hough lines of the ROI's edges (strongest first, unrefined).
 
@@ -209,39 +258,45 @@ def _rough_lines(edges: npt.NDArray[np.uint8], spec: CameraSpec, params: LaneDet
     the lower image (the other edge of the same stripe, neighbouring bins, chords
     across a stripe's wide near end).
     """
-    h = edges.shape[0]
-    votes = params.hough_votes if params.hough_votes is not None else max(10, int(0.08 * h))
-    raw = cv2.HoughLines(edges, 1.0, math.pi / 180.0, votes)
-    px_per_m = _px_per_m_at_bottom(spec)
+    g = _hough_geometry(spec, params)
+    raw = cv2.HoughLines(edges, 1.0, math.pi / 180.0, g.votes)
     if raw is None:
         return []
-    f_px, cu, _ = intrinsics(spec)
-    vh = horizon_row(spec)
-    v_bot = float(h - 1)
     # OpenCV returns the lines by decreasing votes. Convert all to the line convention of geometry.camera.
-    rho_cv = raw[:, 0, 0].astype(np.float64)
-    th_cv = raw[:, 0, 1].astype(np.float64)
-    u0, v0 = line_origin(spec)
-    rho = rho_cv - (u0 * np.cos(th_cv) + v0 * np.sin(th_cv))
+    rho_th = raw.reshape(-1, 2).astype(np.float64)
+    rho_cv, th_cv = rho_th[:, 0], rho_th[:, 1]
+    rho = rho_cv - (g.u0 * np.cos(th_cv) + g.v0 * np.sin(th_cv))
     flip = th_cv > math.pi / 2
     theta = np.where(flip, th_cv - math.pi, th_cv)
     rho = np.where(flip, -rho, rho)
-    cos_t, sin_t = np.cos(theta), np.sin(theta)
-    steep = np.abs(theta) <= math.radians(80.0)
     # Columns of each line at a few rows from just below the horizon to the bottom row.
-    rows = vh + np.array([0.0, 0.3, 0.55, 0.8, 1.0]) * (v_bot - vh)
     with np.errstate(divide="ignore", invalid="ignore"):
-        cols = u0 + (rho[:, None] - (rows[None, :] - v0) * sin_t[:, None]) / cos_t[:, None]
-    # Road lines vanish near the horizon's centre (ego heading within about 12 deg of the road).
-    vp_band_px = f_px * math.tan(math.radians(params.max_heading_deg)) / math.cos(spec.pitch_down_rad) + 6.0
-    ok = steep & (np.abs(cols[:, 0] - cu) <= vp_band_px)
-    # Greedy non-maximum suppression in vote order: a weaker line that comes within
-    # tol_px of a stronger one anywhere in the lower road image is the same stripe
-    # (its other edge, a neighbouring bin, or a chord across the stripe's wide near end).
-    frac = (rows[1:] - vh) / (v_bot - vh)
-    tol_px = np.maximum(3.0, params.nms_half_width_m * px_per_m * frac)
+        cols = g.u0 + (rho[:, None] - g.dv * np.sin(theta)[:, None]) / np.cos(theta)[:, None]
+    ok = (np.abs(theta) <= g.steep_rad) & (np.abs(cols[:, 0] - g.cu) <= g.vp_band_px)
     candidates = np.flatnonzero(ok)  # the others can neither stand nor suppress
     lower = cols[candidates, 1:]
+    if not np.isfinite(lower).all():  # cannot happen for lines this steep; kept for exactness
+        return _rough_lines_checked(rho, theta, candidates, lower, g.tol_px)
+    # Greedy non-maximum suppression in vote order: a weaker line that comes within
+    # tol_px of a stronger one anywhere in the lower road image is the same stripe
+    # (its other edge, a neighbouring bin, or a chord across the stripe's wide near end);
+    # a line stands beside a stronger one only if it is more than tol_px to the same side of it
+    # on every row (neither near it nor crossing it).
+    standing = np.ones(len(candidates), dtype=bool)
+    accepted: list[int] = []
+    i = 0
+    while i < len(candidates):
+        accepted.append(int(candidates[i]))
+        d = lower - lower[i]
+        standing &= (d > g.tol_px).all(axis=1) | (d < g.neg_tol_px).all(axis=1)
+        i = int(standing.argmax()) if standing.any() else len(candidates)
+    return [(float(rho[i]), float(theta[i])) for i in accepted]
+
+
+def _rough_lines_checked(
+    rho: FloatArray, theta: FloatArray, candidates: npt.NDArray[np.intp], lower: FloatArray, tol_px: FloatArray
+) -> list[Line]:
+    """:func:`_rough_lines`' suppression where some columns are not finite (such a line suppresses all)."""
     suppressed = np.zeros(len(candidates), dtype=bool)
     accepted: list[int] = []
     while not np.all(suppressed):
