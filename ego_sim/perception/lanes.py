@@ -339,28 +339,35 @@ def _band_pixels(
     and only one of its edges survives).
     """
     h, w = blur.shape
-    v_bot = float(h - 1)
-    u_h, u_b = u_at_row(line, vh, spec), u_at_row(line, v_bot, spec)
     empty = np.zeros(0)
+    # u_at_row at the horizon and the bottom row, sharing the line's cosine and sine.
+    rho, theta = line
+    u0, v0 = line_origin(spec)
+    c = math.cos(theta)
+    if abs(c) < 1e-9:
+        return empty, empty, empty
+    s = math.sin(theta)
+    u_h, u_b = u0 + (rho - (vh - v0) * s) / c, u0 + (rho - (float(h - 1) - v0) * s) / c
     if not (math.isfinite(u_h) and math.isfinite(u_b)):
         return empty, empty, empty
-    _, frac, half = _band_rows(h, vh, half_band_m, px_per_m)
-    u_c = u_h + frac * (u_b - u_h)
-    ok = (u_c - half >= 0.0) & (u_c + half <= w - 1.0)
-    if not ok.any():
+    band = _band_offsets(h, w, vh, half_band_m, px_per_m)
+    u_c = u_h + band.frac * (u_b - u_h)
+    # The rows whose whole band is in the image (u_c - half >= 0 is u_c >= half for finite floats).
+    kept_rows = np.flatnonzero((u_c >= band.row_half) & (u_c + band.row_half <= w - 1.0))
+    if len(kept_rows) == 0:
         return empty, empty, empty
     # Each row's candidate columns: its band's centre pixel +- its own reach (ceil of its
     # half-width), the rows one after the other (row-major, columns ascending, as the stripe's
     # fit sums them).
-    band = _band_offsets(h, w, vh, half_band_m, px_per_m)
-    kept_rows = np.flatnonzero(ok)
     i0, i1 = int(kept_rows[0]), int(kept_rows[-1]) + 1
     if i1 - i0 == len(kept_rows):  # one run of rows (the band leaves the image at one end): slices
-        e0, e1 = int(band.first[i0]), int(band.first[i1 - 1] + band.length[i1 - 1])
+        e0, e1 = band.starts[i0], band.ends[i1 - 1]
         length, u_c = band.length[i0:i1], u_c[i0:i1]
         first = band.first[i0:i1] - e0
         k, half_e, base, v = band.k[e0:e1], band.half[e0:e1], band.base[e0:e1], band.v[e0:e1]
     else:
+        ok = np.zeros(len(u_c), dtype=bool)
+        ok[kept_rows] = True
         sel = np.repeat(ok, band.length)
         length, u_c = band.length[ok], u_c[ok]
         first = np.cumsum(length) - length
@@ -369,12 +376,18 @@ def _band_pixels(
     uu = np.rint(u_ce)
     uu += k
     # A pixel within the half-width of a row whose whole band is in the image is in the image.
-    outside = np.abs(uu - u_ce) > half_e
-    vals = blur.reshape(-1).take(base + uu.astype(np.int64), mode="clip")
+    dist = uu - u_ce
+    np.abs(dist, out=dist)
+    outside = np.greater(dist, half_e).view(np.uint8)
+    np.negative(outside, out=outside)  # 255 outside the band, 0 inside
+    idx = uu.astype(np.int64)
+    idx += base
+    vals = blur.reshape(-1).take(idx, mode="clip")
     # The asphalt: each row's darkest pixel inside (every row has some, its half-width being >= 2 px).
-    bg = np.minimum.reduceat(vals | outside.view(np.uint8) * np.uint8(255), first)
-    above = vals.astype(np.int16) - np.repeat(bg, length)
-    above[outside] = 0
+    bg = np.minimum.reduceat(vals | outside, first)
+    vals &= ~outside  # 0 outside: never above the asphalt
+    above = vals.astype(np.int16)
+    above -= np.repeat(bg, length)
     keep = np.flatnonzero(above > 30)
     return uu.take(keep), v.take(keep), above.take(keep) - 30.0
 
@@ -384,7 +397,8 @@ class _Band:
     """The candidate pixels of a band over :func:`_band_rows`' rows, flattened row by row (read-only
     arrays): per row its first element and count; per element its column offset from the row's
     centre pixel [px], the row's half-width [px], the row's first index in the flattened image and
-    the row [px]."""
+    the row [px]. Per row also (:func:`_band_rows`) its fraction of the way from the horizon to the
+    bottom row and its half-width [px]; its first element and one past its last as Python ints."""
 
     first: npt.NDArray[np.int64]
     length: npt.NDArray[np.int64]
@@ -392,18 +406,31 @@ class _Band:
     half: FloatArray
     base: npt.NDArray[np.int64]
     v: FloatArray
+    frac: FloatArray
+    row_half: FloatArray
+    starts: list[int]
+    ends: list[int]
 
 
 @functools.lru_cache(maxsize=64)
 def _band_offsets(h: int, w: int, vh: float, half_band_m: float, px_per_m: float) -> _Band:
     """:class:`_Band` of a ``w`` px wide image ``h`` rows high (see :func:`_band_rows`)."""
-    rows, _, half = _band_rows(h, vh, half_band_m, px_per_m)
+    rows, frac, half = _band_rows(h, vh, half_band_m, px_per_m)
     reach = np.ceil(half).astype(np.int64)
     length = 2 * reach + 1
     first = np.cumsum(length) - length
     k = (np.arange(int(length.sum())) - np.repeat(first + reach, length)).astype(np.float64)
     band = _Band(
-        first, length, k, np.repeat(half, length), np.repeat(rows.astype(np.int64) * w, length), np.repeat(rows, length)
+        first,
+        length,
+        k,
+        np.repeat(half, length),
+        np.repeat(rows.astype(np.int64) * w, length),
+        np.repeat(rows, length),
+        frac,
+        half,
+        first.tolist(),
+        (first + length).tolist(),
     )
     for a in (band.first, band.length, band.k, band.half, band.base, band.v):
         a.flags.writeable = False
@@ -454,13 +481,14 @@ def _refine(
             u, v, wt = first
         else:
             u, v, wt = _band_pixels(line, blur, spec, vh, half_band_m=half_band_m, px_per_m=px_per_m)
-        if len(u) < 8 or np.ptp(v) < 4:
+        if len(u) < 8 or v[-1] - v[0] < 4:  # v ascends (the pixels are row by row): its peak to peak
             break
         count = len(u)
         sw = wt.sum()
         vm, um = (wt @ v) / sw, (wt @ u) / sw
         dv, du = v - vm, u - um
-        b = float((wt * dv) @ du / ((wt * dv) @ dv))
+        wdv = wt * dv
+        b = float(wdv @ du / (wdv @ dv))
         line = _line_from_uv(um - b * vm, b, spec)
     return line, count
 
@@ -480,7 +508,8 @@ def _refit_through(
     if len(u) < 4:
         return line
     du, dv = u - vp[0], v - vp[1]
-    b = float((wt * dv) @ du / ((wt * dv) @ dv))
+    wdv = wt * dv
+    b = float(wdv @ du / (wdv @ dv))
     return _line_from_uv(vp[0] - b * vp[1], b, spec)
 
 
