@@ -269,12 +269,13 @@ def _rough_lines(edges: npt.NDArray[np.uint8], spec: CameraSpec, params: LaneDet
     flip = th_cv > math.pi / 2
     theta = np.where(flip, th_cv - math.pi, th_cv)
     rho = np.where(flip, -rho, rho)
-    # Columns of each line at a few rows from just below the horizon to the bottom row.
-    with np.errstate(divide="ignore", invalid="ignore"):
-        cols = g.u0 + (rho[:, None] - g.dv * np.sin(theta)[:, None]) / np.cos(theta)[:, None]
-    ok = (np.abs(theta) <= g.steep_rad) & (np.abs(cols[:, 0] - g.cu) <= g.vp_band_px)
-    candidates = np.flatnonzero(ok)  # the others can neither stand nor suppress
-    lower = cols[candidates, 1:]
+    # Columns of each steep line at a few rows from just below the horizon to the bottom row.
+    steep = np.flatnonzero(np.abs(theta) <= g.steep_rad)
+    th_s = theta[steep]
+    cols = g.u0 + (rho[steep, None] - g.dv * np.sin(th_s)[:, None]) / np.cos(th_s)[:, None]
+    near_vp = np.flatnonzero(np.abs(cols[:, 0] - g.cu) <= g.vp_band_px)
+    candidates = steep[near_vp]  # the others can neither stand nor suppress
+    lower = cols[near_vp, 1:]
     if not np.isfinite(lower).all():  # cannot happen for lines this steep; kept for exactness
         return _rough_lines_checked(rho, theta, candidates, lower, g.tol_px)
     # Greedy non-maximum suppression in vote order: a weaker line that comes within
@@ -289,7 +290,9 @@ def _rough_lines(edges: npt.NDArray[np.uint8], spec: CameraSpec, params: LaneDet
         accepted.append(int(candidates[i]))
         d = lower - lower[i]
         standing &= (d > g.tol_px).all(axis=1) | (d < g.neg_tol_px).all(axis=1)
-        i = int(standing.argmax()) if standing.any() else len(candidates)
+        i = int(standing.argmax())  # the strongest line still standing, if any is
+        if not standing[i]:
+            break
     return [(float(rho[i]), float(theta[i])) for i in accepted]
 
 
