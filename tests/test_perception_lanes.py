@@ -229,6 +229,62 @@ def test_band_pixels_are_the_dense_bands() -> None:
     assert seen_partial > 0
 
 
+def _reference_rough_lines(edges: np.ndarray, spec: CameraSpec, p: lanes.LaneDetectorParams) -> list[Line]:
+    """:func:`lanes._rough_lines` written out: every Hough line converted and tested, then the greedy
+    suppression of each weaker line that comes within the tolerance of a stronger one or crosses it."""
+    h = edges.shape[0]
+    votes = p.hough_votes if p.hough_votes is not None else max(10, int(0.08 * h))
+    raw = cv2.HoughLines(edges, 1.0, math.pi / 180.0, votes)
+    if raw is None:
+        return []
+    f_px, cu, _ = lanes.intrinsics(spec)
+    vh, v_bot = horizon_row(spec), float(h - 1)
+    rho_cv, th_cv = raw[:, 0, 0].astype(np.float64), raw[:, 0, 1].astype(np.float64)
+    u0, v0 = lanes.line_origin(spec)
+    rho = rho_cv - (u0 * np.cos(th_cv) + v0 * np.sin(th_cv))
+    flip = th_cv > math.pi / 2
+    theta, rho = np.where(flip, th_cv - math.pi, th_cv), np.where(flip, -rho, rho)
+    rows = vh + np.array([0.0, 0.3, 0.55, 0.8, 1.0]) * (v_bot - vh)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cols = u0 + (rho[:, None] - (rows[None, :] - v0) * np.sin(theta)[:, None]) / np.cos(theta)[:, None]
+    vp_band_px = f_px * math.tan(math.radians(p.max_heading_deg)) / math.cos(spec.pitch_down_rad) + 6.0
+    ok = (np.abs(theta) <= math.radians(80.0)) & (np.abs(cols[:, 0] - cu) <= vp_band_px)
+    frac = (rows[1:] - vh) / (v_bot - vh)
+    tol_px = np.maximum(3.0, p.nms_half_width_m * lanes._px_per_m_at_bottom(spec) * frac)
+    candidates = np.flatnonzero(ok)
+    lower = cols[candidates, 1:]
+    suppressed = np.zeros(len(candidates), dtype=bool)
+    accepted: list[int] = []
+    while not np.all(suppressed):
+        i = int(np.argmin(suppressed))
+        accepted.append(int(candidates[i]))
+        d = lower - lower[i][None, :]
+        sign = np.sign(d)
+        near = np.any(np.abs(d) <= tol_px, axis=1)
+        suppressed |= near | np.any(sign[:, 1:] != sign[:, :-1], axis=1) | ~np.isfinite(d).all(axis=1)
+    return [(float(rho[i]), float(theta[i])) for i in accepted]
+
+
+@pytest.mark.parametrize("nms_half_width_m", [0.6, 0.2])
+def test_rough_lines_are_the_greedy_suppressions(nms_half_width_m: float) -> None:
+    """The distinct Hough lines, bit for bit and in order, on frames with the ego off centre and yawed,
+    cars on the road and dashes at several phases."""
+    p = lanes.LaneDetectorParams(nms_half_width_m=nms_half_width_m, hough_votes=12)
+    rng = np.random.default_rng(6)
+    several = 0
+    for k, (offset_m, heading_rad, phase_m) in enumerate(CASES):
+        cars = [(8.0 + k, W * (k % 3 - 1))] if k % 2 else []
+        img = render_road(
+            SPEC, rng, ego_offset_m=offset_m, heading_rad=heading_rad, dash_phase_m=phase_m, cars_xy_m=cars
+        )
+        top = lanes._crop_row(SPEC, p.roi_half_width_m, p.blur_sigma_px)
+        edges = lanes._roi_edges(img, lanes._blurred(img, SPEC, p, top), SPEC, p, top)
+        want = _reference_rough_lines(edges, SPEC, p)
+        assert lanes._rough_lines(edges, SPEC, p) == want
+        several += len(want) >= 3
+    assert several >= len(CASES) // 2
+
+
 # --------------------------------------------------------------------------- eq. 8 on detected lines
 
 

@@ -276,13 +276,11 @@ def _rough_lines(edges: npt.NDArray[np.uint8], spec: CameraSpec, params: LaneDet
     near_vp = np.flatnonzero(np.abs(cols[:, 0] - g.cu) <= g.vp_band_px)
     candidates = steep[near_vp]  # the others can neither stand nor suppress
     lower = cols[near_vp, 1:]
-    if not np.isfinite(lower).all():  # cannot happen for lines this steep; kept for exactness
-        return _rough_lines_checked(rho, theta, candidates, lower, g.tol_px)
     # Greedy non-maximum suppression in vote order: a weaker line that comes within
     # tol_px of a stronger one anywhere in the lower road image is the same stripe
     # (its other edge, a neighbouring bin, or a chord across the stripe's wide near end);
     # a line stands beside a stronger one only if it is more than tol_px to the same side of it
-    # on every row (neither near it nor crossing it).
+    # on every row (neither near it nor crossing it). The columns are finite: the lines are steep.
     standing = np.ones(len(candidates), dtype=bool)
     accepted: list[int] = []
     i = 0
@@ -294,28 +292,6 @@ def _rough_lines(edges: npt.NDArray[np.uint8], spec: CameraSpec, params: LaneDet
         if not standing[i]:
             break
     return [(float(rho[i]), float(theta[i])) for i in accepted]
-
-
-def _rough_lines_checked(
-    rho: FloatArray, theta: FloatArray, candidates: npt.NDArray[np.intp], lower: FloatArray, tol_px: FloatArray
-) -> list[Line]:
-    """:func:`_rough_lines`' suppression where some columns are not finite (such a line suppresses all)."""
-    suppressed = np.zeros(len(candidates), dtype=bool)
-    accepted: list[int] = []
-    while not np.all(suppressed):
-        i = int(np.argmin(suppressed))  # the strongest line still standing
-        accepted.append(int(candidates[i]))
-        suppressed |= _crosses(lower, lower[i], tol_px)
-    return [(float(rho[i]), float(theta[i])) for i in accepted]
-
-
-def _crosses(cols: FloatArray, ref: FloatArray, tol_px: FloatArray) -> npt.NDArray[np.bool_]:
-    """Which lines (rows of ``cols``: columns at fixed image rows) come within ``tol_px`` of ``ref`` or cross it."""
-    d = cols - ref[None, :]
-    near = np.any(np.abs(d) <= tol_px, axis=1)
-    sign = np.sign(d)
-    crossed = np.any(sign[:, 1:] != sign[:, :-1], axis=1)
-    return near | crossed | ~np.isfinite(d).all(axis=1)
 
 
 def _line_from_uv(a: float, b: float, spec: CameraSpec) -> Line:
