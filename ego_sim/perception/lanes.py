@@ -368,7 +368,7 @@ def _band_pixels(
     above = vals.astype(np.int16)
     above -= np.repeat(bg, length)
     keep = np.flatnonzero(above > 30)
-    return uu.take(keep), v.take(keep), above.take(keep) - 30.0
+    return uu.take(keep), v.take(keep), np.subtract(above.take(keep), 30.0, dtype=np.float64)
 
 
 @dataclass(frozen=True, slots=True)
