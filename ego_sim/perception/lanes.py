@@ -203,10 +203,11 @@ def _roi_edges(
 class _HoughGeometry:
     """What :func:`_rough_lines` derives from the camera and the tuning alone (per frame it is the same).
 
-    ``rows``: rows from just below the horizon to the bottom one at which each line's column is taken
-    [px], ``dv``: their offsets from the line origin's row [px] (1 x 5), ``tol_px``: the suppression
-    tolerance on the lower four [px] and its negative, ``vp_band_px``: how far from the centre column a
-    road line may cross the first of them [px].
+    ``dv``: the offsets from the line origin's row [px] (1 x 5) of the rows, from just below the
+    horizon to the bottom one, at which each line's column is taken; ``tol_px``: the suppression
+    tolerance on the lower four [px] and ``neg_tol_px`` its negative; ``vp_band_px``: how far from the
+    centre column ``cu`` a road line may cross the first of them [px]; ``steep_rad``: the largest
+    ``|theta|`` of a line kept (10 deg from horizontal); ``votes``: the Hough threshold.
     """
 
     votes: int
