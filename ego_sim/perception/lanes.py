@@ -199,6 +199,56 @@ def _roi_edges(
     return edges
 
 
+@dataclass(frozen=True, slots=True)
+class _HoughGeometry:
+    """What :func:`_rough_lines` derives from the camera and the tuning alone (per frame it is the same).
+
+    ``dv``: the offsets from the line origin's row [px] (1 x 5) of the rows, from just below the
+    horizon to the bottom one, at which each line's column is taken; ``tol_px``: the suppression
+    tolerance on the lower four [px] and ``neg_tol_px`` its negative; ``vp_band_px``: how far from the
+    centre column ``cu`` a road line may cross the first of them [px]; ``steep_rad``: the largest
+    ``|theta|`` of a line kept (10 deg from horizontal); ``votes``: the Hough threshold.
+    """
+
+    votes: int
+    u0: float
+    v0: float
+    cu: float
+    steep_rad: float
+    dv: FloatArray
+    tol_px: FloatArray
+    neg_tol_px: FloatArray
+    vp_band_px: float
+
+
+@functools.lru_cache(maxsize=16)
+def _hough_geometry(spec: CameraSpec, params: LaneDetectorParams) -> _HoughGeometry:
+    """:class:`_HoughGeometry` of ``spec`` and ``params`` (read-only arrays)."""
+    h = spec.height_px
+    f_px, cu, _ = intrinsics(spec)
+    vh = horizon_row(spec)
+    v_bot = float(h - 1)
+    u0, v0 = line_origin(spec)
+    rows = vh + np.array([0.0, 0.3, 0.55, 0.8, 1.0]) * (v_bot - vh)
+    frac = (rows[1:] - vh) / (v_bot - vh)
+    tol_px = np.maximum(3.0, params.nms_half_width_m * _px_per_m_at_bottom(spec) * frac)
+    geometry = _HoughGeometry(
+        votes=params.hough_votes if params.hough_votes is not None else max(10, int(0.08 * h)),
+        u0=u0,
+        v0=v0,
+        cu=cu,
+        steep_rad=math.radians(80.0),
+        dv=(rows - v0)[None, :],
+        tol_px=tol_px,
+        neg_tol_px=-tol_px,
+        # Road lines vanish near the horizon's centre (ego heading within about 12 deg of the road).
+        vp_band_px=f_px * math.tan(math.radians(params.max_heading_deg)) / math.cos(spec.pitch_down_rad) + 6.0,
+    )
+    for a in (geometry.dv, geometry.tol_px, geometry.neg_tol_px):
+        a.flags.writeable = False
+    return geometry
+
+
 def _rough_lines(edges: npt.NDArray[np.uint8], spec: CameraSpec, params: LaneDetectorParams) -> list[Line]:
     """The distinct Hough lines of the ROI's edges (strongest first, unrefined).
 
@@ -209,55 +259,40 @@ def _rough_lines(edges: npt.NDArray[np.uint8], spec: CameraSpec, params: LaneDet
     the lower image (the other edge of the same stripe, neighbouring bins, chords
     across a stripe's wide near end).
     """
-    h = edges.shape[0]
-    votes = params.hough_votes if params.hough_votes is not None else max(10, int(0.08 * h))
-    raw = cv2.HoughLines(edges, 1.0, math.pi / 180.0, votes)
-    px_per_m = _px_per_m_at_bottom(spec)
+    g = _hough_geometry(spec, params)
+    raw = cv2.HoughLines(edges, 1.0, math.pi / 180.0, g.votes)
     if raw is None:
         return []
-    f_px, cu, _ = intrinsics(spec)
-    vh = horizon_row(spec)
-    v_bot = float(h - 1)
     # OpenCV returns the lines by decreasing votes. Convert all to the line convention of geometry.camera.
-    rho_cv = raw[:, 0, 0].astype(np.float64)
-    th_cv = raw[:, 0, 1].astype(np.float64)
-    u0, v0 = line_origin(spec)
-    rho = rho_cv - (u0 * np.cos(th_cv) + v0 * np.sin(th_cv))
+    rho_th = raw.reshape(-1, 2).astype(np.float64)
+    rho_cv, th_cv = rho_th[:, 0], rho_th[:, 1]
+    rho = rho_cv - (g.u0 * np.cos(th_cv) + g.v0 * np.sin(th_cv))
     flip = th_cv > math.pi / 2
     theta = np.where(flip, th_cv - math.pi, th_cv)
     rho = np.where(flip, -rho, rho)
-    cos_t, sin_t = np.cos(theta), np.sin(theta)
-    steep = np.abs(theta) <= math.radians(80.0)
-    # Columns of each line at a few rows from just below the horizon to the bottom row.
-    rows = vh + np.array([0.0, 0.3, 0.55, 0.8, 1.0]) * (v_bot - vh)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        cols = u0 + (rho[:, None] - (rows[None, :] - v0) * sin_t[:, None]) / cos_t[:, None]
-    # Road lines vanish near the horizon's centre (ego heading within about 12 deg of the road).
-    vp_band_px = f_px * math.tan(math.radians(params.max_heading_deg)) / math.cos(spec.pitch_down_rad) + 6.0
-    ok = steep & (np.abs(cols[:, 0] - cu) <= vp_band_px)
+    # Columns of each steep line at a few rows from just below the horizon to the bottom row.
+    steep = np.flatnonzero(np.abs(theta) <= g.steep_rad)
+    th_s = theta[steep]
+    cols = g.u0 + (rho[steep, None] - g.dv * np.sin(th_s)[:, None]) / np.cos(th_s)[:, None]
+    near_vp = np.flatnonzero(np.abs(cols[:, 0] - g.cu) <= g.vp_band_px)
+    candidates = steep[near_vp]  # the others can neither stand nor suppress
+    lower = cols[near_vp, 1:]
     # Greedy non-maximum suppression in vote order: a weaker line that comes within
     # tol_px of a stronger one anywhere in the lower road image is the same stripe
-    # (its other edge, a neighbouring bin, or a chord across the stripe's wide near end).
-    frac = (rows[1:] - vh) / (v_bot - vh)
-    tol_px = np.maximum(3.0, params.nms_half_width_m * px_per_m * frac)
-    candidates = np.flatnonzero(ok)  # the others can neither stand nor suppress
-    lower = cols[candidates, 1:]
-    suppressed = np.zeros(len(candidates), dtype=bool)
+    # (its other edge, a neighbouring bin, or a chord across the stripe's wide near end);
+    # a line stands beside a stronger one only if it is more than tol_px to the same side of it
+    # on every row (neither near it nor crossing it). The columns are finite: the lines are steep.
+    standing = np.ones(len(candidates), dtype=bool)
     accepted: list[int] = []
-    while not np.all(suppressed):
-        i = int(np.argmin(suppressed))  # the strongest line still standing
+    i = 0
+    while i < len(candidates):
         accepted.append(int(candidates[i]))
-        suppressed |= _crosses(lower, lower[i], tol_px)
+        d = lower - lower[i]
+        standing &= (d > g.tol_px).all(axis=1) | (d < g.neg_tol_px).all(axis=1)
+        i = int(standing.argmax())  # the strongest line still standing, if any is
+        if not standing[i]:
+            break
     return [(float(rho[i]), float(theta[i])) for i in accepted]
-
-
-def _crosses(cols: FloatArray, ref: FloatArray, tol_px: FloatArray) -> npt.NDArray[np.bool_]:
-    """Which lines (rows of ``cols``: columns at fixed image rows) come within ``tol_px`` of ``ref`` or cross it."""
-    d = cols - ref[None, :]
-    near = np.any(np.abs(d) <= tol_px, axis=1)
-    sign = np.sign(d)
-    crossed = np.any(sign[:, 1:] != sign[:, :-1], axis=1)
-    return near | crossed | ~np.isfinite(d).all(axis=1)
 
 
 def _line_from_uv(a: float, b: float, spec: CameraSpec) -> Line:
@@ -284,28 +319,35 @@ def _band_pixels(
     and only one of its edges survives).
     """
     h, w = blur.shape
-    v_bot = float(h - 1)
-    u_h, u_b = u_at_row(line, vh, spec), u_at_row(line, v_bot, spec)
     empty = np.zeros(0)
+    # u_at_row at the horizon and the bottom row, sharing the line's cosine and sine.
+    rho, theta = line
+    u0, v0 = line_origin(spec)
+    c = math.cos(theta)
+    if abs(c) < 1e-9:
+        return empty, empty, empty
+    s = math.sin(theta)
+    u_h, u_b = u0 + (rho - (vh - v0) * s) / c, u0 + (rho - (float(h - 1) - v0) * s) / c
     if not (math.isfinite(u_h) and math.isfinite(u_b)):
         return empty, empty, empty
-    _, frac, half = _band_rows(h, vh, half_band_m, px_per_m)
-    u_c = u_h + frac * (u_b - u_h)
-    ok = (u_c - half >= 0.0) & (u_c + half <= w - 1.0)
-    if not ok.any():
+    band = _band_offsets(h, w, vh, half_band_m, px_per_m)
+    u_c = u_h + band.frac * (u_b - u_h)
+    # The rows whose whole band is in the image (u_c - half >= 0 is u_c >= half for finite floats).
+    kept_rows = np.flatnonzero((u_c >= band.row_half) & (u_c + band.row_half <= w - 1.0))
+    if len(kept_rows) == 0:
         return empty, empty, empty
     # Each row's candidate columns: its band's centre pixel +- its own reach (ceil of its
     # half-width), the rows one after the other (row-major, columns ascending, as the stripe's
     # fit sums them).
-    band = _band_offsets(h, w, vh, half_band_m, px_per_m)
-    kept_rows = np.flatnonzero(ok)
     i0, i1 = int(kept_rows[0]), int(kept_rows[-1]) + 1
     if i1 - i0 == len(kept_rows):  # one run of rows (the band leaves the image at one end): slices
-        e0, e1 = int(band.first[i0]), int(band.first[i1 - 1] + band.length[i1 - 1])
+        e0, e1 = band.starts[i0], band.ends[i1 - 1]
         length, u_c = band.length[i0:i1], u_c[i0:i1]
         first = band.first[i0:i1] - e0
         k, half_e, base, v = band.k[e0:e1], band.half[e0:e1], band.base[e0:e1], band.v[e0:e1]
     else:
+        ok = np.zeros(len(u_c), dtype=bool)
+        ok[kept_rows] = True
         sel = np.repeat(ok, band.length)
         length, u_c = band.length[ok], u_c[ok]
         first = np.cumsum(length) - length
@@ -314,14 +356,20 @@ def _band_pixels(
     uu = np.rint(u_ce)
     uu += k
     # A pixel within the half-width of a row whose whole band is in the image is in the image.
-    outside = np.abs(uu - u_ce) > half_e
-    vals = blur.reshape(-1).take(base + uu.astype(np.int64), mode="clip")
+    dist = uu - u_ce
+    np.abs(dist, out=dist)
+    outside = np.greater(dist, half_e).view(np.uint8)
+    np.negative(outside, out=outside)  # 255 outside the band, 0 inside
+    idx = uu.astype(np.int64)
+    idx += base
+    vals = blur.reshape(-1).take(idx, mode="clip")
     # The asphalt: each row's darkest pixel inside (every row has some, its half-width being >= 2 px).
-    bg = np.minimum.reduceat(vals | outside.view(np.uint8) * np.uint8(255), first)
-    above = vals.astype(np.int16) - np.repeat(bg, length)
-    above[outside] = 0
+    bg = np.minimum.reduceat(vals | outside, first)
+    vals &= ~outside  # 0 outside: never above the asphalt
+    above = vals.astype(np.int16)
+    above -= np.repeat(bg, length)
     keep = np.flatnonzero(above > 30)
-    return uu.take(keep), v.take(keep), above.take(keep) - 30.0
+    return uu.take(keep), v.take(keep), np.subtract(above.take(keep), 30.0, dtype=np.float64)
 
 
 @dataclass(frozen=True, slots=True)
@@ -329,7 +377,8 @@ class _Band:
     """The candidate pixels of a band over :func:`_band_rows`' rows, flattened row by row (read-only
     arrays): per row its first element and count; per element its column offset from the row's
     centre pixel [px], the row's half-width [px], the row's first index in the flattened image and
-    the row [px]."""
+    the row [px]. Per row also (:func:`_band_rows`) its fraction of the way from the horizon to the
+    bottom row and its half-width [px]; its first element and one past its last as Python ints."""
 
     first: npt.NDArray[np.int64]
     length: npt.NDArray[np.int64]
@@ -337,18 +386,31 @@ class _Band:
     half: FloatArray
     base: npt.NDArray[np.int64]
     v: FloatArray
+    frac: FloatArray
+    row_half: FloatArray
+    starts: list[int]
+    ends: list[int]
 
 
 @functools.lru_cache(maxsize=64)
 def _band_offsets(h: int, w: int, vh: float, half_band_m: float, px_per_m: float) -> _Band:
     """:class:`_Band` of a ``w`` px wide image ``h`` rows high (see :func:`_band_rows`)."""
-    rows, _, half = _band_rows(h, vh, half_band_m, px_per_m)
+    rows, frac, half = _band_rows(h, vh, half_band_m, px_per_m)
     reach = np.ceil(half).astype(np.int64)
     length = 2 * reach + 1
     first = np.cumsum(length) - length
     k = (np.arange(int(length.sum())) - np.repeat(first + reach, length)).astype(np.float64)
     band = _Band(
-        first, length, k, np.repeat(half, length), np.repeat(rows.astype(np.int64) * w, length), np.repeat(rows, length)
+        first,
+        length,
+        k,
+        np.repeat(half, length),
+        np.repeat(rows.astype(np.int64) * w, length),
+        np.repeat(rows, length),
+        frac,
+        half,
+        first.tolist(),
+        (first + length).tolist(),
     )
     for a in (band.first, band.length, band.k, band.half, band.base, band.v):
         a.flags.writeable = False
@@ -399,13 +461,14 @@ def _refine(
             u, v, wt = first
         else:
             u, v, wt = _band_pixels(line, blur, spec, vh, half_band_m=half_band_m, px_per_m=px_per_m)
-        if len(u) < 8 or np.ptp(v) < 4:
+        if len(u) < 8 or v[-1] - v[0] < 4:  # v ascends (the pixels are row by row): its peak to peak
             break
         count = len(u)
         sw = wt.sum()
         vm, um = (wt @ v) / sw, (wt @ u) / sw
         dv, du = v - vm, u - um
-        b = float((wt * dv) @ du / ((wt * dv) @ dv))
+        wdv = wt * dv
+        b = float(wdv @ du / (wdv @ dv))
         line = _line_from_uv(um - b * vm, b, spec)
     return line, count
 
@@ -425,7 +488,8 @@ def _refit_through(
     if len(u) < 4:
         return line
     du, dv = u - vp[0], v - vp[1]
-    b = float((wt * dv) @ du / ((wt * dv) @ dv))
+    wdv = wt * dv
+    b = float(wdv @ du / (wdv @ dv))
     return _line_from_uv(vp[0] - b * vp[1], b, spec)
 
 
