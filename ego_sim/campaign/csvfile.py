@@ -50,6 +50,11 @@ def atomic_file(path: Path) -> Iterator[IO[str]]:
         tmp.unlink(missing_ok=True)
 
 
+def text_row(row: Mapping[str, object]) -> TextRow:
+    """A row as episodes.csv has it: every value a string, None empty."""
+    return {key: "" if value is None else str(value) for key, value in row.items()}
+
+
 def write_text_atomic(path: Path, text: str) -> None:
     with atomic_file(path) as f:
         f.write(text)

@@ -25,6 +25,7 @@ from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+from ego_sim.campaign.csvfile import text_row
 from ego_sim.campaign.executors import TIMED_OUT, Executor
 from ego_sim.campaign.worker import Row
 from ego_sim.spec import EpisodeSpec
@@ -122,15 +123,11 @@ def film_failures(
     for index, row in executor.run(filmed):
         episode_id = _episode_id(filmed[index])
         stored = rows[episode_id]
-        differs = [k for k in _REPLAYED if _text(row.get(k)) != _text(stored.get(k))]
+        replayed = text_row(row)
+        differs = [k for k in _REPLAYED if replayed.get(k, "") != str(stored.get(k, ""))]
         if differs:
             log.warning("%s played again for its video gave other %s", episode_id, ", ".join(differs))
         video = filmed[index].video_path
         if video is not None and video.exists():
             written.append(video)
     return written
-
-
-def _text(value: object) -> str:
-    """A row's value as episodes.csv holds it: a missing value (None) is an empty cell."""
-    return "" if value is None else str(value)

@@ -44,7 +44,15 @@ from pathlib import Path
 from types import TracebackType
 from typing import IO
 
-from ego_sim.campaign.csvfile import TextRow, atomic_file, brief, check_row, read_episodes_csv, write_text_atomic
+from ego_sim.campaign.csvfile import (
+    TextRow,
+    atomic_file,
+    brief,
+    check_row,
+    read_episodes_csv,
+    text_row,
+    write_text_atomic,
+)
 from ego_sim.campaign.fingerprint import Fingerprint
 from ego_sim.campaign.worker import Row, columns
 from ego_sim.errors import UserError
@@ -206,11 +214,6 @@ def _export(folder: Path, conn: sqlite3.Connection) -> None:
         writer.writerows(json.loads(text) for _, text in _stored_rows(conn))
 
 
-def _text_row(row: Row) -> TextRow:
-    """A row as the CSV has it: every value a string, None empty."""
-    return {key: "" if value is None else str(value) for key, value in row.items()}
-
-
 class CampaignStore:
     """A campaign folder's store, open for one run: the folder stays locked until :meth:`close`.
 
@@ -361,7 +364,7 @@ class CampaignStore:
         """
         if self._conn is None or self._writer is None or self._live is None:
             raise RuntimeError("the store is not started")
-        text = _text_row(row)
+        text = text_row(row)
         with _transaction(self._conn):
             self._conn.execute(
                 "INSERT INTO episodes (episode_id, position, status, row) VALUES (?, ?, ?, ?)",
