@@ -166,6 +166,13 @@ def _blurred(
     return blur
 
 
+def _sobel(gray: npt.NDArray[np.uint8]) -> tuple[cv2.typing.MatLike, cv2.typing.MatLike]:
+    """The 3x3 Sobel derivatives (horizontal, vertical) Canny takes of ``gray``: edge pixels replicated
+    beyond the border, int16 (at most 4 * 255 each)."""
+    dx, dy = cv2.spatialGradient(gray, ksize=3, borderType=cv2.BORDER_REPLICATE)
+    return dx, dy
+
+
 def _roi_edges(
     image: npt.NDArray[np.uint8],
     blur: npt.NDArray[np.uint8],
@@ -180,21 +187,26 @@ def _roi_edges(
     link a weak edge there to a strong one above through row ``g``, so if any pixel of row ``g`` has a
     gradient reaching ``canny_low`` (Canny's own Sobel, either border rule), the whole frame's blur and
     Canny are run instead.
+
+    Canny is given its gradients (:func:`_sobel`, the very ones it computes from an image): they
+    cost less so, and row ``g``'s are among them.
     """
     mask = _roi_mask(spec, params.roi_half_width_m, apex_margin_px=4.0)
     edges = np.zeros_like(blur)
+    dx, dy = _sobel(blur[top:])
     if top > 0:
-        g = top + _blur_reach_px(params.blur_sigma_px) + 2
-        strip = blur[g - 1 : g + 2]
-        grad = 0
-        for border in (cv2.BORDER_REPLICATE, cv2.BORDER_REFLECT_101):
-            dx = cv2.Sobel(strip, cv2.CV_16S, 1, 0, ksize=3, borderType=border)[1].astype(np.int32)
-            dy = cv2.Sobel(strip, cv2.CV_16S, 0, 1, ksize=3, borderType=border)[1].astype(np.int32)
-            grad = max(grad, int((np.abs(dx) + np.abs(dy)).max()))
+        i = _blur_reach_px(params.blur_sigma_px) + 2  # row g of the crop
+        grad = int((np.abs(dx[i]) + np.abs(dy[i])).max())
+        # Under the other border rule (reflect-101) only the end columns differ: there the
+        # horizontal derivative is 0 and the vertical one weighs the inner neighbour twice.
+        d = blur[top + i + 1].astype(np.int32) - blur[top + i - 1]
+        w = len(d)
+        grad = max(grad, abs(2 * int(d[0] + d[1])), abs(2 * int(d[w - 1] + d[w - 2])))
         if grad >= params.canny_low:
             top = 0
             blur = _blurred(image, spec, params)
-    cv2.Canny(blur[top:], params.canny_low, params.canny_high, edges=edges[top:])
+            dx, dy = _sobel(blur)
+    cv2.Canny(dx, dy, params.canny_low, params.canny_high, edges=edges[top:])
     edges &= mask
     return edges
 
