@@ -283,10 +283,10 @@ def _rough_lines(edges: npt.NDArray[np.uint8], spec: CameraSpec, params: LaneDet
     theta = np.where(flip, th_cv - math.pi, th_cv)
     rho = np.where(flip, -rho, rho)
     # Columns of each steep line at a few rows from just below the horizon to the bottom row.
-    steep = np.flatnonzero(np.abs(theta) <= g.steep_rad)
+    steep = (np.abs(theta) <= g.steep_rad).nonzero()[0]
     th_s = theta[steep]
     cols = g.u0 + (rho[steep, None] - g.dv * np.sin(th_s)[:, None]) / np.cos(th_s)[:, None]
-    near_vp = np.flatnonzero(np.abs(cols[:, 0] - g.cu) <= g.vp_band_px)
+    near_vp = (np.abs(cols[:, 0] - g.cu) <= g.vp_band_px).nonzero()[0]
     candidates = steep[near_vp]  # the others can neither stand nor suppress
     lower = cols[near_vp, 1:]
     # Greedy non-maximum suppression in vote order: a weaker line that comes within
@@ -315,6 +315,12 @@ def _line_from_uv(a: float, b: float, spec: CameraSpec) -> Line:
     return normalise((a - u0 + b * v0) / norm, math.atan2(-b / norm, 1.0 / norm))
 
 
+def _no_pixels() -> tuple[FloatArray, FloatArray, FloatArray]:
+    """:func:`_band_pixels` of a line with no band in the image."""
+    empty = np.zeros(0)
+    return empty, empty, empty
+
+
 def _band_pixels(
     line: Line, blur: npt.NDArray[np.uint8], spec: CameraSpec, vh: float, *, half_band_m: float, px_per_m: float
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -331,23 +337,22 @@ def _band_pixels(
     and only one of its edges survives).
     """
     h, w = blur.shape
-    empty = np.zeros(0)
     # u_at_row at the horizon and the bottom row, sharing the line's cosine and sine.
     rho, theta = line
     u0, v0 = line_origin(spec)
     c = math.cos(theta)
     if abs(c) < 1e-9:
-        return empty, empty, empty
+        return _no_pixels()
     s = math.sin(theta)
     u_h, u_b = u0 + (rho - (vh - v0) * s) / c, u0 + (rho - (float(h - 1) - v0) * s) / c
     if not (math.isfinite(u_h) and math.isfinite(u_b)):
-        return empty, empty, empty
+        return _no_pixels()
     band = _band_offsets(h, w, vh, half_band_m, px_per_m)
     u_c = u_h + band.frac * (u_b - u_h)
     # The rows whose whole band is in the image (u_c - half >= 0 is u_c >= half for finite floats).
-    kept_rows = np.flatnonzero((u_c >= band.row_half) & (u_c + band.row_half <= w - 1.0))
+    kept_rows = ((u_c >= band.row_half) & (u_c + band.row_half <= w - 1.0)).nonzero()[0]
     if len(kept_rows) == 0:
-        return empty, empty, empty
+        return _no_pixels()
     # Each row's candidate columns: its band's centre pixel +- its own reach (ceil of its
     # half-width), the rows one after the other (row-major, columns ascending, as the stripe's
     # fit sums them).
@@ -380,7 +385,7 @@ def _band_pixels(
     vals &= ~outside  # 0 outside: never above the asphalt
     above = vals.astype(np.int16)
     above -= np.repeat(bg, length)
-    keep = np.flatnonzero(above > 30)
+    keep = (above > 30).nonzero()[0]
     return uu.take(keep), v.take(keep), np.subtract(above.take(keep), 30.0, dtype=np.float64)
 
 
