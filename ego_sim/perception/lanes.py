@@ -217,7 +217,7 @@ class _HoughGeometry:
 
     ``dv``: the offsets from the line origin's row [px] (1 x 5) of the rows, from just below the
     horizon to the bottom one, at which each line's column is taken; ``tol_px``: the suppression
-    tolerance on the lower four [px] and ``neg_tol_px`` its negative; ``vp_band_px``: how far from the
+    tolerance on the lower four [px]; ``vp_band_px``: how far from the
     centre column ``cu`` a road line may cross the first of them [px]; ``steep_rad``: the largest
     ``|theta|`` of a line kept (10 deg from horizontal); ``votes``: the Hough threshold.
     """
@@ -229,7 +229,6 @@ class _HoughGeometry:
     steep_rad: float
     dv: FloatArray
     tol_px: FloatArray
-    neg_tol_px: FloatArray
     vp_band_px: float
 
 
@@ -252,11 +251,10 @@ def _hough_geometry(spec: CameraSpec, params: LaneDetectorParams) -> _HoughGeome
         steep_rad=math.radians(80.0),
         dv=(rows - v0)[None, :],
         tol_px=tol_px,
-        neg_tol_px=-tol_px,
         # Road lines vanish near the horizon's centre (ego heading within about 12 deg of the road).
         vp_band_px=f_px * math.tan(math.radians(params.max_heading_deg)) / math.cos(spec.pitch_down_rad) + 6.0,
     )
-    for a in (geometry.dv, geometry.tol_px, geometry.neg_tol_px):
+    for a in (geometry.dv, geometry.tol_px):
         a.flags.writeable = False
     return geometry
 
@@ -294,16 +292,16 @@ def _rough_lines(edges: npt.NDArray[np.uint8], spec: CameraSpec, params: LaneDet
     # (its other edge, a neighbouring bin, or a chord across the stripe's wide near end);
     # a line stands beside a stronger one only if it is more than tol_px to the same side of it
     # on every row (neither near it nor crossing it). The columns are finite: the lines are steep.
-    standing = np.ones(len(candidates), dtype=bool)
+    # Multiplying each row by the sign of its first offset turns "all > tol_px or all < -tol_px" into
+    # "all > tol_px" (negation is exact); the lines still standing are kept in order, the strongest first.
+    every = np.logical_and.reduce
     accepted: list[int] = []
-    i = 0
-    while i < len(candidates):
-        accepted.append(int(candidates[i]))
-        d = lower - lower[i]
-        standing &= (d > g.tol_px).all(axis=1) | (d < g.neg_tol_px).all(axis=1)
-        i = int(standing.argmax())  # the strongest line still standing, if any is
-        if not standing[i]:
-            break
+    while len(candidates):
+        accepted.append(int(candidates[0]))
+        d = lower - lower[0]
+        d *= np.sign(d[:, :1])
+        standing = every(d > g.tol_px, axis=1).nonzero()[0]
+        candidates, lower = candidates[standing], lower[standing]
     return [(float(rho[i]), float(theta[i])) for i in accepted]
 
 
