@@ -480,10 +480,10 @@ def _refine(
             break
         count = len(u)
         sw = wt.sum()
-        vm, um = (wt @ v) / sw, (wt @ u) / sw
+        vm, um = wt.dot(v) / sw, wt.dot(u) / sw  # ndarray.dot: the dot product @ takes, with less overhead
         dv, du = v - vm, u - um
         wdv = wt * dv
-        b = float(wdv @ du / (wdv @ dv))
+        b = float(wdv.dot(du) / wdv.dot(dv))
         line = _line_from_uv(um - b * vm, b, spec)
     return line, count
 
@@ -504,7 +504,7 @@ def _refit_through(
         return line
     du, dv = u - vp[0], v - vp[1]
     wdv = wt * dv
-    b = float(wdv @ du / (wdv @ dv))
+    b = float(wdv.dot(du) / wdv.dot(dv))
     return _line_from_uv(vp[0] - b * vp[1], b, spec)
 
 
