@@ -189,6 +189,43 @@ def test_the_pole_frame_needs_the_whole_frame(sigma_px: float) -> None:
     assert np.count_nonzero(cut) < np.count_nonzero(_whole_frame_roi_edges(img, SPEC, p))
 
 
+def _frames_to_the_borders(spec: CameraSpec) -> list[np.ndarray]:
+    """Gray frames with edges on every border row and column: blurred noise, and the road with cars."""
+    rng = np.random.default_rng(9)
+    noise = [cv2.GaussianBlur(rng.integers(0, 256, (spec.height_px, spec.width_px), dtype=np.uint8), (0, 0), s)
+             for s in (0.8, 1.6, 3.0)]  # fmt: skip
+    road = render_road(spec, rng, cars_xy_m=[(7.0, 0.0), (9.0, W)])
+    return [*noise, cv2.GaussianBlur(cv2.cvtColor(road, cv2.COLOR_RGB2GRAY), (0, 0), 1.6)]
+
+
+def test_canny_on_sobel_gradients_is_cannys_own() -> None:
+    """Canny given :func:`lanes._sobel`'s gradients finds its own edges (borders included), so
+    :func:`lanes._roi_edges` may hand it those."""
+    p = lanes.LaneDetectorParams()
+    on_borders = 0
+    for gray in _frames_to_the_borders(SPEC):
+        for part in (gray, gray[60:]):
+            want = cv2.Canny(part, p.canny_low, p.canny_high)
+            on_borders += np.count_nonzero(want[:, [0, -1]]) + np.count_nonzero(want[[0, -1], :])
+            np.testing.assert_array_equal(cv2.Canny(*lanes._sobel(part), p.canny_low, p.canny_high), want)
+    assert on_borders > 0
+
+
+def test_row_gradient_is_sobels_under_both_border_rules() -> None:
+    """The cut's check reads the largest L1 Sobel gradient of a row under either border rule."""
+    rng = np.random.default_rng(3)
+    grays = [*_frames_to_the_borders(SPEC), rng.integers(0, 256, (5, 40), dtype=np.uint8)]
+    for gray in grays:
+        dx, dy = lanes._sobel(gray)
+        for i in (1, 2, gray.shape[0] // 2, gray.shape[0] - 2):
+            want = 0
+            for border in (cv2.BORDER_REPLICATE, cv2.BORDER_REFLECT_101):
+                sx = cv2.Sobel(gray, cv2.CV_16S, 1, 0, ksize=3, borderType=border)[i].astype(np.int32)
+                sy = cv2.Sobel(gray, cv2.CV_16S, 0, 1, ksize=3, borderType=border)[i].astype(np.int32)
+                want = max(want, int((np.abs(sx) + np.abs(sy)).max()))
+            assert lanes._row_gradient(gray, dx, dy, i) == want
+
+
 def _dense_band_pixels(line: Line, blur: np.ndarray, vh: float, half_band_m: float, px_per_m: float) -> tuple:
     """:func:`lanes._band_pixels` written out over a rectangle of candidate pixels per row."""
     h, w = blur.shape

@@ -173,6 +173,17 @@ def _sobel(gray: npt.NDArray[np.uint8]) -> tuple[cv2.typing.MatLike, cv2.typing.
     return dx, dy
 
 
+def _row_gradient(gray: npt.NDArray[np.uint8], dx: cv2.typing.MatLike, dy: cv2.typing.MatLike, i: int) -> int:
+    """The largest ``|dx| + |dy|`` of 3x3 Sobel on row ``i`` (not an end row) of ``gray``, edge pixels
+    replicated or reflected (reflect-101) beyond the border; ``dx``, ``dy``: :func:`_sobel` of ``gray``."""
+    grad = int((np.abs(dx[i]) + np.abs(dy[i])).max())
+    # Reflected, only the end columns differ: there the horizontal derivative is 0 and the vertical
+    # one weighs the inner neighbour twice.
+    d = gray[i + 1].astype(np.int32) - gray[i - 1]
+    w = len(d)
+    return max(grad, abs(2 * int(d[0] + d[1])), abs(2 * int(d[w - 1] + d[w - 2])))
+
+
 def _roi_edges(
     image: npt.NDArray[np.uint8],
     blur: npt.NDArray[np.uint8],
@@ -188,24 +199,17 @@ def _roi_edges(
     gradient reaching ``canny_low`` (Canny's own Sobel, either border rule), the whole frame's blur and
     Canny are run instead.
 
-    Canny is given its gradients (:func:`_sobel`, the very ones it computes from an image): they
-    cost less so, and row ``g``'s are among them.
+    Canny is handed its Sobel gradients (:func:`_sobel`, the ones it computes itself from an image):
+    ``cv2.spatialGradient`` takes both in one pass, and the check reads row ``g``'s from them.
     """
     mask = _roi_mask(spec, params.roi_half_width_m, apex_margin_px=4.0)
     edges = np.zeros_like(blur)
     dx, dy = _sobel(blur[top:])
-    if top > 0:
-        i = _blur_reach_px(params.blur_sigma_px) + 2  # row g of the crop
-        grad = int((np.abs(dx[i]) + np.abs(dy[i])).max())
-        # Under the other border rule (reflect-101) only the end columns differ: there the
-        # horizontal derivative is 0 and the vertical one weighs the inner neighbour twice.
-        d = blur[top + i + 1].astype(np.int32) - blur[top + i - 1]
-        w = len(d)
-        grad = max(grad, abs(2 * int(d[0] + d[1])), abs(2 * int(d[w - 1] + d[w - 2])))
-        if grad >= params.canny_low:
-            top = 0
-            blur = _blurred(image, spec, params)
-            dx, dy = _sobel(blur)
+    g = _blur_reach_px(params.blur_sigma_px) + 2  # row g of the crop
+    if top > 0 and _row_gradient(blur[top:], dx, dy, g) >= params.canny_low:
+        top = 0
+        blur = _blurred(image, spec, params)
+        dx, dy = _sobel(blur)
     cv2.Canny(dx, dy, params.canny_low, params.canny_high, edges=edges[top:])
     edges &= mask
     return edges
