@@ -166,6 +166,24 @@ def _blurred(
     return blur
 
 
+def _sobel(gray: npt.NDArray[np.uint8]) -> tuple[cv2.typing.MatLike, cv2.typing.MatLike]:
+    """The 3x3 Sobel derivatives (horizontal, vertical) Canny takes of ``gray``: edge pixels replicated
+    beyond the border, int16 (at most 4 * 255 each)."""
+    dx, dy = cv2.spatialGradient(gray, ksize=3, borderType=cv2.BORDER_REPLICATE)
+    return dx, dy
+
+
+def _row_gradient(gray: npt.NDArray[np.uint8], dx: cv2.typing.MatLike, dy: cv2.typing.MatLike, i: int) -> int:
+    """The largest ``|dx| + |dy|`` of 3x3 Sobel on row ``i`` (not an end row) of ``gray``, edge pixels
+    replicated or reflected (reflect-101) beyond the border; ``dx``, ``dy``: :func:`_sobel` of ``gray``."""
+    grad = int((np.abs(dx[i]) + np.abs(dy[i])).max())
+    # Reflected, only the end columns differ: there the horizontal derivative is 0 and the vertical
+    # one weighs the inner neighbour twice.
+    d = gray[i + 1].astype(np.int32) - gray[i - 1]
+    w = len(d)
+    return max(grad, abs(2 * int(d[0] + d[1])), abs(2 * int(d[w - 1] + d[w - 2])))
+
+
 def _roi_edges(
     image: npt.NDArray[np.uint8],
     blur: npt.NDArray[np.uint8],
@@ -180,21 +198,19 @@ def _roi_edges(
     link a weak edge there to a strong one above through row ``g``, so if any pixel of row ``g`` has a
     gradient reaching ``canny_low`` (Canny's own Sobel, either border rule), the whole frame's blur and
     Canny are run instead.
+
+    Canny is handed its Sobel gradients (:func:`_sobel`, the ones it computes itself from an image):
+    ``cv2.spatialGradient`` takes both in one pass, and the check reads row ``g``'s from them.
     """
     mask = _roi_mask(spec, params.roi_half_width_m, apex_margin_px=4.0)
     edges = np.zeros_like(blur)
-    if top > 0:
-        g = top + _blur_reach_px(params.blur_sigma_px) + 2
-        strip = blur[g - 1 : g + 2]
-        grad = 0
-        for border in (cv2.BORDER_REPLICATE, cv2.BORDER_REFLECT_101):
-            dx = cv2.Sobel(strip, cv2.CV_16S, 1, 0, ksize=3, borderType=border)[1].astype(np.int32)
-            dy = cv2.Sobel(strip, cv2.CV_16S, 0, 1, ksize=3, borderType=border)[1].astype(np.int32)
-            grad = max(grad, int((np.abs(dx) + np.abs(dy)).max()))
-        if grad >= params.canny_low:
-            top = 0
-            blur = _blurred(image, spec, params)
-    cv2.Canny(blur[top:], params.canny_low, params.canny_high, edges=edges[top:])
+    dx, dy = _sobel(blur[top:])
+    g = _blur_reach_px(params.blur_sigma_px) + 2  # row g of the crop
+    if top > 0 and _row_gradient(blur[top:], dx, dy, g) >= params.canny_low:
+        top = 0
+        blur = _blurred(image, spec, params)
+        dx, dy = _sobel(blur)
+    cv2.Canny(dx, dy, params.canny_low, params.canny_high, edges=edges[top:])
     edges &= mask
     return edges
 
@@ -205,7 +221,7 @@ class _HoughGeometry:
 
     ``dv``: the offsets from the line origin's row [px] (1 x 5) of the rows, from just below the
     horizon to the bottom one, at which each line's column is taken; ``tol_px``: the suppression
-    tolerance on the lower four [px] and ``neg_tol_px`` its negative; ``vp_band_px``: how far from the
+    tolerance on the lower four [px]; ``vp_band_px``: how far from the
     centre column ``cu`` a road line may cross the first of them [px]; ``steep_rad``: the largest
     ``|theta|`` of a line kept (10 deg from horizontal); ``votes``: the Hough threshold.
     """
@@ -217,7 +233,6 @@ class _HoughGeometry:
     steep_rad: float
     dv: FloatArray
     tol_px: FloatArray
-    neg_tol_px: FloatArray
     vp_band_px: float
 
 
@@ -240,11 +255,10 @@ def _hough_geometry(spec: CameraSpec, params: LaneDetectorParams) -> _HoughGeome
         steep_rad=math.radians(80.0),
         dv=(rows - v0)[None, :],
         tol_px=tol_px,
-        neg_tol_px=-tol_px,
         # Road lines vanish near the horizon's centre (ego heading within about 12 deg of the road).
         vp_band_px=f_px * math.tan(math.radians(params.max_heading_deg)) / math.cos(spec.pitch_down_rad) + 6.0,
     )
-    for a in (geometry.dv, geometry.tol_px, geometry.neg_tol_px):
+    for a in (geometry.dv, geometry.tol_px):
         a.flags.writeable = False
     return geometry
 
@@ -271,10 +285,10 @@ def _rough_lines(edges: npt.NDArray[np.uint8], spec: CameraSpec, params: LaneDet
     theta = np.where(flip, th_cv - math.pi, th_cv)
     rho = np.where(flip, -rho, rho)
     # Columns of each steep line at a few rows from just below the horizon to the bottom row.
-    steep = np.flatnonzero(np.abs(theta) <= g.steep_rad)
+    steep = (np.abs(theta) <= g.steep_rad).nonzero()[0]
     th_s = theta[steep]
     cols = g.u0 + (rho[steep, None] - g.dv * np.sin(th_s)[:, None]) / np.cos(th_s)[:, None]
-    near_vp = np.flatnonzero(np.abs(cols[:, 0] - g.cu) <= g.vp_band_px)
+    near_vp = (np.abs(cols[:, 0] - g.cu) <= g.vp_band_px).nonzero()[0]
     candidates = steep[near_vp]  # the others can neither stand nor suppress
     lower = cols[near_vp, 1:]
     # Greedy non-maximum suppression in vote order: a weaker line that comes within
@@ -282,16 +296,16 @@ def _rough_lines(edges: npt.NDArray[np.uint8], spec: CameraSpec, params: LaneDet
     # (its other edge, a neighbouring bin, or a chord across the stripe's wide near end);
     # a line stands beside a stronger one only if it is more than tol_px to the same side of it
     # on every row (neither near it nor crossing it). The columns are finite: the lines are steep.
-    standing = np.ones(len(candidates), dtype=bool)
+    # Multiplying each row by the sign of its first offset turns "all > tol_px or all < -tol_px" into
+    # "all > tol_px" (negation is exact); the lines still standing are kept in order, the strongest first.
+    every = np.logical_and.reduce
     accepted: list[int] = []
-    i = 0
-    while i < len(candidates):
-        accepted.append(int(candidates[i]))
-        d = lower - lower[i]
-        standing &= (d > g.tol_px).all(axis=1) | (d < g.neg_tol_px).all(axis=1)
-        i = int(standing.argmax())  # the strongest line still standing, if any is
-        if not standing[i]:
-            break
+    while len(candidates):
+        accepted.append(int(candidates[0]))
+        d = lower - lower[0]
+        d *= np.sign(d[:, :1])
+        standing = every(d > g.tol_px, axis=1).nonzero()[0]
+        candidates, lower = candidates[standing], lower[standing]
     return [(float(rho[i]), float(theta[i])) for i in accepted]
 
 
@@ -301,6 +315,12 @@ def _line_from_uv(a: float, b: float, spec: CameraSpec) -> Line:
     u0, v0 = line_origin(spec)
     # u - b v = a  <=>  (u - u0) cos(t) + (v - v0) sin(t) = r with cos(t) = 1/norm, sin(t) = -b/norm.
     return normalise((a - u0 + b * v0) / norm, math.atan2(-b / norm, 1.0 / norm))
+
+
+def _no_pixels() -> tuple[FloatArray, FloatArray, FloatArray]:
+    """:func:`_band_pixels` of a line with no band in the image."""
+    empty = np.zeros(0)
+    return empty, empty, empty
 
 
 def _band_pixels(
@@ -319,23 +339,22 @@ def _band_pixels(
     and only one of its edges survives).
     """
     h, w = blur.shape
-    empty = np.zeros(0)
     # u_at_row at the horizon and the bottom row, sharing the line's cosine and sine.
     rho, theta = line
     u0, v0 = line_origin(spec)
     c = math.cos(theta)
     if abs(c) < 1e-9:
-        return empty, empty, empty
+        return _no_pixels()
     s = math.sin(theta)
     u_h, u_b = u0 + (rho - (vh - v0) * s) / c, u0 + (rho - (float(h - 1) - v0) * s) / c
     if not (math.isfinite(u_h) and math.isfinite(u_b)):
-        return empty, empty, empty
+        return _no_pixels()
     band = _band_offsets(h, w, vh, half_band_m, px_per_m)
     u_c = u_h + band.frac * (u_b - u_h)
     # The rows whose whole band is in the image (u_c - half >= 0 is u_c >= half for finite floats).
-    kept_rows = np.flatnonzero((u_c >= band.row_half) & (u_c + band.row_half <= w - 1.0))
+    kept_rows = ((u_c >= band.row_half) & (u_c + band.row_half <= w - 1.0)).nonzero()[0]
     if len(kept_rows) == 0:
-        return empty, empty, empty
+        return _no_pixels()
     # Each row's candidate columns: its band's centre pixel +- its own reach (ceil of its
     # half-width), the rows one after the other (row-major, columns ascending, as the stripe's
     # fit sums them).
@@ -368,7 +387,7 @@ def _band_pixels(
     vals &= ~outside  # 0 outside: never above the asphalt
     above = vals.astype(np.int16)
     above -= np.repeat(bg, length)
-    keep = np.flatnonzero(above > 30)
+    keep = (above > 30).nonzero()[0]
     return uu.take(keep), v.take(keep), np.subtract(above.take(keep), 30.0, dtype=np.float64)
 
 
@@ -465,10 +484,10 @@ def _refine(
             break
         count = len(u)
         sw = wt.sum()
-        vm, um = (wt @ v) / sw, (wt @ u) / sw
+        vm, um = wt.dot(v) / sw, wt.dot(u) / sw  # ndarray.dot: the dot product @ takes, with less overhead
         dv, du = v - vm, u - um
         wdv = wt * dv
-        b = float(wdv @ du / (wdv @ dv))
+        b = float(wdv.dot(du) / wdv.dot(dv))
         line = _line_from_uv(um - b * vm, b, spec)
     return line, count
 
@@ -489,7 +508,7 @@ def _refit_through(
         return line
     du, dv = u - vp[0], v - vp[1]
     wdv = wt * dv
-    b = float(wdv @ du / (wdv @ dv))
+    b = float(wdv.dot(du) / wdv.dot(dv))
     return _line_from_uv(vp[0] - b * vp[1], b, spec)
 
 
