@@ -1,6 +1,11 @@
 """Real-time factor of one episode on one core, with a per-stage breakdown.
 
     python bench/realtime.py [--perception ground_truth|sensors] [--config FTFT] [--band fast] [--repeats 3]
+                             [--all-cores]
+
+One core means one: the process (and every thread it starts, Mesa's rasteriser among them) is
+pinned to one CPU, and the native libraries run one thread each, as in a campaign's worker
+(``worker_env``); ``--all-cores`` lifts both.
 
 Runs the episode ``--repeats`` times in this process and reports the best
 run's loop (start-up excluded: SUMO start, MuJoCo compile, policy solve are
@@ -16,7 +21,15 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
+import os
+import sys
 import time
+
+from ego_sim.campaign.executors import worker_env
+
+if "--all-cores" not in sys.argv:
+    # OpenCV reads its thread count when it loads, Mesa when it makes a context: set before either.
+    os.environ.update(worker_env())
 
 from ego_sim import seeding
 from ego_sim.episode import run_episode
@@ -73,7 +86,12 @@ def main() -> None:
     ap.add_argument("--band", default="fast")
     ap.add_argument("--duration", type=float, default=20.0)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--all-cores", action="store_true", help="neither pin to one CPU nor limit library threads")
     args = ap.parse_args()
+    if not args.all_cores:
+        cpu = min(os.sched_getaffinity(0))
+        os.sched_setaffinity(0, {cpu})  # threads started from now on inherit it
+        print(f"pinned to CPU {cpu}, one thread per native library (--all-cores to lift)")
     spec = EpisodeSpec(config=args.config, band=args.band, seed=1, perception=args.perception,
                        duration_s=args.duration, rules=DEFAULT_RULES)  # fmt: skip
     best = None
