@@ -174,6 +174,18 @@ def test_an_existing_campaign_is_not_overwritten_or_mixed(reference: Path, spec_
         run_campaign(load_spec(other), out, LocalExecutor(workers=1), resume=True, progress=None)
 
 
+def test_the_workers_started_for_a_refused_campaign_are_stopped(
+    reference: Path, spec_file: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "copy"
+    shutil.copytree(reference, out)
+    executor = LocalExecutor(workers=2)
+    with pytest.raises(UserError, match="already holds 32 episodes"):
+        run_campaign(load_spec(spec_file), out, executor, progress=None)
+    assert len(executor.worker_pids) == 2  # started up front, while the campaign checked its folder
+    assert [pid for pid in executor.worker_pids if Path(f"/proc/{pid}").exists()] == []  # stopped and reaped
+
+
 def test_executor_choices_are_checked() -> None:
     with pytest.raises(UserError, match="--scheduler only applies to --executor dask"):
         make_executor("local", workers=2, scheduler="tcp://127.0.0.1:8786")

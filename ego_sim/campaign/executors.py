@@ -118,6 +118,11 @@ def serve(fd: int) -> None:
     from ego_sim.cli import sumo_warnings_follow
 
     sumo_warnings_follow()  # the campaign's -v
+    # What every episode needs, imported while the parent is still solving or handing out the first episode.
+    import ego_sim.episode
+    import ego_sim.traffic.sim
+    import ego_sim.world.world  # noqa: F401
+
     try:
         _worker_main(multiprocessing.connection.Connection(fd))
     finally:
@@ -125,6 +130,11 @@ def serve(fd: int) -> None:
         scratch = Path(os.environ.get("TMPDIR", ""))
         if scratch.name.startswith(_SCRATCH_PREFIX):
             shutil.rmtree(scratch, ignore_errors=True)
+    # Its episodes are closed and its files gone: skip the interpreter's teardown of libsumo, MuJoCo and
+    # numpy (about 0.1 s, which the parent waits for before it writes the report).
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
 
 
 _SOLVED = "solved"
@@ -164,6 +174,7 @@ class _Slot:
     task: tuple[int, EpisodeSpec] | None = None
     started_s: float = 0.0
     done: int = 0
+    told_to_stop: bool = False
 
 
 @dataclass(slots=True)
@@ -183,6 +194,22 @@ class LocalExecutor:
     max_episodes_per_worker: int = 0
     name: str = "local"
     worker_pids: list[int] = field(default_factory=list)
+    _early: list[_Slot] = field(default_factory=list, repr=False)
+
+    def start_workers(self, episodes: int) -> None:
+        """Start the workers for ``episodes`` episodes now, before :meth:`run`: their start-up (imports,
+        about 0.5 s) overlaps with what the caller does meanwhile (a campaign's up-front solve). :meth:`run`
+        takes them; :meth:`stop_workers` stops those it did not take."""
+        env = {**os.environ, **worker_env()}
+        while len(self._early) < min(self.workers, episodes):
+            slot = _start_worker(env)
+            self.worker_pids.append(slot.process.pid)
+            self._early.append(slot)
+
+    def stop_workers(self) -> None:
+        """Stop the workers :meth:`start_workers` started that no :meth:`run` took."""
+        _stop_all(self._early)
+        self._early.clear()
 
     def run(self, episodes: Sequence[EpisodeSpec]) -> Iterator[tuple[int, Row]]:
         if not episodes:
@@ -195,8 +222,11 @@ class LocalExecutor:
         solved = worker.solved_rulebooks()  # what the campaign solved up front: the workers need not again
 
         def start() -> _Slot:
-            slot = _start_worker(env)
-            self.worker_pids.append(slot.process.pid)
+            if self._early:
+                slot = self._early.pop(0)
+            else:
+                slot = _start_worker(env)
+                self.worker_pids.append(slot.process.pid)
             if solved:
                 with contextlib.suppress(BrokenPipeError, OSError):  # a dead worker is seen when it gets a task
                     slot.conn.send((_SOLVED, solved))
@@ -209,6 +239,8 @@ class LocalExecutor:
                 # A worker that died since its last result keeps the task; its connection reports it.
                 with contextlib.suppress(BrokenPipeError, OSError):
                     slot.conn.send(slot.task)
+            else:  # nothing left for it: it exits while the others finish their episodes
+                _tell_to_stop(slot)
 
         def retire(slot: _Slot, *, kill: bool) -> None:
             slots.remove(slot)
@@ -262,8 +294,8 @@ class LocalExecutor:
                     assign(slot)
                     yield index, row
         finally:
-            for slot in list(slots):
-                _stop(slot)
+            _stop_all(slots)
+            self.stop_workers()  # those it started early for more episodes than it got
 
 
 def _died_row(spec: EpisodeSpec, process: subprocess.Popen[bytes], wall_time_s: float) -> Row:
@@ -288,12 +320,27 @@ def _join(process: subprocess.Popen[bytes], timeout_s: float) -> None:
         process.wait(timeout=timeout_s)
 
 
+def _tell_to_stop(slot: _Slot) -> None:
+    """Ask an idle worker to exit once (it finishes nothing: it has no episode)."""
+    if slot.task is None and not slot.told_to_stop and slot.process.poll() is None:
+        with contextlib.suppress(BrokenPipeError, OSError):
+            slot.conn.send(None)
+        slot.told_to_stop = True
+
+
+def _stop_all(slots: Sequence[_Slot]) -> None:
+    """Stop every worker of ``slots``: all told first, so that they exit at once, then each waited for."""
+    for slot in slots:
+        _tell_to_stop(slot)
+    for slot in list(slots):
+        _stop(slot)
+
+
 def _stop(slot: _Slot) -> None:
     process = slot.process
     if process.poll() is None:
         if slot.task is None:
-            with contextlib.suppress(BrokenPipeError, OSError):
-                slot.conn.send(None)
+            _tell_to_stop(slot)
             _join(process, timeout_s=2)
         if process.poll() is None:
             process.kill()

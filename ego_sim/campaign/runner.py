@@ -354,11 +354,34 @@ def run_campaign(
     ``limits`` bound the up-front solve of the rules file (default: ``Limits()``). The folder
     stays locked from the first check to the report.
     """
-    from ego_sim.report.build import build_report
-
     episodes, executor = sumo_outputs(expand(spec), executor, spec.sumo_output, out_dir)
     episodes = videos_up_front(episodes, spec.video, out_dir)
     limits = limits if limits is not None else Limits()
+    # Local workers start up (imports) while the models are solved; a failed solve stops them again.
+    start_workers = getattr(executor, "start_workers", None)
+    if start_workers is not None:
+        start_workers(len(episodes))
+    try:
+        return _campaign(spec, out_dir, executor, episodes, resume, retry_failed, overwrite, progress, limits)
+    finally:
+        stop_workers = getattr(executor, "stop_workers", None)
+        if stop_workers is not None:
+            stop_workers()
+
+
+def _campaign(
+    spec: CampaignSpec,
+    out_dir: Path,
+    executor: Executor,
+    episodes: Sequence[EpisodeSpec],
+    resume: bool,
+    retry_failed: bool,
+    overwrite: bool,
+    progress: TextIO | None,
+    limits: Limits,
+) -> CampaignOutcome:
+    from ego_sim.report.build import build_report
+
     with CampaignStore.open(out_dir, campaign_fingerprint(spec), resume=resume, overwrite=overwrite) as store:
         # Solve first, under the limits and on resume too, every rules file and discount of the campaign: one
         # the solver rejects, one that outgrows the limits or one the simulator cannot drive stops the campaign
