@@ -23,6 +23,7 @@ rules file's policy) passes before the first of these files is written.
 from __future__ import annotations
 
 import hashlib
+import importlib
 import itertools
 import json
 import logging
@@ -380,8 +381,6 @@ def _campaign(
     progress: TextIO | None,
     limits: Limits,
 ) -> CampaignOutcome:
-    from ego_sim.report.build import build_report
-
     with CampaignStore.open(out_dir, campaign_fingerprint(spec), resume=resume, overwrite=overwrite) as store:
         # Solve first, under the limits and on resume too, every rules file and discount of the campaign: one
         # the solver rejects, one that outgrows the limits or one the simulator cannot drive stops the campaign
@@ -402,9 +401,16 @@ def _campaign(
             policy=policy,
             retry_failed=retry_failed,
         )
+        # The report's modules (pandas: about 0.3 s) are imported while the workers run, not after them; only
+        # now, as the solve above forks a child (a fork while a thread imports could hang the child).
+        importing = threading.Thread(target=importlib.import_module, args=("ego_sim.report.build",), daemon=True)
+        importing.start()
         stats = _run(store, episodes, executor, progress=progress, title=f"{spec.name} ({executor.name})")
         store.finish()
         if spec.video == "failures":
             film_failures(episodes, {r["episode_id"]: r for r in stored_rows(out_dir)}, executor, out_dir)
+        importing.join()
+        from ego_sim.report.build import build_report
+
         built = build_report(out_dir, export=False)
     return CampaignOutcome(out_dir=out_dir, stats=stats, report=built.report, summary=built.summary)
