@@ -178,6 +178,12 @@ def config_order(code: str) -> tuple[str, ...]:
 _PAPER_COLUMNS = ("kind", "status", "band", "config", "ideal_action", "chosen_action", "correct", "crash", "distance_m")
 
 
+def _paper_frame(rows: Iterable[Row]) -> pd.DataFrame:
+    """:func:`frame` of just the :data:`_PAPER_COLUMNS` (a tenth of the cost of every column; the report
+    builds it nine times)."""
+    return frame(({c: r.get(c) for c in _PAPER_COLUMNS} for r in rows), _PAPER_COLUMNS)
+
+
 MIN_KM_FOR_RATE = 1.0
 """A rate per distance (crashes per 100 km) needs at least this distance driven [km]; below it the
 rate is left blank: one crash in a 21 m drive would read as 4766 crashes per 100 km."""
@@ -209,7 +215,7 @@ def confusion(rows: Iterable[Row], band: str) -> Confusion:
     A chosen action outside the three behaviors (or none) goes to an extra ``(other)``
     column, present only when it is needed.
     """
-    df = frame(rows, _PAPER_COLUMNS)
+    df = _paper_frame(rows)
     picked = df[(df["kind"] == "paper") & (df["status"] == "ok") & (df["band"] == band)]
     ideal, chosen = picked["ideal_action"].map(action_key), picked["chosen_action"].map(action_key)
     cols = [*ACTIONS, *([OTHER] if (~chosen.isin(ACTIONS)).any() else [])]
@@ -273,7 +279,7 @@ def crash_types_in(rows: Iterable[Row]) -> list[str]:
 def _outcomes(rows: Sequence[Row], kind: str) -> pd.DataFrame:
     """The ``kind`` episodes with boolean ``ok``, ``correct`` and ``crashed`` and the ``km`` they
     drove (0 for failed ones)."""
-    df = frame(rows, _PAPER_COLUMNS)
+    df = _paper_frame(rows)
     mine = df[df["kind"] == kind]
     ok = mine["status"] == "ok"
     return mine.assign(
