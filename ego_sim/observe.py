@@ -21,8 +21,6 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Protocol
 
-import numpy as np
-
 from ego_sim.clock import Rate
 from ego_sim.geometry.camera import image_line_of_ground_line
 from ego_sim.regions import RegionGeometry, occupancy
@@ -97,7 +95,7 @@ def surroundings(
     """
     lane = min(max(lane, 0), road.n_lanes - 1)
     # Regions are laid out around the ego's lane, not its exact lateral position.
-    xy = np.array([[t.x_m, t.y_m + offset_in_lane_m] for t in tracks]).reshape(-1, 2)
+    xy = [(float(t.x_m), float(t.y_m + offset_in_lane_m)) for t in tracks]
     occ = occupancy(
         xy,
         road.lane_width_m,

@@ -21,6 +21,7 @@ change.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -54,11 +55,15 @@ class RegionGeometry:
         }[region]
 
 
-def classify(xy_m: FloatArray, lane_width_m: float, geometry: RegionGeometry) -> list[str | None]:
-    """Region of each row of ``xy_m`` ((n, 2) ego-frame centres [m])."""
+def classify(
+    xy_m: FloatArray | Sequence[tuple[float, float]], lane_width_m: float, geometry: RegionGeometry
+) -> list[str | None]:
+    """Region of each row of ``xy_m`` ((n, 2) ego-frame centres [m]; or a list of (x, y) pairs of floats)."""
     out: list[str | None] = []
     half = lane_width_m / 2
-    for x, y in np.asarray(xy_m, dtype=float).reshape(-1, 2).tolist():  # Python floats: the same values, faster
+    # Python floats: the same values, faster.
+    rows = xy_m if isinstance(xy_m, list) else np.asarray(xy_m, dtype=float).reshape(-1, 2).tolist()
+    for x, y in rows:
         if abs(y) < half:
             side = ""
         elif half <= y < 3 * half:
@@ -82,7 +87,7 @@ def classify(xy_m: FloatArray, lane_width_m: float, geometry: RegionGeometry) ->
 
 
 def occupancy(
-    xy_m: FloatArray,
+    xy_m: FloatArray | Sequence[tuple[float, float]],
     lane_width_m: float,
     geometry: RegionGeometry,
     *,
@@ -99,4 +104,4 @@ def occupancy(
         taken -= {"NW", "W", "SW"}
     if not right_lane_exists:
         taken -= {"NE", "E", "SE"}
-    return Occupancy(**{f"free_{r}": r not in taken for r in REGIONS})
+    return Occupancy(*(r not in taken for r in REGIONS))  # its fields, in REGIONS' order

@@ -303,26 +303,47 @@ def evaluate_cars(
     # lane_offset_of, per car
     lanes = [math.floor((y + half) / w) if y >= 0 else -math.floor((-y + half) / w) for _, y, _ in cars]
     out: dict[str, bool] = {}
-    for f in vocabulary.fluents:
-        if isinstance(f, LaneFluent):
-            out[f.name] = ego_lane == f.lane_index
+    for name, lane_index, offset, from_m, to_m, by_mps, ttc_s, free in _compiled(vocabulary):
+        if lane_index is not None:
+            out[name] = ego_lane == lane_index
             continue
         hit = False
-        if lane_exists(f, ego_lane, n_lanes):
+        if 0 <= ego_lane + offset < n_lanes:  # lane_exists
             for (x, _, vx), lane in zip(cars, lanes, strict=True):
-                if not (lane == f.lane_offset and f.from_m <= x <= f.to_m):  # in_region
+                if not (lane == offset and from_m <= x <= to_m):  # in_region
                     continue
-                if f.by_mps is not None:  # slower
-                    hit = vx <= -f.by_mps
-                elif f.ttc_s is not None:  # closing_within
+                if by_mps is not None:  # slower
+                    hit = vx <= -by_mps
+                elif ttc_s is not None:  # closing_within
                     closing_mps = -vx if x >= 0 else vx
-                    hit = closing_mps > 0 and max(abs(x) - CAR_LENGTH_M, 0.0) <= f.ttc_s * closing_mps
+                    hit = closing_mps > 0 and max(abs(x) - CAR_LENGTH_M, 0.0) <= ttc_s * closing_mps
                 else:
                     hit = True
                 if hit:
                     break
-        out[f.name] = holds_given(f, hit)
+        out[name] = not hit if free else hit  # holds_given
     return out
+
+
+_Compiled = tuple[str, int | None, int, float, float, float | None, float | None, bool]
+_COMPILED: dict[int, tuple[Vocabulary, tuple[_Compiled, ...]]] = {}
+
+
+def _compiled(vocabulary: Vocabulary) -> tuple[_Compiled, ...]:
+    """The vocabulary's fluents as plain tuples for :func:`evaluate_cars`, which reads them at every decision,
+    twice: ``(name, lane_index or None, lane_offset, from_m, to_m, by_mps, ttc_s, holds == "free")``; made
+    once per vocabulary (kept beside it, so that its id is not another's)."""
+    entry = _COMPILED.get(id(vocabulary))
+    if entry is not None and entry[0] is vocabulary:
+        return entry[1]
+    table = tuple(
+        (f.name, f.lane_index, 0, 0.0, 0.0, None, None, False)
+        if isinstance(f, LaneFluent)
+        else (f.name, None, f.lane_offset, f.from_m, f.to_m, f.by_mps, f.ttc_s, f.holds == "free")
+        for f in vocabulary.fluents
+    )
+    _COMPILED[id(vocabulary)] = (vocabulary, table)
+    return table
 
 
 # --- Reading -----------------------------------------------------------------

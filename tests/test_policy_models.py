@@ -8,6 +8,7 @@ solved by the reference implementation, mdpproblog 0.3.0, give the same policy.
 
 from __future__ import annotations
 
+import pickle
 from collections.abc import Callable, Mapping
 
 import numpy as np
@@ -134,3 +135,12 @@ def test_a_state_missing_a_fluent_or_naming_another_is_refused(policies: dict[st
         policy.index({k: v for k, v in full.items() if k != first})
     with pytest.raises(ValueError, match="unknown \\['free_nowhere'\\]"):
         policy.index({**full, "free_nowhere": False})
+
+
+def test_every_state_gets_its_row_s_action_also_from_a_pickled_policy(policies: dict[str, Policy]) -> None:
+    """A campaign's workers get the policy pickled; the action of each state is its row's, either way."""
+    for policy in policies.values():
+        for p in (policy, pickle.loads(pickle.dumps(policy))):
+            for k, row in enumerate(policy.rows()):
+                assert p.index(row["state"]) == k
+                assert p.action(row["state"]) == row["action"] == policy.actions[int(policy.choice[k])]

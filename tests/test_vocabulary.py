@@ -343,3 +343,5 @@ def test_evaluate_cars_gives_the_array_functions_truth_values() -> None:
                             f, cars[:, 0], cars[:, 1], cars[:, 2], ego_lane=ego_lane, n_lanes=n_lanes, lane_width_m=W
                         )
                         assert got[f.name] == want, (f, cars, ego_lane, n_lanes)
+                    else:
+                        assert got[f.name] == (ego_lane == f.lane_index), (f, ego_lane)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -40,10 +40,15 @@ class Policy:
     values: FloatArray
     q: FloatArray
     choice: np.ndarray
+    _fluent_set: frozenset[str] = field(init=False, repr=False)
+    _action_of: tuple[str, ...] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         for name in ("states", "values", "q", "choice"):
             getattr(self, name).flags.writeable = False
+        # What :meth:`action` reads at every decision, twice, as plain Python: the fluents' set and each row's action.
+        object.__setattr__(self, "_fluent_set", frozenset(self.fluents))
+        object.__setattr__(self, "_action_of", tuple(self.actions[int(c)] for c in self.choice))
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         # Unpickling (a policy solved in the sandbox's child process) skips __init__: lock the arrays here too.
@@ -52,7 +57,7 @@ class Policy:
 
     def index(self, state: Mapping[str, bool]) -> int:
         """Row of ``state`` (a value for every fluent, no other keys)."""
-        if state.keys() != set(self.fluents):  # (one set comparison: this runs at every decision, twice)
+        if state.keys() != self._fluent_set:  # (one set comparison: this runs at every decision, twice)
             missing = [f for f in self.fluents if f not in state]
             unknown = [k for k in state if k not in self.fluents]
             raise ValueError(
@@ -60,11 +65,15 @@ class Policy:
                 + (f"; missing {missing}" if missing else "")
                 + (f"; unknown {unknown}" if unknown else "")
             )
-        return sum(1 << i for i, f in enumerate(self.fluents) if state[f])
+        k = 0
+        for i, f in enumerate(self.fluents):
+            if state[f]:
+                k |= 1 << i
+        return k
 
     def action(self, state: Mapping[str, bool]) -> str:
         """The policy's action in ``state``."""
-        return self.actions[int(self.choice[self.index(state)])]
+        return self._action_of[self.index(state)]
 
     def q_values(self, state: Mapping[str, bool]) -> dict[str, float]:
         """Q-value of every action in ``state``, in declaration order."""
