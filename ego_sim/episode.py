@@ -408,6 +408,7 @@ class _Episode:
         decisions = Rate(self.spec.decision_hz, next_s=FIRST_DECISION_S)
         camera_period_s = 1.0 / self.camera_spec.rate_hz
         t, pose, steer_rad, s = 0.0, p.world.ego_pose(), 0.0, None
+        ground_truth = isinstance(p.observer, GroundTruthObserver)
         for k in range(round(self.spec.duration_s / dt)):
             timer.start()
             vehicles = p.traffic.step()  # SUMO moves the other cars
@@ -423,7 +424,9 @@ class _Episode:
             s = self._believe(p, obs, pose, s)  # the believed lane and the regions around it
             timer.lap(Stage.PERCEPTION)
             if decisions.due(t):  # the policy, when a decision is due
-                p.recorder.decision(t, p.driver.decide(s), s, pose, vehicles)
+                # Ground truth that saw the cars at this step has their exact tracks: the recorder's truth.
+                truth = obs.tracks if ground_truth and obs.cars_new else None
+                p.recorder.decision(t, p.driver.decide(s), s, pose, vehicles, truth)
             timer.lap(Stage.DECISION)
             command = p.driver.step(s, dt)  # the behavior FSM: speed and target lane
             if obs.lanes_new:

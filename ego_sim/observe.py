@@ -155,12 +155,17 @@ def true_lane_estimate(pose: EgoPose, road: RoadGeometry, spec: CameraSpec, time
 
 
 def true_surroundings(
-    pose: EgoPose, vehicles: Sequence[VehicleState], road: RoadGeometry, geometry: RegionGeometry
+    pose: EgoPose,
+    vehicles: Sequence[VehicleState],
+    road: RoadGeometry,
+    geometry: RegionGeometry,
+    tracks: Sequence[Track] | None = None,
 ) -> Surroundings:
-    """Ground truth: the true lane, offset and cars (for validation and the trace)."""
+    """Ground truth: the true lane, offset and cars (for validation and the trace). ``tracks``: the cars'
+    exact tracks, ``to_ego_frame(pose, vehicles)``, when the caller has them already."""
     lane = max(road.lane_of(pose.y_m), 0)
     return surroundings(
-        to_ego_frame(pose, vehicles),
+        to_ego_frame(pose, vehicles) if tracks is None else tracks,
         lane=lane,
         offset_in_lane_m=pose.y_m - road.lane_center_y_m[lane],
         ego_speed_mps=pose.speed_mps,

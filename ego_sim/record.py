@@ -174,10 +174,17 @@ class Recorder:
         return gone is not None
 
     def decision(
-        self, t: float, action: str | None, s: Surroundings, pose: EgoPose, vehicles: Sequence[VehicleState]
+        self,
+        t: float,
+        action: str | None,
+        s: Surroundings,
+        pose: EgoPose,
+        vehicles: Sequence[VehicleState],
+        true_tracks: Sequence[Track] | None = None,
     ) -> None:
         """The policy was consulted at ``t`` [s] on the perceived ``s`` and answered ``action`` (None: the
-        driver did not consult it).
+        driver did not consult it). ``true_tracks``: ``to_ego_frame(pose, vehicles)`` if the caller has them
+        (ground truth that saw the cars at this step).
 
         Scores it against ground truth: the policy's action on the true state
         (agreement), and each region's fluent perceived against true (the
@@ -188,7 +195,7 @@ class Recorder:
             return
         r = self.result
         self._policy_state = s.occupancy.config()
-        true_s = true_surroundings(pose, vehicles, self.road, self.geometry)
+        true_s = true_surroundings(pose, vehicles, self.road, self.geometry, true_tracks)
         true_occupancy = true_s.occupancy
         truth = true_occupancy.config()
         true_action = self.policy(true_s) if self.policy is not None else ""

@@ -89,3 +89,20 @@ def test_an_episode_scores_every_decision_and_writes_the_decision_trace(tmp_path
         assert sum(cells) == r.decisions
     assert rows[0]["time_s"] == "1.000"
     assert rows[0]["action"] == r.chosen_action
+
+
+def test_with_ground_truth_every_decision_sees_the_true_state(tmp_path: Path) -> None:
+    """Ground truth hands the recorder the cars' exact tracks it saw at the decision's step (it computes them
+    only otherwise): the perceived and the true state agree at every decision, in every region."""
+    from ego_sim.episode import run_episode
+    from ego_sim.spec import EpisodeSpec
+
+    trace = tmp_path / "t.csv"
+    r = run_episode(EpisodeSpec(config="FTTF", band="fast", seed=3, perception="ground_truth", trace_path=trace))
+    with decision_trace_path(trace).open(newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == r.decisions > 1
+    assert all(row["true_state"] == row["perceived_state"] and row["agree"] == "1" for row in rows)
+    assert r.decisions_agreeing == r.decisions
+    for region in ("N", "NW", "SW", "W"):
+        assert getattr(r, f"free_{region}_fp") == getattr(r, f"free_{region}_fn") == 0

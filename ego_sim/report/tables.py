@@ -181,7 +181,7 @@ _PAPER_COLUMNS = ("kind", "status", "band", "config", "ideal_action", "chosen_ac
 def _paper_frame(rows: Iterable[Row]) -> pd.DataFrame:
     """:func:`frame` of just the :data:`_PAPER_COLUMNS` (a tenth of the cost of every column; the report
     builds it nine times)."""
-    return frame(({c: r.get(c) for c in _PAPER_COLUMNS} for r in rows), _PAPER_COLUMNS)
+    return frame(({c: r.get(c, "") for c in _PAPER_COLUMNS} for r in rows), _PAPER_COLUMNS)
 
 
 MIN_KM_FOR_RATE = 1.0
