@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import csv
 import math
+from collections import Counter
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -215,15 +216,22 @@ def confusion(rows: Iterable[Row], band: str) -> Confusion:
     A chosen action outside the three behaviors (or none) goes to an extra ``(other)``
     column, present only when it is needed.
     """
-    df = _paper_frame(rows)
-    picked = df[(df["kind"] == "paper") & (df["status"] == "ok") & (df["band"] == band)]
-    ideal, chosen = picked["ideal_action"].map(action_key), picked["chosen_action"].map(action_key)
-    cols = [*ACTIONS, *([OTHER] if (~chosen.isin(ACTIONS)).any() else [])]
-    chosen = chosen.where(chosen.isin(ACTIONS), OTHER)
-    known = ideal.isin(ACTIONS)
-    table = pd.crosstab(ideal[known], chosen[known]).reindex(index=list(ACTIONS), columns=cols, fill_value=0)
-    counts = tuple(tuple(int(n) for n in row) for row in table.to_numpy())
-    return Confusion(band=band, rows=ACTIONS, cols=tuple(cols), counts=counts)
+    # Counted in Python: the report asks for it six times, and pandas' crosstab took 15 ms each time.
+    picked = [
+        (action_key(_text(r, "ideal_action")), action_key(_text(r, "chosen_action")))
+        for r in rows
+        if _text(r, "kind") == "paper" and _text(r, "status") == "ok" and _text(r, "band") == band
+    ]
+    cols = (*ACTIONS, *((OTHER,) if any(chosen not in ACTIONS for _, chosen in picked) else ()))
+    cells = Counter((ideal, chosen if chosen in ACTIONS else OTHER) for ideal, chosen in picked if ideal in ACTIONS)
+    counts = tuple(tuple(cells[ideal, chosen] for chosen in cols) for ideal in ACTIONS)
+    return Confusion(band=band, rows=ACTIONS, cols=cols, counts=counts)
+
+
+def _text(row: Row, column: str) -> str:
+    """A row's value as :func:`frame` has it: a string, "" where missing."""
+    value = row.get(column)
+    return "" if _missing(value) else str(value)
 
 
 @dataclass(frozen=True, slots=True)
