@@ -63,7 +63,7 @@ def timed_run(spec_path: Path, workers: int, sample: int = 0) -> tuple[float, fl
     """Run the spec; return its wall time [s], its workers' CPU time [s] and its episode rows."""
     spec = load_spec(spec_path)
     with tempfile.TemporaryDirectory(prefix="ego-bench-") as tmp:
-        cpu0 = _children_cpu_s()
+        cpu0, parent0 = _children_cpu_s(), time.process_time()
         start = time.perf_counter()
         if sample:
             episodes = expand(spec)
@@ -74,12 +74,14 @@ def timed_run(spec_path: Path, workers: int, sample: int = 0) -> tuple[float, fl
             failed = run_campaign(spec, Path(tmp), LocalExecutor(workers=workers), progress=sys.stderr).stats.failed
         wall_s = time.perf_counter() - start
         cpu_s = _children_cpu_s() - cpu0  # the worker processes, reaped when the pool closed
+        parent_s = time.process_time() - parent0  # this process: the runner, the store, the report
         rows = read_episodes_csv(Path(tmp) / "episodes.csv")
     print(
         f"  workers used {cpu_s:.1f} CPU-s in {wall_s:.1f} s on {workers} worker(s): "
         f"{100 * cpu_s / (wall_s * workers):.0f}% of the cores they could have had "
-        f"(less means other processes on the machine took the rest); {cpu_s / max(len(rows), 1):.2f} CPU-s per episode"
+        f"(less means other processes on the machine took the rest); {cpu_s / max(len(rows), 1):.3f} CPU-s per episode"
     )
+    print(f"  the runner (this process: solve, store, report) used {parent_s:.2f} CPU-s")
     if failed:
         bad = [r for r in rows if r["status"] != "ok"]
         print(f"  warning: {len(bad)} episodes failed, e.g. {bad[0]['error']}")
