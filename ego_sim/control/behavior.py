@@ -334,11 +334,18 @@ class Driver:
         return min(ahead, key=lambda t: t.x_m, default=None)
 
 
-def _road_frame(s: Surroundings) -> list[Track]:
+_LAST_ROAD_FRAME: list[tuple[Surroundings, tuple[Track, ...]]] = []
+"""The last surroundings :func:`_road_frame` turned, and its answer: the driver asks again for the same
+(immutable) surroundings at each of its checks and in every step until the sensors see anew."""
+
+
+def _road_frame(s: Surroundings) -> tuple[Track, ...]:
     """The tracks turned from the ego frame into the road's (x along the road, y across it, both from the
     ego's centre, then y measured from the centre of the ego's believed lane); velocities turned alike."""
+    if _LAST_ROAD_FRAME and _LAST_ROAD_FRAME[0][0] is s:
+        return _LAST_ROAD_FRAME[0][1]
     c, sn = math.cos(s.heading_rad), math.sin(s.heading_rad)
-    return [
+    turned = tuple(
         Track(
             id=t.id,
             x_m=c * t.x_m - sn * t.y_m,
@@ -348,7 +355,9 @@ def _road_frame(s: Surroundings) -> list[Track]:
             age_s=t.age_s,
         )
         for t in s.tracks
-    ]
+    )
+    _LAST_ROAD_FRAME[:] = [(s, turned)]
+    return turned
 
 
 def _leader(s: Surroundings, lanes_left: int = 0) -> Track | None:
