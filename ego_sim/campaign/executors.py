@@ -119,10 +119,12 @@ def serve(fd: int) -> None:
 
     sumo_warnings_follow()  # the campaign's -v
     # What every episode needs, imported while the parent is still solving or handing out the first episode.
-    import ego_sim.episode
-    import ego_sim.traffic.sim
-    import ego_sim.world.world  # noqa: F401
-
+    try:
+        import ego_sim.episode
+        import ego_sim.traffic.sim
+        import ego_sim.world.world  # noqa: F401
+    except Exception:  # a broken install: each episode's row says why (run_one), not a worker's death
+        pass
     try:
         _worker_main(multiprocessing.connection.Connection(fd))
     finally:
