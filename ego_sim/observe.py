@@ -21,8 +21,6 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Protocol
 
-import numpy as np
-
 from ego_sim.clock import Rate
 from ego_sim.geometry.camera import image_line_of_ground_line
 from ego_sim.regions import RegionGeometry, occupancy
@@ -97,7 +95,7 @@ def surroundings(
     """
     lane = min(max(lane, 0), road.n_lanes - 1)
     # Regions are laid out around the ego's lane, not its exact lateral position.
-    xy = np.array([[t.x_m, t.y_m + offset_in_lane_m] for t in tracks]).reshape(-1, 2)
+    xy = [(float(t.x_m), float(t.y_m + offset_in_lane_m)) for t in tracks]
     occ = occupancy(
         xy,
         road.lane_width_m,
@@ -157,12 +155,17 @@ def true_lane_estimate(pose: EgoPose, road: RoadGeometry, spec: CameraSpec, time
 
 
 def true_surroundings(
-    pose: EgoPose, vehicles: Sequence[VehicleState], road: RoadGeometry, geometry: RegionGeometry
+    pose: EgoPose,
+    vehicles: Sequence[VehicleState],
+    road: RoadGeometry,
+    geometry: RegionGeometry,
+    tracks: Sequence[Track] | None = None,
 ) -> Surroundings:
-    """Ground truth: the true lane, offset and cars (for validation and the trace)."""
+    """Ground truth: the true lane, offset and cars (for validation and the trace). ``tracks``: the cars'
+    exact tracks, ``to_ego_frame(pose, vehicles)``, when the caller has them already."""
     lane = max(road.lane_of(pose.y_m), 0)
     return surroundings(
-        to_ego_frame(pose, vehicles),
+        to_ego_frame(pose, vehicles) if tracks is None else tracks,
         lane=lane,
         offset_in_lane_m=pose.y_m - road.lane_center_y_m[lane],
         ego_speed_mps=pose.speed_mps,

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import csv
 import math
+from collections import Counter
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -178,6 +179,12 @@ def config_order(code: str) -> tuple[str, ...]:
 _PAPER_COLUMNS = ("kind", "status", "band", "config", "ideal_action", "chosen_action", "correct", "crash", "distance_m")
 
 
+def _paper_frame(rows: Iterable[Row]) -> pd.DataFrame:
+    """:func:`frame` of just the :data:`_PAPER_COLUMNS` (a tenth of the cost of every column; the report
+    builds it nine times)."""
+    return frame(({c: r.get(c, "") for c in _PAPER_COLUMNS} for r in rows), _PAPER_COLUMNS)
+
+
 MIN_KM_FOR_RATE = 1.0
 """A rate per distance (crashes per 100 km) needs at least this distance driven [km]; below it the
 rate is left blank: one crash in a 21 m drive would read as 4766 crashes per 100 km."""
@@ -209,15 +216,22 @@ def confusion(rows: Iterable[Row], band: str) -> Confusion:
     A chosen action outside the three behaviors (or none) goes to an extra ``(other)``
     column, present only when it is needed.
     """
-    df = frame(rows, _PAPER_COLUMNS)
-    picked = df[(df["kind"] == "paper") & (df["status"] == "ok") & (df["band"] == band)]
-    ideal, chosen = picked["ideal_action"].map(action_key), picked["chosen_action"].map(action_key)
-    cols = [*ACTIONS, *([OTHER] if (~chosen.isin(ACTIONS)).any() else [])]
-    chosen = chosen.where(chosen.isin(ACTIONS), OTHER)
-    known = ideal.isin(ACTIONS)
-    table = pd.crosstab(ideal[known], chosen[known]).reindex(index=list(ACTIONS), columns=cols, fill_value=0)
-    counts = tuple(tuple(int(n) for n in row) for row in table.to_numpy())
-    return Confusion(band=band, rows=ACTIONS, cols=tuple(cols), counts=counts)
+    # Counted in Python: the report asks for it six times, and pandas' crosstab took 15 ms each time.
+    picked = [
+        (action_key(_text(r, "ideal_action")), action_key(_text(r, "chosen_action")))
+        for r in rows
+        if _text(r, "kind") == "paper" and _text(r, "status") == "ok" and _text(r, "band") == band
+    ]
+    cols = (*ACTIONS, *((OTHER,) if any(chosen not in ACTIONS for _, chosen in picked) else ()))
+    cells = Counter((ideal, chosen if chosen in ACTIONS else OTHER) for ideal, chosen in picked if ideal in ACTIONS)
+    counts = tuple(tuple(cells[ideal, chosen] for chosen in cols) for ideal in ACTIONS)
+    return Confusion(band=band, rows=ACTIONS, cols=cols, counts=counts)
+
+
+def _text(row: Row, column: str) -> str:
+    """A row's value as :func:`frame` has it: a string, "" where missing."""
+    value = row.get(column)
+    return "" if _missing(value) else str(value)
 
 
 @dataclass(frozen=True, slots=True)
@@ -273,7 +287,7 @@ def crash_types_in(rows: Iterable[Row]) -> list[str]:
 def _outcomes(rows: Sequence[Row], kind: str) -> pd.DataFrame:
     """The ``kind`` episodes with boolean ``ok``, ``correct`` and ``crashed`` and the ``km`` they
     drove (0 for failed ones)."""
-    df = frame(rows, _PAPER_COLUMNS)
+    df = _paper_frame(rows)
     mine = df[df["kind"] == kind]
     ok = mine["status"] == "ok"
     return mine.assign(
