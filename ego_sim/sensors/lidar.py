@@ -115,6 +115,8 @@ class Lidar:
         self._azimuth = np.arctan2(self._local[: self._n_az, 1], self._local[: self._n_az, 0])  # per column [rad]
         self._model_facts: _ModelFacts | None = None
         self._own_key: tuple[int, tuple[int, ...]] | None = None
+        self._seen_key: tuple[int, int, bytes] | None = None
+        self._own = self._rest = np.zeros(0, dtype=np.intp)
         self._own_rays = np.zeros(n, dtype=bool)
 
     def reseed(self, rng: np.random.Generator) -> None:
@@ -139,19 +141,21 @@ class Lidar:
         else:
             self._cast(h, origin, world_dirs, self._geomid, self._dist)
         noise = self._rng.standard_normal(out=self._noise)
-        noise *= self.spec.noise_std_m
-        hit = (self._geomid >= 0) & (self._dist <= self.spec.max_range_m)
-        r = self._dist[hit] + noise[hit]
-        points_world = origin + world_dirs[hit] * r[:, None]
+        # Gathers by index (take) rather than by boolean mask: the same rows, a tenth of the cost for (n, 3).
+        hit = np.flatnonzero((self._geomid >= 0) & (self._dist <= self.spec.max_range_m))
+        r = self._dist.take(hit)
+        r += noise.take(hit) * self.spec.noise_std_m
+        points_world = world_dirs.take(hit, axis=0)
+        points_world *= r[:, None]
+        points_world += origin
         # Ego frame: translate to the footprint centre on the road, turn by -yaw.
         yaw = math.atan2(rot[1, 0], rot[0, 0])
         c, s = math.cos(yaw), math.sin(yaw)
         dx = points_world[:, 0] - body_pos[0]
         dy = points_world[:, 1] - body_pos[1]
-        pts = np.empty_like(points_world)
+        pts = points_world  # z stays: the height above the road
         pts[:, 0] = c * dx + s * dy
         pts[:, 1] = -s * dx + c * dy
-        pts[:, 2] = points_world[:, 2]
         return LidarScan(time_s=time_s, points_m=pts)
 
     # ------------------------------------------------------------------ casting
@@ -191,7 +195,7 @@ class Lidar:
         idx = np.flatnonzero(cast)
         k = len(idx)
         if k:
-            self._cast(h, origin, world_dirs[idx], self._sub_geomid[:k], self._sub_dist[:k])
+            self._cast(h, origin, world_dirs.take(idx, axis=0), self._sub_geomid[:k], self._sub_dist[:k])
             self._geomid[idx] = self._sub_geomid[:k]
             self._dist[idx] = self._sub_dist[:k]
 
@@ -205,23 +209,27 @@ class Lidar:
         dz = world_dirs[:, 2]
         unsure = np.abs(dz) < 1e-9
         down = np.flatnonzero(dz < -_MJMINVAL)
-        dz = dz[down]
-        for z_m, ids, lo, hi in planes.levels:
-            x = -(origin[2] - z_m) / dz  # MuJoCo: -lpnt[2] / lvec[2], the plane's frame being the world's
-            px = origin[0] + x * world_dirs[down, 0]
-            py = origin[1] + x * world_dirs[down, 1]
+        dx, dy, dz = world_dirs[:, 0].take(down), world_dirs[:, 1].take(down), dz.take(down)
+        for n, level in enumerate(planes.levels):
+            x = -(origin[2] - level.z_m) / dz  # MuJoCo: -lpnt[2] / lvec[2], the plane's frame being the world's
+            px = origin[0] + x * dx
+            py = origin[1] + x * dy
+            # How far inside each plane's rectangle (a row each) the ray lands [m], negative outside.
             # MuJoCo's test |lpnt + x lvec| <= size, up to rounding: the margin leaves the close calls to it.
-            inner = (px >= lo[:, 0, None] + _MARGIN_M) & (px <= hi[:, 0, None] - _MARGIN_M)
-            inner &= (py >= lo[:, 1, None] + _MARGIN_M) & (py <= hi[:, 1, None] - _MARGIN_M)
-            outer = (px >= lo[:, 0, None] - _MARGIN_M) & (px <= hi[:, 0, None] + _MARGIN_M)
-            outer &= (py >= lo[:, 1, None] - _MARGIN_M) & (py <= hi[:, 1, None] + _MARGIN_M)
-            unsure[down[(outer & ~inner).any(axis=0)]] = True
-            # Planes at one height give one distance; MuJoCo keeps the first in geom order.
-            on = inner.any(axis=0)
-            first = ids[np.argmax(inner, axis=0)]
-            closer = on & ((dist[down] < 0) | (x < dist[down]))
-            dist[down[closer]] = x[closer]
-            geomid[down[closer]] = first[closer]
+            depth = np.minimum(px - level.lo_x, level.hi_x - px)
+            np.minimum(depth, py - level.lo_y, out=depth)
+            np.minimum(depth, level.hi_y - py, out=depth)
+            unsure[down[(np.abs(depth) <= _MARGIN_M).any(axis=0)]] = True
+            # Planes at one height give one distance; MuJoCo keeps the first in geom order: the highest
+            # rank (the first plane P, the last 1) among the planes the ray lands well inside, 0 for none.
+            rank = ((depth > _MARGIN_M) * level.rank).max(axis=0)
+            on = rank > 0
+            if n:  # a lower level's hit is kept where it is nearer (before the first, every ray is -1)
+                before = dist.take(down)
+                on &= (before < 0) | (x < before)
+            rays = down[on]
+            dist[rays] = x[on]
+            geomid[rays] = level.id_of_rank.take(rank[on])
         return unsure
 
     def _may_hit_solids(
@@ -229,16 +237,24 @@ class Lidar:
     ) -> npt.NDArray[np.bool_]:
         """The rays that may reach a geom other than a plane: a superset, by bounds in the sensor frame."""
         m, d = h.model, h.data
-        seen = facts.solid & (self._groups[np.clip(m.geom_group, 0, len(self._groups) - 1)] == 1)
-        own = np.flatnonzero(seen & (m.geom_bodyid == h.ego_body_id))
-        rays = self._own_mask(h, own, origin, rot).copy()
-        rest = np.flatnonzero(seen & (m.geom_bodyid != h.ego_body_id))
+        groups = m.geom_group  # the world moves cars in and out of sight by their group
+        key = (h.generation, h.ego_body_id, groups.tobytes())
+        if key != self._seen_key:
+            seen = facts.solid & (self._groups[np.clip(groups, 0, len(self._groups) - 1)] == 1)
+            own_body = m.geom_bodyid == h.ego_body_id
+            self._seen_key = key
+            self._own, self._rest = np.flatnonzero(seen & own_body), np.flatnonzero(seen & ~own_body)
+        rays = self._own_mask(h, self._own, origin, rot).copy()
+        rest = self._rest
         if len(rest) == 0:
             return rays
-        xmat = d.geom_xmat[rest].reshape(-1, 3, 3)
-        aabb = m.geom_aabb[rest]
+        xmat = d.geom_xmat.take(rest, axis=0).reshape(-1, 3, 3)
+        aabb = m.geom_aabb.take(rest, axis=0)
         half = aabb[:, 3:]
-        centre = (d.geom_xpos[rest] + np.einsum("gij,gj->gi", xmat, aabb[:, :3]) - origin) @ rot  # sensor frame
+        centre = d.geom_xpos.take(rest, axis=0)
+        if aabb[:, :3].any():  # a box's bounding box is centred on it: no offset to turn
+            centre += np.einsum("gij,gj->gi", xmat, aabb[:, :3])
+        centre = (centre - origin) @ rot  # sensor frame
         radius = np.linalg.norm(half, axis=1) + _MARGIN_M
         # Height extent in the sensor frame: the geom's axes' components along the sensor's up axis.
         z_half = (np.abs(np.einsum("i,gij->gj", rot[:, 2], xmat)) * half).sum(axis=1) + _MARGIN_M
@@ -306,11 +322,38 @@ def _slab_hits(o: FloatArray, u: FloatArray, half: FloatArray) -> npt.NDArray[np
 
 
 @dataclass(frozen=True, slots=True)
-class _Planes:
-    """The planes the ray cast sees, all in the world's frame, grouped by height in geom order:
-    per height ``z_m`` [m], their geom ids and the (x, y) corners of each (infinite: +-inf)."""
+class _Level:
+    """The planes the ray cast sees at one height ``z_m`` [m], in geom order, all in the world's frame:
+    their (x, y) bounds (infinite: +-inf) as (p, 1) columns, a rank each (the first p, the last 1) and
+    the geom id of each rank (``id_of_rank[0]`` is -1, for no plane)."""
 
-    levels: list[tuple[float, npt.NDArray[np.int32], FloatArray, FloatArray]]
+    z_m: float
+    lo_x: FloatArray
+    hi_x: FloatArray
+    lo_y: FloatArray
+    hi_y: FloatArray
+    rank: npt.NDArray[np.int32]
+    id_of_rank: npt.NDArray[np.int32]
+
+    @staticmethod
+    def of(z_m: float, ids: npt.NDArray[np.int32], lo: FloatArray, hi: FloatArray) -> _Level:
+        p = len(ids)
+        return _Level(
+            z_m=z_m,
+            lo_x=lo[:, 0:1].copy(),
+            hi_x=hi[:, 0:1].copy(),
+            lo_y=lo[:, 1:2].copy(),
+            hi_y=hi[:, 1:2].copy(),
+            rank=np.arange(p, 0, -1, dtype=np.int32)[:, None],
+            id_of_rank=np.concatenate([[-1], ids[::-1]]).astype(np.int32),
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class _Planes:
+    """The planes the ray cast sees, grouped by height (in the order of their first geom)."""
+
+    levels: list[_Level]
 
 
 @dataclass(frozen=True, slots=True)
@@ -345,8 +388,9 @@ class _ModelFacts:
             z = d.geom_xpos[ids, 2]
             planes = _Planes(
                 [
-                    (float(zl), ids[z == zl].astype(np.int32), (centre - size)[z == zl], (centre + size)[z == zl])
+                    _Level.of(float(zl), ids[at].astype(np.int32), (centre - size)[at], (centre + size)[at])
                     for zl in sorted(set(z.tolist()), key=z.tolist().index)
+                    for at in [z == zl]
                 ]
             )
         return _ModelFacts(generation=h.generation, planes=planes, solid=visible & ~plane)
