@@ -86,6 +86,28 @@ def as_built(n: int) -> None:
         mujoco.mjr_readPixels(view._buffer, None, view._rect, view._con)
 
     print(f"  {'draw + read-back':<40} {median_ms(draw_and_read, n):7.2f}")
+
+    # What Camera.capture relies on: a flush after mjr_render lets Mesa's threads rasterise while
+    # the caller draws the noise; the read-back then waits only for what is left.
+    def busy(ms: float) -> None:
+        t0 = time.perf_counter()
+        while time.perf_counter() - t0 < ms * 1e-3:
+            pass
+
+    for flushed in (False, True):
+        waits = []
+        for _ in range(n):
+            mujoco.mjr_render(view._rect, view._scene, view._con)
+            if flushed:
+                camera_mod._gl().glFlush()
+            busy(0.6)
+            t0 = time.perf_counter()
+            mujoco.mjr_readPixels(view._buffer, None, view._rect, view._con)
+            waits.append(time.perf_counter() - t0)
+        label = f"read-back 0.6 ms later, {'flushed' if flushed else 'not flushed'}"
+        wait = Ms(statistics.median(waits) * 1e3)
+        wait.best = min(waits) * 1e3
+        print(f"  {label:<40} {wait:7.2f}")
     clean = cam.render()
     table = camera_mod._noise_table(0.05 * 255)
     rng = np.random.default_rng(1)

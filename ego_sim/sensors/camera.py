@@ -34,8 +34,11 @@ Rendering headless needs an OpenGL context: ``MUJOCO_GL=egl`` (the default
 here when unset) uses EGL with Mesa's CPU rasteriser (llvmpipe). The scene is
 compiled without multisampling and without shadows, the two things that
 make Mesa slow, and with one quad per box face (see ``bench/sensors_render.py``).
-Mesa draws when the pixels are read: ``mjr_render`` only queues the geoms
-(about 0.1 ms), ``mjr_readPixels`` waits for the rasteriser. Its thread count
+Mesa draws when the pixels are read or the queue is flushed: ``mjr_render`` only queues
+the geoms (about 0.1 ms), ``mjr_readPixels`` waits for the rasteriser. So :meth:`Camera.capture`
+flushes right after ``mjr_render`` and draws the frame's noise (which does not depend on the
+image) while Mesa's threads rasterise: the read then waits about 0.08 ms instead of 0.39 ms
+(``bench/sensors_render.py``); the frame and the noise are the same bits. Its thread count
 (``LP_NUM_THREADS``, default one per CPU) is left to the user: at 320x240 no
 setting measured faster, and the frames are the same bits with any of them.
 """
@@ -85,6 +88,14 @@ def _gl_context_class() -> Any:
             f"cannot load MuJoCo's {backend} rendering backend ({_first_line(exc)})", where="camera", hint=_INSTALL_HINT
         ) from None
     return GLContext
+
+
+@functools.cache
+def _gl() -> Any:
+    """PyOpenGL's GL module (MuJoCo's EGL and OSMesa backends are built on PyOpenGL)."""
+    from OpenGL import GL
+
+    return GL
 
 
 def _ignore_unraisable(_: Any) -> None:
@@ -150,11 +161,20 @@ class _Offscreen:
 
     def render(self, data: mujoco.MjData) -> npt.NDArray[np.uint8]:
         """The frame, row 0 at the top (a view into a buffer reused by the next call)."""
+        self.draw(data)
+        return self.read()
+
+    def draw(self, data: mujoco.MjData) -> None:
+        """Start drawing the frame: Mesa's rasteriser threads work on it until :meth:`read` waits for them."""
         self._gl.make_current()
         mujoco.mjv_updateScene(
             self._model, data, self._option, None, self._camera, mujoco.mjtCatBit.mjCAT_ALL, self._scene
         )
         mujoco.mjr_render(self._rect, self._scene, self._con)
+        _gl().glFlush()  # Mesa queues the draw calls until a flush or a read
+
+    def read(self) -> npt.NDArray[np.uint8]:
+        """The frame :meth:`draw` started, row 0 at the top (a view into a buffer reused by the next call)."""
         mujoco.mjr_readPixels(self._buffer, None, self._rect, self._con)
         return self._buffer[::-1]  # OpenGL's rows run bottom to top
 
@@ -268,16 +288,17 @@ class Camera:
         """A frame with the paper's noise, stamped ``time_s`` [s]."""
         h, view = self._handles()
         self._mount(h)
-        clean = view.render(h.data)
+        view.draw(h.data)
         if self._table is None:
-            return CameraFrame(time_s=time_s, image=clean.copy())
-        n = clean.size
-        codes = self._rng.bit_generator.random_raw(-(-n // 4)).view(np.uint16)[:n]
+            return CameraFrame(time_s=time_s, image=view.read().copy())
+        # The noise does not depend on the image: drawn while Mesa's threads rasterise the frame.
         noisy = self._noisy
+        n = noisy.size
+        codes = self._rng.bit_generator.random_raw(-(-n // 4)).view(np.uint16)[:n]
         # mode="wrap": every 16-bit code is in range of the 2^16-entry table, so wrapping never
         # happens, and NumPy skips its per-index bounds check (0.26 -> 0.18 ms a frame).
         np.take(self._table, codes, out=noisy.reshape(-1), mode="wrap")
-        noisy += clean
+        noisy += view.read()
         np.clip(noisy, 0, 255, out=noisy)
         return CameraFrame(time_s=time_s, image=noisy.astype(np.uint8))
 
