@@ -66,6 +66,8 @@ _INSTALL_HINT = (
     "apt-get install libegl1 libgl1-mesa-dri"
 )
 _TOPDOWN_HEIGHT_M = 60.0  # the top-down camera's height above the road [m]
+_TAKE_CHUNK = 1 << 16
+"""Noise codes looked up per ``np.take`` call (a 320x240 frame in four: 0.22 -> 0.17 ms, CPU)."""
 
 
 def _gl_context_class() -> Any:
@@ -309,8 +311,11 @@ class Camera:
         n = noisy.size
         codes = self._rng.bit_generator.random_raw(-(-n // 4)).view(np.uint16)[:n]
         # mode="wrap": every 16-bit code is in range of the 2^16-entry table, so wrapping never
-        # happens, and NumPy skips its per-index bounds check (0.26 -> 0.18 ms a frame).
-        np.take(self._table, codes, out=noisy.reshape(-1), mode="wrap")
+        # happens, and NumPy skips its per-index bounds check (0.26 -> 0.18 ms a frame). In pieces:
+        # take converts its indices to a temporary intp array, which then stays in the cache.
+        flat = noisy.reshape(-1)
+        for i in range(0, n, _TAKE_CHUNK):
+            np.take(self._table, codes[i : i + _TAKE_CHUNK], out=flat[i : i + _TAKE_CHUNK], mode="wrap")
 
     def end_capture(self, time_s: float) -> CameraFrame:
         """The frame :meth:`begin_capture` started, with the paper's noise, stamped ``time_s`` [s]."""
