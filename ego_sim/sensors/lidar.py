@@ -26,8 +26,12 @@ extent (``_MARGIN_M`` of slack on every bound). Every other ray gets its ground 
 plane test's own arithmetic (``-lpnt_z / lvec_z`` in the plane's frame, which is the world's:
 the same bits), unless it lands within the margin of a plane's edge, where ``mj_multiRay``
 decides. The scans are identical to casting every ray (``cull=False``; checked over whole
-episodes and in ``tests/test_sensors.py``); about 570 of the 5,760 rays are cast in the
-paper's scenes, and a scan costs about 0.55 ms instead of 1.5 ms (``bench/sensors_render.py``).
+episodes and in ``tests/test_sensors.py``); about 490 of the 5,760 rays are cast in the
+paper's scenes (most of them the ones that end on the ego's own roof and bonnet), and a scan
+costs about 0.5 ms instead of 1.2 ms (``bench/sensors_render.py``). The rest of a scan is NumPy
+on a few thousand rays, where each call's overhead counts: rows are gathered by index (``take``),
+not by boolean mask (a tenth of the cost for (n, 3) arrays), and which geoms the lidar sees is
+worked out again only when the world changes a geom group.
 
 Noise: each returned range gets ``N(0, noise_std_m^2)`` added along its ray
 (one draw per ray of the pattern, hit or not, so the stream's use does not
