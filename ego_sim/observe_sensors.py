@@ -88,9 +88,11 @@ class SensorObserver:
     def observe(self, time_s: float, pose: EgoPose, vehicles: Sequence[VehicleState]) -> Observation:
         camera_due, lidar_due = self._camera_rate.due(time_s), self._lidar_rate.due(time_s)
         t0 = time.perf_counter()
-        if camera_due:  # Mesa's threads rasterise the frame while the lidar's work below runs
-            self.camera.begin_capture()
+        if camera_due:
+            self.last_frame = self.camera.capture(time_s)
             t0 = self._tick("render", t0)
+            self._estimate = lanes.detect_lanes(self.last_frame.image, self.camera_spec, time_s)
+            t0 = self._tick("lanes", t0)
         if lidar_due:
             self.last_scan = self._lidar.scan(time_s)
             t0 = self._tick("raycast", t0)
@@ -108,11 +110,6 @@ class SensorObserver:
             self._tracks = tuple(tracks)
             t0 = self._tick("tracking", t0)
             self._score(pose, vehicles)
-        if camera_due:
-            self.last_frame = self.camera.end_capture(time_s)
-            t0 = self._tick("render", t0)
-            self._estimate = lanes.detect_lanes(self.last_frame.image, self.camera_spec, time_s)
-            t0 = self._tick("lanes", t0)
         return Observation(self._estimate, self._tracks, camera_due, lidar_due)
 
     def _score(self, pose: EgoPose, vehicles: Sequence[VehicleState]) -> None:

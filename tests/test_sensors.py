@@ -146,32 +146,6 @@ def test_same_seed_same_frames(world: World) -> None:
     assert not np.array_equal(frames[0][0], frames[0][1])
 
 
-def test_a_capture_begun_before_other_work_is_the_capture_of_then() -> None:
-    """begin_capture draws the frame of now; a lidar scan, the world moving on and a top-down view
-    rendered before end_capture change nothing in it: the same bits as capture at that instant."""
-    frames = []
-    for split in (False, True):
-        world = World(ROAD, ego_start=EGO_START)
-        world.mirror([car("ahead", 32.0)])
-        world.step(Controls(3.0, 0.0), 0.5)
-        with Camera(world, CameraSpec(), np.random.default_rng(5)) as cam:
-            lidar = Lidar(world, LidarSpec(), np.random.default_rng(6))
-            if split:
-                cam.begin_capture()
-                lidar.scan(0.5)
-                cam.render_topdown(200, 100, center_x_m=20.0, span_m=40.0)
-                world.mirror([car("ahead", 26.0)])
-                world.step(Controls(3.0, 0.0), 0.1)
-                frame = cam.end_capture(0.5)
-            else:
-                frame = cam.capture(0.5)
-            frames.append(frame)
-            with pytest.raises(RuntimeError):
-                cam.end_capture(0.6)  # nothing begun
-    assert frames[0].time_s == frames[1].time_s == 0.5
-    assert np.array_equal(frames[0].image, frames[1].image)
-
-
 def test_topdown_view_shows_the_ego_car(camera: Camera) -> None:
     image = camera.render_topdown(400, 200, center_x_m=20.0, span_m=40.0)
     assert image.shape == (200, 400, 3)

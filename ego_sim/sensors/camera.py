@@ -177,7 +177,6 @@ class _Offscreen:
 
     def read(self) -> npt.NDArray[np.uint8]:
         """The frame :meth:`draw` started, row 0 at the top (a view into a buffer reused by the next call)."""
-        self._gl.make_current()  # another view may have rendered since the draw
         mujoco.mjr_readPixels(self._buffer, None, self._rect, self._con)
         return self._buffer[::-1]  # OpenGL's rows run bottom to top
 
@@ -241,7 +240,6 @@ class Camera:
         self._noisy = np.empty((spec.height_px, spec.width_px, 3), dtype=np.int16)
         self._quat = _camera_quat(spec.pitch_down_rad)
         self._view: _Offscreen | None = None
-        self._pending: _Offscreen | None = None  # the view begin_capture drew in, until end_capture
         self._topdown: dict[tuple[int, int], _Offscreen] = {}
         self._open()
 
@@ -290,22 +288,11 @@ class Camera:
 
     def capture(self, time_s: float) -> CameraFrame:
         """A frame with the paper's noise, stamped ``time_s`` [s]."""
-        self.begin_capture()
-        return self.end_capture(time_s)
-
-    def begin_capture(self) -> None:
-        """Start the frame of now: draw it, and draw its noise while Mesa's threads rasterise it.
-
-        :meth:`end_capture` returns the frame, the one :meth:`capture` would return now: work done
-        in between (the lidar's) runs while Mesa's threads finish the frame, as long as it does not
-        render with this camera.
-        """
         h, view = self._handles()
         self._mount(h)
         view.draw(h.data)
-        self._pending = view
         if self._table is None:
-            return
+            return CameraFrame(time_s=time_s, image=view.read().copy())
         # The noise does not depend on the image: drawn while Mesa's threads rasterise the frame.
         noisy = self._noisy
         n = noisy.size
@@ -316,17 +303,7 @@ class Camera:
         flat = noisy.reshape(-1)
         for i in range(0, n, _TAKE_CHUNK):
             np.take(self._table, codes[i : i + _TAKE_CHUNK], out=flat[i : i + _TAKE_CHUNK], mode="wrap")
-
-    def end_capture(self, time_s: float) -> CameraFrame:
-        """The frame :meth:`begin_capture` started, with the paper's noise, stamped ``time_s`` [s]."""
-        view, self._pending = self._pending, None
-        if view is None:
-            raise RuntimeError("Camera.end_capture without begin_capture")
-        clean = view.read()
-        if self._table is None:
-            return CameraFrame(time_s=time_s, image=clean.copy())
-        noisy = self._noisy
-        noisy += clean
+        noisy += view.read()
         np.clip(noisy, 0, 255, out=noisy)
         return CameraFrame(time_s=time_s, image=noisy.astype(np.uint8))
 
@@ -355,7 +332,6 @@ class Camera:
 
     def close(self) -> None:
         """Free the GL contexts (also done at interpreter exit)."""
-        self._pending = None
         for view in self._topdown.values():
             view.close()
         self._topdown.clear()
