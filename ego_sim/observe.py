@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Protocol
 
 from ego_sim.clock import Rate
-from ego_sim.geometry.camera import image_line_of_ground_line
+from ego_sim.geometry.camera import Pinhole, pinhole
 from ego_sim.regions import RegionGeometry, occupancy
 from ego_sim.types import (
     CameraFrame,
@@ -140,18 +140,17 @@ def to_ego_frame(pose: EgoPose, vehicles: Sequence[VehicleState]) -> list[Track]
     return out
 
 
-def true_lane_estimate(pose: EgoPose, road: RoadGeometry, spec: CameraSpec, time_s: float) -> LaneEstimate:
-    """The borders of the ego's current lane as the ideal camera would see them."""
+def true_lane_estimate(pose: EgoPose, road: RoadGeometry, spec: CameraSpec | Pinhole, time_s: float) -> LaneEstimate:
+    """The borders of the ego's current lane as the ideal camera would see them (``spec``: the camera, or
+    its :class:`~ego_sim.geometry.camera.Pinhole`)."""
     lane = road.lane_of(pose.y_m)
     if lane < 0:
         return LaneEstimate(time_s, None, None)
     right_y, left_y = road.lane_borders_y_m(lane)
-    cos_h = math.cos(pose.heading_rad)
-    return LaneEstimate(
-        time_s,
-        image_line_of_ground_line((left_y - pose.y_m) / cos_h, spec, heading_rad=pose.heading_rad),
-        image_line_of_ground_line((right_y - pose.y_m) / cos_h, spec, heading_rad=pose.heading_rad),
-    )
+    h = pose.heading_rad
+    cos_h = math.cos(h)
+    image_line = (spec if isinstance(spec, Pinhole) else pinhole(spec)).image_line
+    return LaneEstimate(time_s, image_line((left_y - pose.y_m) / cos_h, h), image_line((right_y - pose.y_m) / cos_h, h))
 
 
 def true_surroundings(
@@ -194,14 +193,16 @@ class GroundTruthObserver:
     _cars: Rate = field(init=False)
     _estimate: LaneEstimate = field(default_factory=lambda: LaneEstimate(0.0, None, None))
     _tracks: tuple[Track, ...] = ()
+    _camera: Pinhole = field(init=False)
 
     def __post_init__(self) -> None:
         self._lanes, self._cars = Rate(self.lane_rate_hz), Rate(self.cars_rate_hz)
+        self._camera = pinhole(self.camera_spec)
 
     def observe(self, time_s: float, pose: EgoPose, vehicles: Sequence[VehicleState]) -> Observation:
         lanes_due, cars_due = self._lanes.due(time_s), self._cars.due(time_s)  # both due at 0 s
         if lanes_due:
-            self._estimate = true_lane_estimate(pose, self.road, self.camera_spec, time_s)
+            self._estimate = true_lane_estimate(pose, self.road, self._camera, time_s)
         if cars_due:
             self._tracks = tuple(to_ego_frame(pose, vehicles))
         return Observation(self._estimate, self._tracks, lanes_due, cars_due)

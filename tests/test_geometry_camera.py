@@ -58,3 +58,42 @@ def test_opencv_conversion_round_trips() -> None:
     for line in [(-120.5, 0.84), (120.5, -0.84), (3.0, 0.0), (-40.0, 1.2)]:
         back = camera.from_opencv(*camera.to_opencv(line, SPEC), SPEC)
         assert back == pytest.approx(line)
+
+
+def _ground_line_by_rays(line: camera.Line, spec: CameraSpec) -> tuple[float, float] | None:
+    """Back-projection from the module's building blocks, one step at a time (what Pinhole folds together)."""
+    vh = camera.horizon_row(spec)
+    v_lo = float(spec.height_px - 1)
+    v_hi = vh + 0.35 * (v_lo - vh)
+    if v_hi >= v_lo:
+        return None
+    p1 = camera.ray_to_ground(camera.u_at_row(line, v_lo, spec), v_lo, spec)
+    p2 = camera.ray_to_ground(camera.u_at_row(line, v_hi, spec), v_hi, spec)
+    if p1 is None or p2 is None or not all(math.isfinite(c) for c in (*p1, *p2)):
+        return None
+    dx, dy = p2[0] - p1[0], p2[1] - p1[1]
+    if abs(dx) < 1e-9:
+        return None
+    slope = dy / dx
+    return p1[1] - slope * p1[0], -math.atan(slope)
+
+
+@pytest.mark.parametrize(
+    "spec", [SPEC, CameraSpec(width_px=160, height_px=120, fovy_deg=45.0, x_m=0.3, z_m=1.2, pitch_down_rad=0.05)]
+)
+def test_pinhole_back_projection_is_the_rays_bit_for_bit(spec: CameraSpec) -> None:
+    rng = np.random.default_rng(0)
+    ys, headings = rng.uniform(-6.0, 6.0, 200), rng.uniform(-0.6, 0.6, 200)
+    lines = [camera.image_line_of_ground_line(y, spec, heading_rad=h) for y, h in zip(ys, headings, strict=True)]
+    rhos, thetas = rng.uniform(-300.0, 300.0, 200), rng.uniform(-1.5, 1.5, 200)
+    lines += [(float(rho), float(theta)) for rho, theta in zip(rhos, thetas, strict=True)]
+    lines += [(10.0, 0.0), (10.0, math.pi / 2)]  # vertical, and horizontal (no crossing)
+    cam = camera.pinhole(spec)
+    for line in lines:
+        assert cam.ground_line(line) == _ground_line_by_rays(line, spec)
+        assert camera.ground_line_from_image_line(line, spec) == cam.ground_line(line)
+
+
+def test_pinhole_of_a_camera_looking_up_sees_no_road() -> None:
+    up = CameraSpec(pitch_down_rad=-0.6)  # the horizon below the bottom row: no row sees the road
+    assert camera.ground_line_from_image_line((0.0, 0.3), up) is None

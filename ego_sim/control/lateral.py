@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ego_sim.errors import UserError
-from ego_sim.geometry.camera import Line, ground_line_from_image_line, image_line_of_ground_line
+from ego_sim.geometry.camera import Line, Pinhole, image_line_of_ground_line, pinhole
 from ego_sim.types import CameraSpec, FloatArray, LaneEstimate
 
 _DESIRED_CACHE_SIZE = 64
@@ -181,10 +181,14 @@ class LaneKeeper:
     _seen: list[tuple[Line, float]] = field(default_factory=list)
     _steer_rad: float = 0.0
     _desired: dict[float, Line] = field(default_factory=dict)
+    _camera: Pinhole = field(init=False)
+    _borders: list[float] = field(init=False)
 
     def __post_init__(self) -> None:
         self._gains = lateral_gains(self.spec, self.lane_width_m, wheelbase_m=self.wheelbase_m)
         self.position_m = self._target_m = self.lane * self.lane_width_m
+        self._camera = pinhole(self.spec)
+        self._borders = self._borders_m()
 
     @property
     def offset_in_lane_m(self) -> float:
@@ -202,12 +206,12 @@ class LaneKeeper:
 
     def observe(self, estimate: LaneEstimate) -> None:
         """Take a camera estimate: locate the car across the road from the borders it shows."""
-        borders = self._borders_m()
+        borders, ground_line = self._borders, self._camera.ground_line
         fixes, headings, seen = [], [], []
         for line in (estimate.left, estimate.right):
             if line is None:
                 continue
-            ground = ground_line_from_image_line(line, self.spec)
+            ground = ground_line(line)
             if ground is None:
                 continue
             y_m, psi = ground
@@ -231,7 +235,7 @@ class LaneKeeper:
 
     def desired_lines(self) -> list[Line]:
         """The borders the law is steering to see: those recognised in the last frame, from the target."""
-        return [image_line_of_ground_line(b - self._target_m, self.spec) for _, b in self._seen]
+        return [self._camera.image_line(b - self._target_m) for _, b in self._seen]
 
     def _desired_line(self, y_m: float) -> Line:
         """The image line of a road line ``y_m`` [m] to the left, aligned with the road; remembered (the target
@@ -240,7 +244,7 @@ class LaneKeeper:
         if line is None:
             if len(self._desired) >= _DESIRED_CACHE_SIZE:
                 self._desired.clear()
-            line = self._desired[y_m] = image_line_of_ground_line(y_m, self.spec)
+            line = self._desired[y_m] = self._camera.image_line(y_m)
         return line
 
     def steer(self, target_lane: int, dt_s: float) -> float:

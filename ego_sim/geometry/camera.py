@@ -127,22 +127,7 @@ def image_line_of_ground_line(y_m: float, spec: CameraSpec, *, heading_rad: floa
     ego's centre (left positive) [m] and ``heading_rad`` is the ego's heading relative
     to the line (left positive) [rad], so the line appears turned by ``-heading_rad``.
     """
-    # Scalar arithmetic: this runs several times per camera frame in the control loop, where
-    # numpy's per-call overhead on 3-vectors costs more than the geometry.
-    f_px, cu, cv = intrinsics(spec)
-    p = spec.pitch_down_rad
-    sp, cp = math.sin(p), math.cos(p)
-    ax, ay, az = -spec.x_m, y_m, -spec.z_m  # from the camera centre to the line's point
-    dx, dy = math.cos(-heading_rad), math.sin(-heading_rad)
-    # n = a x d (d has no z): the normal of the plane through the camera centre and the road line.
-    n0, n1, n2 = -az * dy, az * dx, ax * dy - ay * dx
-    # Camera axes in the ego frame: right (0, -1, 0), down (-sp, 0, -cp), forward (cp, 0, -sp).
-    nx, ny, nz = -n1, -sp * n0 - cp * n2, cp * n0 - sp * n2
-    norm = math.hypot(nx, ny)
-    # nx (u - cu) + ny (v - cv) + nz f = 0 ; move the origin to the bottom-centre (u0, v0).
-    u0, v0 = line_origin(spec)
-    rho = (-nz * f_px - nx * (u0 - cu) - ny * (v0 - cv)) / norm
-    return normalise(rho, math.atan2(ny, nx))
+    return pinhole(spec).image_line(y_m, heading_rad)
 
 
 def from_opencv(rho_px: float, theta_rad: float, spec: CameraSpec) -> Line:
@@ -187,17 +172,87 @@ def ground_line_from_image_line(line: Line, spec: CameraSpec) -> tuple[float, fl
 
     Returns None if the line does not cross the image below the horizon.
     """
-    vh = horizon_row(spec)
-    v_lo = float(spec.height_px - 1)
-    v_hi = vh + 0.35 * (v_lo - vh)
-    if v_hi >= v_lo:
-        return None
-    p1 = ray_to_ground(u_at_row(line, v_lo, spec), v_lo, spec)
-    p2 = ray_to_ground(u_at_row(line, v_hi, spec), v_hi, spec)
-    if p1 is None or p2 is None or not all(math.isfinite(c) for c in (*p1, *p2)):
-        return None
-    dx, dy = p2[0] - p1[0], p2[1] - p1[1]
-    if abs(dx) < 1e-9:
-        return None
-    slope = dy / dx
-    return p1[1] - slope * p1[0], -math.atan(slope)
+    return pinhole(spec).ground_line(line)
+
+
+class Pinhole:
+    """:func:`image_line_of_ground_line` and :func:`ground_line_from_image_line` for one camera, with the
+    constants of its spec worked out once (the same expressions as :func:`intrinsics`, :func:`line_origin`,
+    :func:`horizon_row`, :func:`u_at_row` and :func:`ray_to_ground`, so the same results bit for bit):
+    the control loop converts lines several times per camera frame, where recomputing them cost more
+    than the geometry."""
+
+    __slots__ = ("_cp", "_cu", "_du", "_dv", "_f_px", "_rows", "_sp", "_u0", "_x_m", "_z_m", "spec")
+
+    def __init__(self, spec: CameraSpec) -> None:
+        self.spec = spec
+        f_px, cu, cv = intrinsics(spec)
+        u0, v0 = line_origin(spec)
+        p = spec.pitch_down_rad
+        self._f_px, self._sp, self._cp = f_px, math.sin(p), math.cos(p)
+        self._cu, self._u0, self._du, self._dv = cu, u0, u0 - cu, v0 - cv
+        self._x_m, self._z_m = spec.x_m, spec.z_m
+        # ground_line's two rows (the bottom row, and 35 % of the way up to the horizon) and what
+        # u_at_row and ray_to_ground need of each: (row - v0, the ray's forward part, the distance
+        # along the ray to the road), or None when a row is above the horizon (or they are not apart).
+        vh = horizon_row(spec)
+        v_lo = float(spec.height_px - 1)
+        v_hi = vh + 0.35 * (v_lo - vh)
+        rows: list[tuple[float, float, float]] = []
+        for v_px in (v_lo, v_hi):
+            b = (v_px - cv) / f_px
+            rx, rz = self._cp - b * self._sp, -self._sp - b * self._cp
+            if rz < -1e-9:
+                rows.append((v_px - v0, rx, self._z_m / -rz))
+        self._rows = (rows[0], rows[1]) if v_hi < v_lo and len(rows) == 2 else None
+
+    def image_line(self, y_m: float, heading_rad: float = 0.0) -> Line:
+        """:func:`image_line_of_ground_line` for this camera."""
+        sp, cp = self._sp, self._cp
+        ax, ay, az = -self._x_m, y_m, -self._z_m  # from the camera centre to the line's point
+        dx, dy = math.cos(-heading_rad), math.sin(-heading_rad)
+        # n = a x d (d has no z): the normal of the plane through the camera centre and the road line.
+        n0, n1, n2 = -az * dy, az * dx, ax * dy - ay * dx
+        # Camera axes in the ego frame: right (0, -1, 0), down (-sp, 0, -cp), forward (cp, 0, -sp).
+        nx, ny, nz = -n1, -sp * n0 - cp * n2, cp * n0 - sp * n2
+        norm = math.hypot(nx, ny)
+        # nx (u - cu) + ny (v - cv) + nz f = 0 ; move the origin to the bottom-centre (u0, v0).
+        rho = (-nz * self._f_px - nx * self._du - ny * self._dv) / norm
+        return normalise(rho, math.atan2(ny, nx))
+
+    def ground_line(self, line: Line) -> tuple[float, float] | None:
+        """:func:`ground_line_from_image_line` for this camera."""
+        rows = self._rows
+        if rows is None:
+            return None
+        rho, theta = line
+        c = math.cos(theta)
+        if abs(c) < 1e-9:  # u_at_row's NaN, which ray_to_ground turns into a point at NaN
+            return None
+        s = math.sin(theta)
+        u0, cu, f_px, x_m = self._u0, self._cu, self._f_px, self._x_m
+        (dv1, rx1, t1), (dv2, rx2, t2) = rows
+        # u_at_row on each row, then ray_to_ground: the ray's y is -a, a = (u - cu) / f.
+        x1, y1 = x_m + t1 * rx1, t1 * -((u0 + (rho - dv1 * s) / c - cu) / f_px)
+        x2, y2 = x_m + t2 * rx2, t2 * -((u0 + (rho - dv2 * s) / c - cu) / f_px)
+        isfinite = math.isfinite
+        if not (isfinite(x1) and isfinite(y1) and isfinite(x2) and isfinite(y2)):
+            return None
+        dx, dy = x2 - x1, y2 - y1
+        if abs(dx) < 1e-9:
+            return None
+        slope = dy / dx
+        return y1 - slope * x1, -math.atan(slope)
+
+
+_PINHOLES: dict[CameraSpec, Pinhole] = {}
+
+
+def pinhole(spec: CameraSpec) -> Pinhole:
+    """The :class:`Pinhole` of ``spec``, made once per spec."""
+    cam = _PINHOLES.get(spec)
+    if cam is None:
+        if len(_PINHOLES) >= 64:
+            _PINHOLES.clear()
+        cam = _PINHOLES[spec] = Pinhole(spec)
+    return cam
