@@ -153,6 +153,19 @@ def test_leaving_vehicles_free_their_slot() -> None:
     assert world.pool_slots() == {"b": slots["b"], "c": slots["a"]}
 
 
+def test_each_car_moves_its_own_body_whatever_the_order_or_the_slots() -> None:
+    world = World(ROAD, ego_start=start(), pool_size=4)
+    world.mirror([car("a", 60.0), car("b", 70.0), car("c", 80.0)])
+    world.mirror([car("a", 61.0), car("c", 81.0)])  # b leaves: a and c are in slots 0 and 2
+    world.mirror([car("c", 82.0), car("d", 95.0), car("a", 62.0)])  # d takes b's slot; the order changes
+    for _ in range(2):  # the same cars again, moving
+        world.mirror([car("c", 83.0), car("d", 96.0), car("a", 63.0)])
+    assert world.pool_slots() == {"a": 0, "c": 2, "d": 1}
+    for vid, x in (("a", 63.0), ("c", 83.0), ("d", 96.0)):
+        assert geom_pose(world, vid)[0][0] == pytest.approx(x)
+    assert geom_pose(world, "d")[0][2] == pytest.approx(TRAFFIC_HEIGHT_M / 2)  # switched on, out of the park
+
+
 def test_pool_grows_by_doubling_and_keeps_the_ego_state() -> None:
     world = World(ROAD, ego_start=start(), pool_size=2)
     drive(world, Controls(10.0, 0.02), 1.0)

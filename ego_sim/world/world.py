@@ -193,6 +193,7 @@ class World:
         mujoco.mj_resetData(m, d)
         self._slot_of, self._id_of, self._contacts = {}, {}, {}
         self._boxes_xyr.clear()
+        self._forget_mirrored()
         self._size_lw_list = [(0.0, 0.0)] * self.pool_size
         self._free = list(range(self.pool_size))
         heapq.heapify(self._free)
@@ -237,8 +238,7 @@ class World:
         self._chassis_half = (chx, chy, math.hypot(chx, chy))
         # Each mirrored box's centre x, y and half extents along x and y of its footprint [m].
         self._boxes_xyr: list[tuple[float, float, float, float]] = []
-        self._mirrored_slots: tuple[int, ...] = ()  # the pool slots the last mirror wrote, in its order,
-        self._mirrored_mocap = np.zeros(0, dtype=np.int64)  # and their mocap indices
+        self._forget_mirrored()
         self._ego_cam = int(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, "ego_cam"))
         self._topdown_cam = int(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, "topdown"))
         self._lidar_site = int(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "lidar"))
@@ -271,6 +271,13 @@ class World:
         self._dash_first = -1
         self._place_dashes(ego_start.x_m)
         self._dirty = True
+
+    def _forget_mirrored(self) -> None:
+        """No car mirrored yet (a new pool): the next :meth:`mirror` assigns every slot."""
+        self._mirrored_ids: tuple[str, ...] = ()  # the ids the last mirror showed, in its order,
+        self._mirrored_slots: tuple[int, ...] = ()  # their pool slots,
+        self._mirrored_mocap: slice | np.ndarray = slice(0, 0)  # and their mocap indices
+        self._new_slots: list[int] = []  # slots taken since the last mirror wrote, to switch on
 
     def _place_dashes(self, ego_x_m: float) -> None:
         """Move the window of dashes (see ``scene.DASH_AHEAD_M``) to the ego at ``ego_x_m`` [m]."""
@@ -486,37 +493,19 @@ class World:
         Each body is a box of the vehicle's length and width, ``TRAFFIC_HEIGHT_M`` tall,
         standing on the road at the vehicle's centre and heading.
         """
-        present = {v.id for v in vehicles}
-        if len(present) != len(vehicles):
-            raise EpisodeError("mirror(): the same vehicle id appears twice")
-        for vid in [k for k in self._slot_of if k not in present]:
-            slot = self._slot_of.pop(vid)
-            del self._id_of[slot]
-            self._park(slot)
-            heapq.heappush(self._free, slot)
         self._dirty = True
+        ids = tuple([v.id for v in vehicles])
+        if ids != self._mirrored_ids:  # cars came or went (else each keeps its slot, in the same order)
+            self._assign_slots(ids)
         if not vehicles:
             self._boxes_xyr = []
             return
-        new = [v.id for v in vehicles if v.id not in self._slot_of]
-        if len(new) > len(self._free):
-            size = self.pool_size
-            while size - len(self._slot_of) < len(new):
-                size *= 2
-            self._grow(size)
-        new_slots = []
-        for vid in new:
-            slot = heapq.heappop(self._free)
-            self._slot_of[vid], self._id_of[slot] = slot, vid
-            new_slots.append(slot)
-        slot_of, sizes = self._slot_of, self._size_lw_list
+        sizes = self._size_lw_list
         hz = scene.TRAFFIC_HEIGHT_M / 2
         cos, sin, isfinite = math.cos, math.sin, math.isfinite
-        slots, rows, resized, boxes = [], [], [], []
+        rows, resized, boxes = [], [], []
         total = 0.0
-        for v in vehicles:
-            k = slot_of[v.id]
-            slots.append(k)
+        for k, v in zip(self._mirrored_slots, vehicles, strict=True):
             x, y, h, length, width = v.x_m, v.y_m, v.heading_rad, v.length_m, v.width_m
             ch, sh = cos(h / 2), sin(h / 2)
             rows.append((x, y, hz, ch, 0.0, 0.0, sh))
@@ -532,18 +521,45 @@ class World:
         if not isfinite(total):
             raise EpisodeError("mirror(): a vehicle has a non-finite pose")
         a = np.array(rows, dtype=np.float64)
-        key = tuple(slots)
-        if key != self._mirrored_slots:
-            self._mirrored_slots, self._mirrored_mocap = key, self._pool_mocap[slots]
         mocap = self._mirrored_mocap
         self._mocap_pos[mocap] = a[:, 0:3]
         self._mocap_quat[mocap] = a[:, 3:7]
         if resized:
             r = np.array(resized)
             self._resize(r[:, 0].astype(np.int64), r[:, 1], r[:, 2])
-        if new_slots:
-            self._set_active(np.array(new_slots, dtype=np.int64), on=True)
+        if self._new_slots:
+            self._set_active(np.array(self._new_slots, dtype=np.int64), on=True)
+            self._new_slots = []
         self._boxes_xyr = boxes
+
+    def _assign_slots(self, ids: tuple[str, ...]) -> None:
+        """Free the slots of the cars not in ``ids``, give the new ones the lowest free slots (growing the
+        pool when they run out), and note the slots of ``ids`` in their order for :meth:`mirror`."""
+        present = set(ids)
+        if len(present) != len(ids):
+            raise EpisodeError("mirror(): the same vehicle id appears twice")
+        for vid in [k for k in self._slot_of if k not in present]:
+            slot = self._slot_of.pop(vid)
+            del self._id_of[slot]
+            self._park(slot)
+            heapq.heappush(self._free, slot)
+        new = [vid for vid in ids if vid not in self._slot_of]
+        if len(new) > len(self._free):
+            size = self.pool_size
+            while size - len(self._slot_of) < len(new):
+                size *= 2
+            self._grow(size)
+        for vid in new:
+            slot = heapq.heappop(self._free)
+            self._slot_of[vid], self._id_of[slot] = slot, vid
+            self._new_slots.append(slot)
+        slots = tuple(self._slot_of[vid] for vid in ids)
+        mocap = self._pool_mocap[list(slots)]
+        first = int(mocap[0]) if len(mocap) else 0
+        # Consecutive mocap bodies (cars that kept their slots in order) are written as a slice: half the cost.
+        contiguous = bool(np.array_equal(mocap, np.arange(first, first + len(mocap))))
+        self._mirrored_ids, self._mirrored_slots = ids, slots
+        self._mirrored_mocap = slice(first, first + len(mocap)) if contiguous else mocap
 
     def pool_slots(self) -> dict[str, int]:
         """Vehicle id -> pool slot of the cars mirrored now."""
