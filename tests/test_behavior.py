@@ -298,3 +298,22 @@ def test_the_crossing_speeds_up_once_its_footprint_has_left_that_lane(policy: Po
     speeds = _crossing_speeds(policy, [stopped], lane=1, offset_m=-0.5, heading_rad=0.0)
     assert speeds == sorted(speeds)
     assert speeds[-1] == EGO_MPS  # back up to the cruise speed
+
+
+def test_speed_commands_are_the_same_for_held_and_fresh_surroundings(policy: Policy) -> None:
+    """The step loop hands the driver the same surroundings object until the sensors see anew; the driver
+    must answer as it does for an equal, new object, also when its manoeuvre changes in between."""
+    held, fresh = (Driver(paper_decider(policy.action), DriverConfig(cruise_mps=EGO_MPS)) for _ in range(2))
+    s = _around([LEADER], free_N=False)  # FTTT: overtake, at once
+    commands: list[tuple[behavior.Command, behavior.Command]] = []
+    for k in range(60):
+        if k in (0, 20):  # a decision: steady motion first (ignoring the leader), then overtake
+            pick = (lambda _: (behavior.STEADY, behavior.STEADY)) if k == 0 else paper_decider(policy.action)
+            held.policy = fresh.policy = pick
+            held.decide(s)
+            fresh.decide(dataclasses.replace(s))
+        commands.append((held.step(s, 0.05), fresh.step(dataclasses.replace(s), 0.05)))
+    assert all(a == b for a, b in commands)
+    assert {a.phase for a, _ in commands} >= {"lane_follow", "change_left"}
+    assert commands[19][0].speed_mps == EGO_MPS
+    assert commands[25][0].speed_mps < EGO_MPS

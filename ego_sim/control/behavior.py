@@ -182,6 +182,10 @@ class Driver:
     _speed_cmd_mps: float | None = None
     _side: int = 0  # the side of the lane change under way: +1 left, -1 right
     _outbound: bool = False  # crossing away from the lane the manoeuvre started in
+    # The last speed target (_speed_target), the surroundings and (behavior, phase, target lane) it is for.
+    _target: tuple[float, bool] = (0.0, False)
+    _target_of: Surroundings | None = None
+    _target_key: tuple[str, str, int] = ("", "", 0)
 
     def decide(self, s: Surroundings) -> str | None:
         """Consult the policy if the FSM is lane-following; return the action or None."""
@@ -300,6 +304,23 @@ class Driver:
 
     def _speed(self, s: Surroundings, dt_s: float) -> float:
         cfg = self.config
+        key = (self.behavior, self.phase, self.target_lane)
+        if self._target_of is s and self._target_key == key:  # the sensors saw nothing new: the same target
+            target, close = self._target
+        else:
+            target, close = self._target = self._speed_target(s)
+            self._target_of, self._target_key = s, key
+        prev = s.ego_speed_mps if self._speed_cmd_mps is None else self._speed_cmd_mps
+        if close and self.phase in _CROSSING.values():
+            target = min(target, prev)  # no speeding up into a gap shorter than the keep-distance gap
+        cmd = min(prev + cfg.accel_max_mps2 * dt_s, max(prev - cfg.decel_max_mps2 * dt_s, target))
+        self._speed_cmd_mps = cmd
+        return cmd
+
+    def _speed_target(self, s: Surroundings) -> tuple[float, bool]:
+        """The speed the law aims at in ``s`` [m/s], and whether a car ahead is nearer than the keep-distance
+        gap: a function of ``s`` and the behavior, phase and target lane."""
+        cfg = self.config
         target = cfg.cruise_mps
         crossing = self.phase in _CROSSING.values()
         # Lane-following: the car ahead in the lane. Crossing: the nearest car ahead in the ego's lane, in the
@@ -317,12 +338,7 @@ class Driver:
                 gap_error_m = self._gap_m(leader) - self._desired_gap_m(s)
                 close = close or gap_error_m < 0.0
                 target = min(target, max(0.0, v_lead + cfg.k_gap_per_s * gap_error_m))
-        prev = s.ego_speed_mps if self._speed_cmd_mps is None else self._speed_cmd_mps
-        if crossing and close:
-            target = min(target, prev)  # no speeding up into a gap shorter than the keep-distance gap
-        cmd = min(prev + cfg.accel_max_mps2 * dt_s, max(prev - cfg.decel_max_mps2 * dt_s, target))
-        self._speed_cmd_mps = cmd
-        return cmd
+        return target, close
 
     def _in_path(self, s: Surroundings) -> Track | None:
         """The nearest car ahead whose footprint overlaps the ego's across the road (with a margin of
