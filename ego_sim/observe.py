@@ -194,6 +194,7 @@ class GroundTruthObserver:
     _estimate: LaneEstimate = field(default_factory=lambda: LaneEstimate(0.0, None, None))
     _tracks: tuple[Track, ...] = ()
     _camera: Pinhole = field(init=False)
+    _held: Observation | None = None  # what a step at which nothing is due sees (made once per refresh)
 
     def __post_init__(self) -> None:
         self._lanes, self._cars = Rate(self.lane_rate_hz), Rate(self.cars_rate_hz)
@@ -201,6 +202,11 @@ class GroundTruthObserver:
 
     def observe(self, time_s: float, pose: EgoPose, vehicles: Sequence[VehicleState]) -> Observation:
         lanes_due, cars_due = self._lanes.due(time_s), self._cars.due(time_s)  # both due at 0 s
+        if not (lanes_due or cars_due):
+            if self._held is None:
+                self._held = Observation(self._estimate, self._tracks, False, False)
+            return self._held
+        self._held = None
         if lanes_due:
             self._estimate = true_lane_estimate(pose, self.road, self._camera, time_s)
         if cars_due:

@@ -144,6 +144,9 @@ class Recorder:
         self._following_since = math.inf  # since when the ego follows its lane, after the first decision [s]
         self._speeds: deque[tuple[float, float]] = deque()  # (t [s], speed [m/s]) over the last STEADY_END_S
         self.road = road
+        # Where the ego leaves the road or reaches its end (the road's properties, read once: every step) [m].
+        self._road_y_m = (road.right_edge_y_m, road.left_edge_y_m)
+        self._end_x_m = road.x_end_m - END_OF_ROAD_MARGIN_M
         self.geometry = geometry
         self.sensors = sensors
         self.trace_path = trace_path
@@ -292,16 +295,17 @@ class Recorder:
         self, t: float, pose: EgoPose, vehicles: Sequence[VehicleState], contacts: Sequence[Contact]
     ) -> str | None:
         """Why the episode ends after the step that ended at ``t`` [s], if it does."""
-        road, r = self.road, self.result
         if contacts:
+            r = self.result
             first = contacts[0]
             others = {v.id: v for v in vehicles}
             r.crash = classify_crash(pose, first, others.get(first.other_id))
             r.crash_time_s, r.crash_other = round(t, 3), first.other_id
             return "crash"
-        if not road.right_edge_y_m <= pose.y_m <= road.left_edge_y_m:
+        right_m, left_m = self._road_y_m
+        if not right_m <= pose.y_m <= left_m:
             return "off_road"
-        if pose.x_m >= road.x_end_m - END_OF_ROAD_MARGIN_M:
+        if pose.x_m >= self._end_x_m:
             return "end_of_road"
         if self.until == "manoeuvre_done" and self._manoeuvre_done(t):
             return "manoeuvre_done"

@@ -99,9 +99,17 @@ def occupancy(
     Regions on a side with no lane (off the road) are reported free: nothing
     can be there, and the policy's fluents say "free of cars".
     """
-    taken = {r for r in classify(xy_m, lane_width_m, geometry) if r is not None}
+    taken = set(classify(xy_m, lane_width_m, geometry))
     if not left_lane_exists:
-        taken -= {"NW", "W", "SW"}
+        taken -= _LEFT
     if not right_lane_exists:
-        taken -= {"NE", "E", "SE"}
-    return Occupancy(*(r not in taken for r in REGIONS))  # its fields, in REGIONS' order
+        taken -= _RIGHT
+    free = tuple([r not in taken for r in REGIONS])  # its fields, in REGIONS' order
+    occ = _OCCUPANCIES.get(free)
+    if occ is None:  # one of 2^7: made once (it is immutable), not at every sensor frame
+        occ = _OCCUPANCIES[free] = Occupancy(*free)
+    return occ
+
+
+_LEFT, _RIGHT = frozenset({"NW", "W", "SW"}), frozenset({"NE", "E", "SE"})
+_OCCUPANCIES: dict[tuple[bool, ...], Occupancy] = {}

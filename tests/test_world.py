@@ -313,6 +313,22 @@ def test_reset_world_is_a_fresh_world_bit_for_bit(heading_rad: float) -> None:
     assert _play(used, 449.0) == _play(fresh, 449.0)  # the lead car is close: they touch
 
 
+def test_controls_held_across_a_reset_are_applied_again() -> None:
+    """A step with the controls of the step before applies nothing anew (the actuators hold them); after a
+    reset the actuators hold the start's, so the same controls must be applied again."""
+    again = start(x_m=300.0, speed_mps=7.5)
+    used = World(ROAD, ego_start=start())
+    held = Controls(12.0, 0.02)
+    drive(used, held, 1.0)
+    used.reset(again)
+    fresh = World(ROAD, ego_start=again)
+    for _ in range(20):
+        used.step(held, STEP_S)
+        fresh.step(held, STEP_S)
+    assert used.ego_pose() == fresh.ego_pose()
+    assert fresh.ego_pose().speed_mps > 9.0  # it did speed up from 7.5 m/s toward 12
+
+
 def test_reset_after_the_pool_grew_compiles_the_first_size_again() -> None:
     world = World(ROAD, ego_start=start(), pool_size=2)
     world.mirror([car(f"c{i}", 40.0 + 10 * i) for i in range(3)])

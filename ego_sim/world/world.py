@@ -68,6 +68,11 @@ _REACH_MARGIN_M = 0.25
 """Room for the chassis' roll, pitch and rounding around its bounding sphere [m]."""
 
 
+def _same(a: float, b: float) -> bool:
+    """Whether two floats are the same number, the sign of a zero included."""
+    return a == b and (a != 0.0 or math.copysign(1.0, a) == math.copysign(1.0, b))
+
+
 @functools.lru_cache(maxsize=64)
 def _compiled_quat(heading_text: str) -> tuple[float, float, float, float]:
     """The body quaternion MuJoCo's compiler makes of ``euler="0 0 <heading_text>"`` (radians)."""
@@ -308,6 +313,7 @@ class World:
             jid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"spin_{name}")
             d.qvel[m.jnt_dofadr[jid]] = start.speed_mps / self.car.wheel_radius_m
         self._apply_controls(Controls(speed_mps=start.speed_mps, steer_rad=0.0))
+        self._applied: Controls | None = None  # the controls the last step applied
         mujoco.mj_forward(m, d)
         self._target_time_s = float(d.time)
 
@@ -365,7 +371,12 @@ class World:
         m, d = self._model, self._data
         self._target_time_s += duration_s
         n = max(1, round((self._target_time_s - d.time) / self.physics_dt_s))
-        self._apply_controls(controls)
+        last = self._applied
+        if last is None or not (
+            _same(controls.speed_mps, last.speed_mps) and _same(controls.steer_rad, last.steer_rad)
+        ):
+            self._apply_controls(controls)  # else the actuators hold these controls already (MuJoCo keeps ctrl)
+            self._applied = controls
         if self._contacts:
             self._contacts = {}
         if self._may_touch(n * self.physics_dt_s):
