@@ -123,21 +123,26 @@ def to_ego_frame(pose: EgoPose, vehicles: Sequence[VehicleState]) -> list[Track]
     rotation of the ego frame itself does not enter it.
     """
     c, s = math.cos(pose.heading_rad), math.sin(pose.heading_rad)
+    ids = _TRACK_IDS
     out = []
     for v in vehicles:
+        track_id = ids.get(v.id)
+        if track_id is None:
+            if len(ids) >= _TRACK_IDS_KEPT:
+                ids.clear()
+            track_id = ids[v.id] = zlib.crc32(v.id.encode())
         dx, dy = v.x_m - pose.x_m, v.y_m - pose.y_m
         gx, gy = v.speed_mps * math.cos(v.heading_rad), v.speed_mps * math.sin(v.heading_rad)
+        # Track(id, x_m, y_m, vx_mps, vy_mps, age_s)
         out.append(
-            Track(
-                id=zlib.crc32(v.id.encode()),
-                x_m=c * dx + s * dy,
-                y_m=-s * dx + c * dy,
-                vx_mps=c * gx + s * gy - pose.speed_mps,
-                vy_mps=-s * gx + c * gy,
-                age_s=0.0,
-            )
+            Track(track_id, c * dx + s * dy, -s * dx + c * dy, c * gx + s * gy - pose.speed_mps, -s * gx + c * gy, 0.0)
         )
     return out
+
+
+_TRACK_IDS: dict[str, int] = {}
+"""SUMO id -> the exact track's id (its CRC-32), worked out once per car rather than at every frame."""
+_TRACK_IDS_KEPT = 4096
 
 
 def true_lane_estimate(pose: EgoPose, road: RoadGeometry, spec: CameraSpec | Pinhole, time_s: float) -> LaneEstimate:

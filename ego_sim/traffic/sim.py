@@ -69,6 +69,9 @@ _SIM_VARS = (
 _POS, _ANGLE, _SPEED, _LANE = _VARS
 _DEPARTED, _ARRIVED, _TELEPORTED, _N_COLLIDING = _SIM_VARS
 
+_TURNS_KEPT = 4096
+"""SUMO angles whose heading :meth:`Traffic._state` remembers (cars changing lanes pass through many)."""
+
 # The one Traffic open in this process (libsumo allows one simulation per process).
 _open: list[Traffic] = []
 
@@ -163,6 +166,7 @@ class Traffic:
         self._time_s = 0.0
         self._view_range_m = None if view_range_m is None else float(view_range_m)
         self._size_m: dict[str, tuple[float, float]] = {}  # vehicle id -> (length, width) [m]
+        self._turns: dict[float, tuple[float, float, float]] = {}  # SUMO angle [deg] -> heading [rad], cos, sin
         self._prev_results: dict[str, dict[int, Any]] = {}
         self._collisions: list[SumoCollision] = []
         self._lost: list[tuple[str, str]] = []
@@ -428,12 +432,19 @@ class Traffic:
     def _state(self, vid: str, r: dict[int, Any]) -> VehicleState:
         length_m, width_m = self._size_m[vid]
         front_x_m, front_y_m = r[_POS]
-        # heading_from_sumo_angle and centre_from_front written out: this runs for every car at every step
-        h = _PI - (_PI - math.radians(90.0 - r[_ANGLE])) % _TWO_PI
+        angle = r[_ANGLE]
+        turn = self._turns.get(angle)
+        if turn is None:  # SUMO's cars mostly drive at 90 degrees: each angle's heading is worked out once
+            if len(self._turns) >= _TURNS_KEPT:
+                self._turns.clear()
+            # heading_from_sumo_angle and centre_from_front written out: this runs for every car at every step
+            h = _PI - (_PI - math.radians(90.0 - angle)) % _TWO_PI
+            turn = self._turns[angle] = (h, math.cos(h), math.sin(h))
+        h, cos_h, sin_h = turn
         half = length_m / 2
         lane = r[_LANE]
         return VehicleState(
-            vid, front_x_m - half * math.cos(h), front_y_m - half * math.sin(h), h, r[_SPEED], length_m, width_m,
+            vid, front_x_m - half * cos_h, front_y_m - half * sin_h, h, r[_SPEED], length_m, width_m,
             lane if 0 <= lane < len(self._road.lane_center_y_m) else -1,  # off any lane: SUMO's INVALID_INT
         )  # fmt: skip
 
