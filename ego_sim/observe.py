@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Protocol
 
 from ego_sim.clock import Rate
-from ego_sim.geometry.camera import image_line_of_ground_line
+from ego_sim.geometry.camera import Pinhole, pinhole
 from ego_sim.regions import RegionGeometry, occupancy
 from ego_sim.types import (
     CameraFrame,
@@ -123,35 +123,39 @@ def to_ego_frame(pose: EgoPose, vehicles: Sequence[VehicleState]) -> list[Track]
     rotation of the ego frame itself does not enter it.
     """
     c, s = math.cos(pose.heading_rad), math.sin(pose.heading_rad)
+    ids = _TRACK_IDS
     out = []
     for v in vehicles:
+        track_id = ids.get(v.id)
+        if track_id is None:
+            if len(ids) >= _TRACK_IDS_KEPT:
+                ids.clear()
+            track_id = ids[v.id] = zlib.crc32(v.id.encode())
         dx, dy = v.x_m - pose.x_m, v.y_m - pose.y_m
         gx, gy = v.speed_mps * math.cos(v.heading_rad), v.speed_mps * math.sin(v.heading_rad)
+        # Track(id, x_m, y_m, vx_mps, vy_mps, age_s)
         out.append(
-            Track(
-                id=zlib.crc32(v.id.encode()),
-                x_m=c * dx + s * dy,
-                y_m=-s * dx + c * dy,
-                vx_mps=c * gx + s * gy - pose.speed_mps,
-                vy_mps=-s * gx + c * gy,
-                age_s=0.0,
-            )
+            Track(track_id, c * dx + s * dy, -s * dx + c * dy, c * gx + s * gy - pose.speed_mps, -s * gx + c * gy, 0.0)
         )
     return out
 
 
-def true_lane_estimate(pose: EgoPose, road: RoadGeometry, spec: CameraSpec, time_s: float) -> LaneEstimate:
-    """The borders of the ego's current lane as the ideal camera would see them."""
+_TRACK_IDS: dict[str, int] = {}
+"""SUMO id -> the exact track's id (its CRC-32), worked out once per car rather than at every frame."""
+_TRACK_IDS_KEPT = 4096
+
+
+def true_lane_estimate(pose: EgoPose, road: RoadGeometry, spec: CameraSpec | Pinhole, time_s: float) -> LaneEstimate:
+    """The borders of the ego's current lane as the ideal camera would see them (``spec``: the camera, or
+    its :class:`~ego_sim.geometry.camera.Pinhole`)."""
     lane = road.lane_of(pose.y_m)
     if lane < 0:
         return LaneEstimate(time_s, None, None)
     right_y, left_y = road.lane_borders_y_m(lane)
-    cos_h = math.cos(pose.heading_rad)
-    return LaneEstimate(
-        time_s,
-        image_line_of_ground_line((left_y - pose.y_m) / cos_h, spec, heading_rad=pose.heading_rad),
-        image_line_of_ground_line((right_y - pose.y_m) / cos_h, spec, heading_rad=pose.heading_rad),
-    )
+    h = pose.heading_rad
+    cos_h = math.cos(h)
+    image_line = (spec if isinstance(spec, Pinhole) else pinhole(spec)).image_line
+    return LaneEstimate(time_s, image_line((left_y - pose.y_m) / cos_h, h), image_line((right_y - pose.y_m) / cos_h, h))
 
 
 def true_surroundings(
@@ -194,14 +198,22 @@ class GroundTruthObserver:
     _cars: Rate = field(init=False)
     _estimate: LaneEstimate = field(default_factory=lambda: LaneEstimate(0.0, None, None))
     _tracks: tuple[Track, ...] = ()
+    _camera: Pinhole = field(init=False)
+    _held: Observation | None = None  # what a step at which nothing is due sees (made once per refresh)
 
     def __post_init__(self) -> None:
         self._lanes, self._cars = Rate(self.lane_rate_hz), Rate(self.cars_rate_hz)
+        self._camera = pinhole(self.camera_spec)
 
     def observe(self, time_s: float, pose: EgoPose, vehicles: Sequence[VehicleState]) -> Observation:
         lanes_due, cars_due = self._lanes.due(time_s), self._cars.due(time_s)  # both due at 0 s
+        if not (lanes_due or cars_due):
+            if self._held is None:
+                self._held = Observation(self._estimate, self._tracks, False, False)
+            return self._held
+        self._held = None
         if lanes_due:
-            self._estimate = true_lane_estimate(pose, self.road, self.camera_spec, time_s)
+            self._estimate = true_lane_estimate(pose, self.road, self._camera, time_s)
         if cars_due:
             self._tracks = tuple(to_ego_frame(pose, vehicles))
         return Observation(self._estimate, self._tracks, lanes_due, cars_due)

@@ -153,6 +153,19 @@ def test_leaving_vehicles_free_their_slot() -> None:
     assert world.pool_slots() == {"b": slots["b"], "c": slots["a"]}
 
 
+def test_each_car_moves_its_own_body_whatever_the_order_or_the_slots() -> None:
+    world = World(ROAD, ego_start=start(), pool_size=4)
+    world.mirror([car("a", 60.0), car("b", 70.0), car("c", 80.0)])
+    world.mirror([car("a", 61.0), car("c", 81.0)])  # b leaves: a and c are in slots 0 and 2
+    world.mirror([car("c", 82.0), car("d", 95.0), car("a", 62.0)])  # d takes b's slot; the order changes
+    for _ in range(2):  # the same cars again, moving
+        world.mirror([car("c", 83.0), car("d", 96.0), car("a", 63.0)])
+    assert world.pool_slots() == {"a": 0, "c": 2, "d": 1}
+    for vid, x in (("a", 63.0), ("c", 83.0), ("d", 96.0)):
+        assert geom_pose(world, vid)[0][0] == pytest.approx(x)
+    assert geom_pose(world, "d")[0][2] == pytest.approx(TRAFFIC_HEIGHT_M / 2)  # switched on, out of the park
+
+
 def test_pool_grows_by_doubling_and_keeps_the_ego_state() -> None:
     world = World(ROAD, ego_start=start(), pool_size=2)
     drive(world, Controls(10.0, 0.02), 1.0)
@@ -298,6 +311,22 @@ def test_reset_world_is_a_fresh_world_bit_for_bit(heading_rad: float) -> None:
     assert used.pool_slots() == {}
     assert used.ego_pose() == fresh.ego_pose()
     assert _play(used, 449.0) == _play(fresh, 449.0)  # the lead car is close: they touch
+
+
+def test_controls_held_across_a_reset_are_applied_again() -> None:
+    """A step with the controls of the step before applies nothing anew (the actuators hold them); after a
+    reset the actuators hold the start's, so the same controls must be applied again."""
+    again = start(x_m=300.0, speed_mps=7.5)
+    used = World(ROAD, ego_start=start())
+    held = Controls(12.0, 0.02)
+    drive(used, held, 1.0)
+    used.reset(again)
+    fresh = World(ROAD, ego_start=again)
+    for _ in range(20):
+        used.step(held, STEP_S)
+        fresh.step(held, STEP_S)
+    assert used.ego_pose() == fresh.ego_pose()
+    assert fresh.ego_pose().speed_mps > 9.0  # it did speed up from 7.5 m/s toward 12
 
 
 def test_reset_after_the_pool_grew_compiles_the_first_size_again() -> None:
