@@ -50,6 +50,7 @@ laterally (0.2 m at 0.1 rad).
 
 from __future__ import annotations
 
+import bisect
 import contextlib
 import functools
 import itertools
@@ -418,22 +419,22 @@ def _split_oversize(
     )
 
 
-def _face(vs: FloatArray, low: bool) -> float:
+def _face(vs: list[float], low: bool) -> float:
     """Coordinate of the face nearest the ego along one axis: robust extreme of sorted ``vs``."""
     n = len(vs)
     if low:
         q = vs[int(0.05 * (n - 1))]
-        return _sorted_median(vs[: int(np.searchsorted(vs, q + 0.25, side="right"))])
+        return _sorted_median(vs[: bisect.bisect_right(vs, q + 0.25)])
     q = vs[math.ceil(0.95 * (n - 1))]
-    return _sorted_median(vs[int(np.searchsorted(vs, q - 0.25, side="left")) :])
+    return _sorted_median(vs[bisect.bisect_left(vs, q - 0.25) :])
 
 
-def _sorted_median(vs: FloatArray) -> float:
-    """``np.median`` of a sorted array, read off its middle (the mean of the middle two, as NumPy's)."""
+def _sorted_median(vs: list[float]) -> float:
+    """``np.median`` of a sorted list, read off its middle (the mean of the middle two, as NumPy's)."""
     n = len(vs)
     if n % 2:
-        return float(vs[n // 2])
-    return (float(vs[n // 2 - 1]) + float(vs[n // 2])) / 2
+        return vs[n // 2]
+    return (vs[n // 2 - 1] + vs[n // 2]) / 2
 
 
 def car_centre(
@@ -449,18 +450,22 @@ def car_centre(
 
 def _centre(xy: FloatArray, car_length_m: float, car_width_m: float) -> tuple[float, float]:
     """:func:`car_centre` of (n >= 1, 2+) points, unchecked."""
-    n = len(xy)
-    out = []
-    for axis, size in ((0, car_length_m), (1, car_width_m)):
-        vs = np.sort(xy[:, axis])
-        lo, hi = vs[int(0.02 * (n - 1))], vs[math.ceil(0.98 * (n - 1))]
-        if lo > 0.0:
-            out.append(_face(vs, low=True) + size / 2)
-        elif hi < 0.0:
-            out.append(_face(vs, low=False) - size / 2)
-        else:
-            out.append((float(vs[0]) + float(vs[-1])) / 2)
-    return out[0], out[1]
+    return _centre_sorted(sorted(xy[:, 0].tolist()), car_length_m), _centre_sorted(sorted(xy[:, 1].tolist()), car_width_m)
+
+
+def _centre_sorted(vs: list[float], size_m: float) -> float:
+    """The centre along one axis of a car of that ``size_m`` [m] whose points' coordinates on
+    that axis are ``vs``, sorted (n >= 1) [m]: the rule of the module docstring.
+
+    Plain floats: a cluster has tens of points, where sorting a list and bisecting it cost less
+    than NumPy's calls (the same values: sorting and indexing do no arithmetic).
+    """
+    n = len(vs)
+    if vs[int(0.02 * (n - 1))] > 0.0:
+        return _face(vs, low=True) + size_m / 2
+    if vs[math.ceil(0.98 * (n - 1))] < 0.0:
+        return _face(vs, low=False) - size_m / 2
+    return (vs[0] + vs[-1]) / 2
 
 
 def cluster(
@@ -488,11 +493,17 @@ def cluster(
         car_length_m=car_length_m,
         car_width_m=car_width_m,
     )
-    sizes = np.bincount(labels).tolist() if len(labels) else []
-    centres = [
-        _centre(pts[labels == c], car_length_m, car_width_m) for c, size in enumerate(sizes) if size >= min_points
-    ]
+    if not len(labels):
+        return np.zeros((0, 2))
+    # Every cluster's coordinates sorted at once, one cluster after the other (by label).
+    x, y = pts[:, 0], pts[:, 1]
+    xs, ys = x[np.lexsort((x, labels))].tolist(), y[np.lexsort((y, labels))].tolist()
+    edges = [0, *np.cumsum(np.bincount(labels)).tolist()]
+    centres = sorted(
+        (_centre_sorted(xs[a:b], car_length_m), _centre_sorted(ys[a:b], car_width_m))
+        for a, b in itertools.pairwise(edges)
+        if b - a >= min_points
+    )  # by x, then y
     if not centres:
         return np.zeros((0, 2))
-    arr = np.array(centres, dtype=np.float64)
-    return arr[np.lexsort((arr[:, 1], arr[:, 0]))]
+    return np.array(centres, dtype=np.float64)
