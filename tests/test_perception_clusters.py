@@ -116,18 +116,22 @@ def test_near_pairs_holds_every_pair_within_reach() -> None:
     assert all(abs(xy[i, 0] - xy[j, 0]) <= 1.5 + 1e-9 for i, j in found)
 
 
-def test_links_dense_and_swept_find_the_same_pairs(monkeypatch: pytest.MonkeyPatch) -> None:
-    """The whole distance matrix (few cells) and the sweep along x (many) link the same cells."""
+def test_cell_components_dense_and_swept_agree(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The whole adjacency matrix (few cells) and the sweep along x (many) give the same components,
+    those of the pairs within the larger radius."""
     rng = np.random.default_rng(7)
-    cells = rng.normal(0.0, 6.0, size=(120, 2))
-    radius = np.maximum(1.0, 1.5 * np.hypot(cells[:, 0], cells[:, 1]) * np.radians(1.0))
-    dense = {tuple(p) for p in clusters._links(cells, radius).tolist()}
-    monkeypatch.setattr(clusters, "_DENSE_CELLS", 0)
-    swept = {tuple(sorted(p)) for p in clusters._links(cells, radius).tolist()}
-    d = np.hypot(cells[:, None, 0] - cells[None, :, 0], cells[:, None, 1] - cells[None, :, 1])
-    within = {(i, j) for i, j in zip(*np.nonzero(d <= np.maximum.outer(radius, radius)), strict=True) if i < j}
-    assert within
-    assert dense == swept == within
+    for scale_m in (3.0, 6.0, 12.0):  # from one big component to many small ones
+        cells = rng.normal(0.0, scale_m, size=(120, 2))
+        radius = np.maximum(1.0, 1.5 * np.hypot(cells[:, 0], cells[:, 1]) * np.radians(1.0))
+        dense = clusters._cell_components(cells, radius)
+        with monkeypatch.context() as mp:
+            mp.setattr(clusters, "_DENSE_CELLS", 0)
+            swept = clusters._cell_components(cells, radius)
+        d = np.hypot(cells[:, None, 0] - cells[None, :, 0], cells[:, None, 1] - cells[None, :, 1])
+        i, j = np.nonzero(d <= np.maximum.outer(radius, radius))
+        by_pairs = clusters._components(len(cells), np.column_stack((i[i < j], j[i < j])))
+        assert 1 < by_pairs.max() + 1 < len(cells)
+        assert dense.tolist() == swept.tolist() == by_pairs.tolist()
 
 
 def test_components_numbered_by_lowest_node() -> None:
@@ -135,6 +139,11 @@ def test_components_numbered_by_lowest_node() -> None:
     labels = clusters._components(6, np.array([[3, 5], [0, 3], [4, 1]]))
     assert labels.tolist() == [0, 1, 2, 0, 1, 0]
     assert clusters._components(3, np.zeros((0, 2), dtype=np.int64)).tolist() == [0, 1, 2]
+    # The same graph as a matrix (a chain 5-3-0 whose pointers need jumping).
+    adj = np.eye(6, dtype=bool)
+    for p, q in ((3, 5), (0, 3), (4, 1)):
+        adj[p, q] = adj[q, p] = True
+    assert clusters._dense_components(adj).tolist() == [0, 1, 2, 0, 1, 0]
 
 
 def test_runs_of_equal_keys() -> None:

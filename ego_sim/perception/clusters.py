@@ -143,7 +143,7 @@ def cluster_labels(
     counts = np.bincount(inverse, minlength=m).astype(np.float64)
     cells = np.column_stack([np.bincount(inverse, weights=xy[:, i], minlength=m) / counts for i in (0, 1)])
     radius = np.maximum(link_m, 1.5 * np.hypot(cells[:, 0], cells[:, 1]) * math.radians(azimuth_step_deg))
-    comp = _components(m, _links(cells, radius))[inverse]
+    comp = _cell_components(cells, radius)[inverse]
     # A stable sort keeps each component's points in ascending order.
     order, first = _runs(comp)
     starts = np.flatnonzero(first)
@@ -186,7 +186,7 @@ def cluster_labels(
 
 
 _DENSE_CELLS = 160
-"""Up to this many cells, :func:`_links` measures all pairs at once (a scan has a few dozen)."""
+"""Up to this many cells, :func:`_cell_components` measures all pairs at once (a scan has a few dozen)."""
 
 
 def _runs(key: IntArray) -> tuple[IntArray, npt.NDArray[np.bool_]]:
@@ -199,25 +199,50 @@ def _runs(key: IntArray) -> tuple[IntArray, npt.NDArray[np.bool_]]:
     return order, first
 
 
-def _links(cells: FloatArray, radius: FloatArray) -> IntArray:
-    """Index pairs (k, 2) of the ``cells`` closer than the larger of their two link ``radius`` [m].
+def _cell_components(cells: FloatArray, radius: FloatArray) -> IntArray:
+    """Connected-component label of each of the ``cells`` (m >= 1, 2) [m], two cells linked if
+    closer than the larger of their two link ``radius`` [m]; numbered as :func:`_components`.
 
-    Few cells: the whole distance matrix, a handful of NumPy calls. Many: a sweep along x
-    (:func:`_near_pairs`) first. The same pairs either way (in another order): a pair within
-    the larger radius is within the largest in x, and ``hypot`` is the same either way round.
+    Few cells: the whole adjacency matrix, labelled by :func:`_dense_components` (a handful of
+    NumPy calls on it, no list of pairs). Many: a sweep along x (:func:`_near_pairs`) for the
+    pairs. The same links either way: a pair within the larger radius is within the largest in
+    x, and ``hypot`` is the same either way round.
     """
     m = len(cells)
     if m <= _DENSE_CELLS:
         x, y = cells[:, 0], cells[:, 1]
         d = np.hypot(x[:, None] - x[None, :], y[:, None] - y[None, :])
-        i, j = np.nonzero(d <= np.maximum.outer(radius, radius))
-        upper = i < j
-        return np.column_stack((i[upper], j[upper]))
+        return _dense_components(d <= np.maximum.outer(radius, radius))
     pairs = _near_pairs(cells, float(radius.max()))
     if len(pairs):
         d = np.hypot(*(cells[pairs[:, 0]] - cells[pairs[:, 1]]).T)
         pairs = pairs[d <= np.maximum(radius[pairs[:, 0]], radius[pairs[:, 1]])]
-    return pairs
+    return _components(m, pairs)
+
+
+def _dense_components(adj: npt.NDArray[np.bool_]) -> IntArray:
+    """:func:`_components` of the nodes linked by the symmetric (m, m) ``adj`` (its diagonal true).
+
+    Every node starts at its lowest neighbour, follows those pointers to their end (pointer
+    jumping), then takes the lowest value its neighbours hold, until nothing changes. A value
+    only ever falls and is always a node of the component, whose lowest node keeps its own: at
+    the end every node holds its component's lowest node.
+    """
+    m = len(adj)
+    nodes = np.arange(m)
+    root = adj.argmax(axis=1)  # the first true: the lowest neighbour
+    while True:
+        while True:  # a pointer always goes to a node no higher, so this ends
+            jumped = root[root]
+            if np.array_equal(jumped, root):
+                break
+            root = jumped
+        low = np.where(adj, root, m).min(axis=1)
+        if np.array_equal(low, root):
+            break
+        root = low
+    rank = np.cumsum(root == nodes) - 1
+    return rank[root]
 
 
 def _near_pairs(xy: FloatArray, reach_m: float) -> IntArray:
@@ -450,7 +475,8 @@ def car_centre(
 
 def _centre(xy: FloatArray, car_length_m: float, car_width_m: float) -> tuple[float, float]:
     """:func:`car_centre` of (n >= 1, 2+) points, unchecked."""
-    return _centre_sorted(sorted(xy[:, 0].tolist()), car_length_m), _centre_sorted(sorted(xy[:, 1].tolist()), car_width_m)
+    x_m = _centre_sorted(sorted(xy[:, 0].tolist()), car_length_m)
+    return x_m, _centre_sorted(sorted(xy[:, 1].tolist()), car_width_m)
 
 
 def _centre_sorted(vs: list[float], size_m: float) -> float:
