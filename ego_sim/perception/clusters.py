@@ -211,7 +211,11 @@ def _cell_components(cells: FloatArray, radius: FloatArray) -> IntArray:
     m = len(cells)
     if m <= _DENSE_CELLS:
         x, y = cells[:, 0], cells[:, 1]
-        d = np.hypot(x[:, None] - x[None, :], y[:, None] - y[None, :])
+        dx = x[:, None] - x[None, :]
+        # hypot (the costly call) only where x alone is within reach: elsewhere the distance,
+        # at least |dx|, is beyond every radius (the infinity placed there).
+        near = np.abs(dx) <= radius.max()
+        d = np.hypot(dx, y[:, None] - y[None, :], out=np.full_like(dx, np.inf), where=near)
         return _dense_components(d <= np.maximum.outer(radius, radius))
     pairs = _near_pairs(cells, float(radius.max()))
     if len(pairs):

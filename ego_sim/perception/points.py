@@ -70,10 +70,10 @@ def filter_points(
     """
     pts = as_points(points_m, "filter_points", (3,))
     box = ego_box or _EGO_BOX
-    z = pts[:, 2]
-    # Most of a scan is road: test the rest only on what is above it.
+    # Most of a scan is road: test the rest only on what is above it (and the height's
+    # upper bound there too).
     # (compress: the same rows as a boolean index, with less overhead per call)
-    pts = pts.compress((z > ground_z_m) & (z <= max_z_m), axis=0)
+    pts = pts.compress(pts[:, 2] > ground_z_m, axis=0)
     x, y, z = pts[:, 0], pts[:, 1], pts[:, 2]
     inside = (x >= box.x_min_m) & (x <= box.x_max_m) & (y >= box.y_min_m) & (y <= box.y_max_m) & (z <= box.z_max_m)
-    return pts.compress(~inside & (np.hypot(x, y) <= max_range_m), axis=0)
+    return pts.compress(~inside & (z <= max_z_m) & (np.hypot(x, y) <= max_range_m), axis=0)
