@@ -3,23 +3,34 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
+
+import numpy as np
 
 from ego_sim.types import FloatArray
 
 
-def min_cost_matching(cost: FloatArray) -> list[tuple[int, int]]:
+def min_cost_matching(cost: FloatArray | Sequence[Sequence[float]]) -> list[tuple[int, int]]:
     """The (row, column) pairs, sorted by row, that match min(n, m) rows of the (n, m) ``cost``
-    to distinct columns at the least total cost (the linear assignment problem; what SciPy's
-    ``linear_sum_assignment`` solves).
+    (an array, or its rows as lists) to distinct columns at the least total cost (the linear
+    assignment problem; what SciPy's ``linear_sum_assignment`` solves).
 
     The Hungarian algorithm with potentials (Kuhn and Munkres; one shortest augmenting path
     per row, O(n^2 m)) on plain floats: a tracker matches a handful of tracks to a handful of
     centres, where this costs tens of microseconds and needs no SciPy import. Where two
-    matchings tie exactly, which one is returned may differ from SciPy's.
+    matchings tie exactly, which one is returned may differ from SciPy's. One row (or
+    column): its first cheapest column, as the algorithm's one step finds it.
     """
-    transposed = cost.shape[0] > cost.shape[1]
-    a = (cost.T if transposed else cost).tolist()
-    n, m = len(a), len(a[0]) if len(a) else 0
+    rows = cost.tolist() if isinstance(cost, np.ndarray) else cost
+    if not rows or not rows[0]:
+        return []
+    transposed = len(rows) > len(rows[0])
+    a = [list(col) for col in zip(*rows, strict=True)] if transposed else rows
+    n, m = len(a), len(a[0])
+    if n == 1:
+        row = a[0]
+        j = min(range(m), key=row.__getitem__)  # the first of equal minima
+        return [(j, 0)] if transposed else [(0, j)]
     u = [0.0] * (n + 1)  # row potentials (1-based; index 0 is the virtual start)
     v = [0.0] * (m + 1)  # column potentials
     row_of = [0] * (m + 1)  # 1-based row matched to each column, 0 = free

@@ -233,18 +233,20 @@ class Tracker:
         self._last_time_s = float(time_s)
         self._last_ego_speed_mps = float(ego_speed_mps)
 
+        zs = z.tolist()
         matched_t: set[int] = set()
         matched_z: set[int] = set()
-        if self._tracks and len(z):
+        if self._tracks and zs:
             pred = np.array([(t.kf.px, t.kf.py) for t in self._tracks])
-            cost = np.hypot(pred[:, None, 0] - z[None, :, 0], pred[:, None, 1] - z[None, :, 1])
+            cost = np.hypot(pred[:, None, 0] - z[None, :, 0], pred[:, None, 1] - z[None, :, 1]).tolist()
             for r, c in min_cost_matching(cost):
-                if cost[r, c] <= self.gate_m:
-                    self._tracks[r].kf.update(float(z[c, 0]), float(z[c, 1]), self._r)
-                    self._tracks[r].hits += 1
-                    self._tracks[r].misses = 0
-                    matched_t.add(int(r))
-                    matched_z.add(int(c))
+                if cost[r][c] <= self.gate_m:
+                    t = self._tracks[r]
+                    t.kf.update(zs[c][0], zs[c][1], self._r)
+                    t.hits += 1
+                    t.misses = 0
+                    matched_t.add(r)
+                    matched_z.add(c)
         survivors: list[_TrackState] = []
         for i, t in enumerate(self._tracks):
             if i not in matched_t:
@@ -253,10 +255,10 @@ class Tracker:
                 if t.misses >= (self.max_misses if confirmed else 1):
                     continue
             survivors.append(t)
-        for c in range(len(z)):
+        speed = float(ego_speed_mps)
+        for c, (zx, zy) in enumerate(zs):
             if c not in matched_z:
-                kf = self._new_filter(float(z[c, 0]), float(z[c, 1]), float(ego_speed_mps))
-                survivors.append(_TrackState(self._next_id, kf, float(time_s)))
+                survivors.append(_TrackState(self._next_id, self._new_filter(zx, zy, speed), float(time_s)))
                 self._next_id += 1
         self._tracks = survivors
         return self.tracks(float(ego_speed_mps))
