@@ -160,7 +160,8 @@ def cluster_labels(
             parts.append(g)
         else:
             parts.extend(_split_oversize(g, xy, car_length_m, car_width_m, slack_m, max_k))
-    parts = _merge_fitting(parts, *_extents(parts, xy), max_x, max_y)[0]
+    if len(parts) > len(groups):  # something was split (else no two parts fit together: merged above)
+        parts = _merge_fitting(parts, *_extents(parts, xy), max_x, max_y)[0]
     parts.sort(key=lambda g: int(g.min()))
     labels = np.empty(n, dtype=np.int64)
     for c, g in enumerate(parts):
@@ -412,8 +413,10 @@ def _merge_fitting(
         for i in range(n - 1):
             (lx, ly), (hx, hy) = lo[i], hi[i]
             for j in range(i + 1, n):
-                ex = max(hx, hi[j][0]) - min(lx, lo[j][0])
-                ey = max(hy, hi[j][1]) - min(ly, lo[j][1])
+                # max and min written out (the same values, without a call each)
+                (lx2, ly2), (hx2, hy2) = lo[j], hi[j]
+                ex = (hx2 if hx2 > hx else hx) - (lx2 if lx2 < lx else lx)
+                ey = (hy2 if hy2 > hy else hy) - (ly2 if ly2 < ly else ly)
                 if ex <= max_x and ey <= max_y and ex + ey < best:
                     best, pick = ex + ey, (i, j)
         if pick is None:
@@ -479,8 +482,8 @@ def car_centre(
 
 def _centre(xy: FloatArray, car_length_m: float, car_width_m: float) -> tuple[float, float]:
     """:func:`car_centre` of (n >= 1, 2+) points, unchecked."""
-    x_m = _centre_sorted(sorted(xy[:, 0].tolist()), car_length_m)
-    return x_m, _centre_sorted(sorted(xy[:, 1].tolist()), car_width_m)
+    x_m = _centre_sorted(np.sort(xy[:, 0]).tolist(), car_length_m)
+    return x_m, _centre_sorted(np.sort(xy[:, 1]).tolist(), car_width_m)
 
 
 def _centre_sorted(vs: list[float], size_m: float) -> float:
@@ -496,6 +499,22 @@ def _centre_sorted(vs: list[float], size_m: float) -> float:
     if vs[math.ceil(0.98 * (n - 1))] < 0.0:
         return _face(vs, low=False) - size_m / 2
     return (vs[0] + vs[-1]) / 2
+
+
+def _sorted_coordinates(pts: FloatArray, labels: IntArray, min_points: int) -> list[tuple[list[float], list[float]]]:
+    """Each cluster's x and its y, each sorted, of the clusters of at least ``min_points`` points,
+    in the order of their labels (labels 0..k-1 of the (n >= 1, 2+) ``pts``)."""
+    counts = np.bincount(labels)
+    if len(counts) == 1:
+        return [(np.sort(pts[:, 0]).tolist(), np.sort(pts[:, 1]).tolist())] if counts[0] >= min_points else []
+    # The clusters' points one cluster after the other, x and y as rows: a slice per cluster.
+    by_cluster = pts[np.argsort(labels, kind="stable"), :2].T.copy()
+    out = []
+    for a, b in itertools.pairwise([0, *np.cumsum(counts).tolist()]):
+        if b - a >= min_points:
+            xs, ys = np.sort(by_cluster[:, a:b], axis=1).tolist()
+            out.append((xs, ys))
+    return out
 
 
 def cluster(
@@ -525,14 +544,9 @@ def cluster(
     )
     if not len(labels):
         return np.zeros((0, 2))
-    # Every cluster's coordinates sorted at once, one cluster after the other (by label).
-    x, y = pts[:, 0], pts[:, 1]
-    xs, ys = x[np.lexsort((x, labels))].tolist(), y[np.lexsort((y, labels))].tolist()
-    edges = [0, *np.cumsum(np.bincount(labels)).tolist()]
     centres = sorted(
-        (_centre_sorted(xs[a:b], car_length_m), _centre_sorted(ys[a:b], car_width_m))
-        for a, b in itertools.pairwise(edges)
-        if b - a >= min_points
+        (_centre_sorted(xs, car_length_m), _centre_sorted(ys, car_width_m))
+        for xs, ys in _sorted_coordinates(pts, labels, min_points)
     )  # by x, then y
     if not centres:
         return np.zeros((0, 2))
