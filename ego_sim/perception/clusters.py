@@ -171,11 +171,11 @@ def cluster_labels(
         return labels
     # K-means over the whole cloud, started from the groups' means (so n_init = 1 and the
     # result is deterministic); kept only if every cluster still fits a car.
-    init = np.array([xy[g].mean(axis=0) for g in parts])
+    # (each the mean's own sum and division, without its wrapper's cost)
+    init = np.array([np.add.reduce(xy[g], axis=0) / len(g) for g in parts])
     # Lloyd's first assignment step from these means: if it reproduces the groups,
     # the means do not move and K-means has converged on the groups already.
-    d2 = ((xy[:, None, :] - init[None, :, :]) ** 2).sum(axis=2)
-    if np.array_equal(np.argmin(d2, axis=1), labels):
+    if np.array_equal(_sq_distances(xy, init).argmin(axis=1), labels):
         return labels
     km_labels = _lloyd_labels(xy, init)
     if km_labels is None:
@@ -304,9 +304,18 @@ _CLEAR_M2 = 1e-6
 beyond the rounding of any way of computing the distances (~1e-12 m^2 at 60 m)."""
 
 
+def _sq_distances(xy: FloatArray, centres: FloatArray) -> FloatArray:
+    """Squared distances (n, k) [m^2] of the points ``xy`` (n, 2) to the ``centres`` (k, 2):
+    dx^2 + dy^2, one array per axis (fewer, cheaper calls than summing an (n, k, 2) array,
+    with the same values)."""
+    dx = xy[:, 0, None] - centres[:, 0]
+    dy = xy[:, 1, None] - centres[:, 1]
+    return dx * dx + dy * dy
+
+
 def _clear_nearest(xy: FloatArray, centres: FloatArray) -> IntArray | None:
     """Each point's nearest of ``centres`` (k >= 2), or None if a point is not clearly nearer one."""
-    d2 = ((xy[:, None, :] - centres[None, :, :]) ** 2).sum(axis=2)
+    d2 = _sq_distances(xy, centres)
     two = np.partition(d2, 1, axis=1)
     if (two[:, 1] - two[:, 0] <= _CLEAR_M2).any():
         return None
