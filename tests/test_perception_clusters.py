@@ -123,10 +123,10 @@ def test_cell_components_dense_and_swept_agree(monkeypatch: pytest.MonkeyPatch) 
     for scale_m in (3.0, 6.0, 12.0):  # from one big component to many small ones
         cells = rng.normal(0.0, scale_m, size=(120, 2))
         radius = np.maximum(1.0, 1.5 * np.hypot(cells[:, 0], cells[:, 1]) * np.radians(1.0))
-        dense = clusters._cell_components(cells, radius)
+        dense = clusters._cell_components(cells[:, 0], cells[:, 1], radius)
         with monkeypatch.context() as mp:
             mp.setattr(clusters, "_DENSE_CELLS", 0)
-            swept = clusters._cell_components(cells, radius)
+            swept = clusters._cell_components(cells[:, 0], cells[:, 1], radius)
         d = np.hypot(cells[:, None, 0] - cells[None, :, 0], cells[:, None, 1] - cells[None, :, 1])
         i, j = np.nonzero(d <= np.maximum.outer(radius, radius))
         by_pairs = clusters._components(len(cells), np.column_stack((i[i < j], j[i < j])))

@@ -69,6 +69,9 @@ IntArray = npt.NDArray[np.int64]
 
 _GRID_M = 0.25
 
+_CELL_KEY = np.array([1 << 21, 1], dtype=np.int64)
+"""A cell's (column, row) on the grid -> one integer, ordered by column then row (|row| < 2**20)."""
+
 
 def car_size_m(length_m: float | None = None, width_m: float | None = None) -> tuple[float, float]:
     """A car's footprint (length, width) [m]: as given, else SUMO's ``car`` type (``ego_sim.vtypes``)."""
@@ -132,18 +135,18 @@ def cluster_labels(
     # Two points link if closer than the larger of their link radii.
     # Link on a 0.25 m grid (cell means) rather than point pairs: a near car's dense
     # side face has hundreds of points on a few dozen cells.
-    ij = np.floor(xy / _GRID_M).astype(np.int64)
-    # One integer per cell (cells within +-2**20 * 0.25 m of the ego).
-    key = (ij[:, 0] + (1 << 20)) * (1 << 21) + (ij[:, 1] + (1 << 20))
+    # One integer per cell, in the order of (column, row) (cells within +-2**20 * 0.25 m of the ego).
+    key = np.floor(xy / _GRID_M).astype(np.int64) @ _CELL_KEY
     order, first = _runs(key)
     rank = np.cumsum(first) - 1
     m = int(rank[-1]) + 1
     inverse = np.empty(n, dtype=np.int64)
     inverse[order] = rank
-    counts = np.bincount(inverse, minlength=m).astype(np.float64)
-    cells = np.column_stack([np.bincount(inverse, weights=xy[:, i], minlength=m) / counts for i in (0, 1)])
-    radius = np.maximum(link_m, 1.5 * np.hypot(cells[:, 0], cells[:, 1]) * math.radians(azimuth_step_deg))
-    comp = _cell_components(cells, radius)[inverse]
+    counts = np.bincount(inverse, minlength=m)
+    cx = np.bincount(inverse, weights=xy[:, 0], minlength=m) / counts
+    cy = np.bincount(inverse, weights=xy[:, 1], minlength=m) / counts
+    radius = np.maximum(link_m, 1.5 * np.hypot(cx, cy) * math.radians(azimuth_step_deg))
+    comp = _cell_components(cx, cy, radius)[inverse]
     # A stable sort keeps each component's points in ascending order.
     order, first = _runs(comp)
     starts = np.flatnonzero(first)
@@ -200,8 +203,8 @@ def _runs(key: IntArray) -> tuple[IntArray, npt.NDArray[np.bool_]]:
     return order, first
 
 
-def _cell_components(cells: FloatArray, radius: FloatArray) -> IntArray:
-    """Connected-component label of each of the ``cells`` (m >= 1, 2) [m], two cells linked if
+def _cell_components(x: FloatArray, y: FloatArray, radius: FloatArray) -> IntArray:
+    """Connected-component label of each of the cells at ``x``, ``y`` (m >= 1,) [m], two cells linked if
     closer than the larger of their two link ``radius`` [m]; numbered as :func:`_components`.
 
     Few cells: the whole adjacency matrix, labelled by :func:`_dense_components` (a handful of
@@ -209,15 +212,15 @@ def _cell_components(cells: FloatArray, radius: FloatArray) -> IntArray:
     pairs. The same links either way: a pair within the larger radius is within the largest in
     x, and ``hypot`` is the same either way round.
     """
-    m = len(cells)
+    m = len(x)
     if m <= _DENSE_CELLS:
-        x, y = cells[:, 0], cells[:, 1]
         dx = x[:, None] - x[None, :]
         # hypot (the costly call) only where x alone is within reach: elsewhere the distance,
         # at least |dx|, is beyond every radius (the infinity placed there).
         near = np.abs(dx) <= radius.max()
         d = np.hypot(dx, y[:, None] - y[None, :], out=np.full_like(dx, np.inf), where=near)
         return _dense_components(d <= np.maximum.outer(radius, radius))
+    cells = np.column_stack((x, y))
     pairs = _near_pairs(cells, float(radius.max()))
     if len(pairs):
         d = np.hypot(*(cells[pairs[:, 0]] - cells[pairs[:, 1]]).T)
