@@ -238,15 +238,15 @@ def _dense_components(adj: npt.NDArray[np.bool_]) -> IntArray:
     """
     m = len(adj)
     nodes = np.arange(m)
+    # A pointer goes to a node no higher, so a chain has at most m - 1 steps: this many
+    # jumps (each doubling the steps followed) reach its end, with no test between them.
+    jumps = (m - 1).bit_length()
     root = adj.argmax(axis=1)  # the first true: the lowest neighbour
     while True:
-        while True:  # a pointer always goes to a node no higher, so this ends
-            jumped = root[root]
-            if np.array_equal(jumped, root):
-                break
-            root = jumped
+        for _ in range(jumps):
+            root = root[root]
         low = np.where(adj, root, m).min(axis=1)
-        if np.array_equal(low, root):
+        if not (low != root).any():
             break
         root = low
     rank = np.cumsum(root == nodes) - 1
