@@ -64,6 +64,15 @@ def test_cluster_finds_every_car_centre(cars: list[tuple[float, float]], seed: i
     _match(centres, cars, tol_m=0.3)
 
 
+@pytest.mark.parametrize("cars", CONFIGS[1:])
+def test_cluster_centres_are_car_centre_of_each_label(cars: list[tuple[float, float]]) -> None:
+    """The centres read off one sort by label are, bit for bit, car_centre of each cluster's points."""
+    kept = filter_points(_scan(cars, 4))
+    labels = clusters.cluster_labels(kept, 4)
+    want = sorted(clusters.car_centre(kept[labels == c]) for c in range(labels.max() + 1) if (labels == c).sum() >= 3)
+    assert [tuple(c) for c in clusters.cluster(kept, 4).tolist()] == want
+
+
 def test_far_car_side_face_is_split_before_merging() -> None:
     """A far car's grazing side face has hits more than the link distance apart: the merge rule rejoins them."""
     kept = filter_points(_scan([(22.0, 3.2)]))
