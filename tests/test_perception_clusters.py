@@ -143,6 +143,22 @@ def test_cell_components_dense_and_swept_agree(monkeypatch: pytest.MonkeyPatch) 
         assert dense.tolist() == swept.tolist() == by_pairs.tolist()
 
 
+def test_adjacency_is_hypots_at_ties() -> None:
+    """Cells exactly a radius apart (and 3-4-5 triangles, whose squares round apart from hypot):
+    linked as hypot decides."""
+    rng = np.random.default_rng(11)
+    base = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [0.6, 0.8], [1.2, 1.6], [3.0, 4.0], [3.6, 4.8], [5.0, 0.5]])
+    cells = np.vstack([base, base * 0.3 + 10.0, rng.normal(0.0, 2.0, size=(40, 2))])
+    for radius in (np.ones(len(cells)), np.full(len(cells), 0.3), rng.uniform(0.3, 1.2, len(cells))):
+        x, y = cells[:, 0], cells[:, 1]
+        want = np.hypot(x[:, None] - x[None, :], y[:, None] - y[None, :]) <= np.maximum.outer(radius, radius)
+        assert np.array_equal(clusters._adjacency(x, y, radius), want)
+    # hypot puts this pair exactly a radius apart; its squares alone would not link it.
+    x, y, r = np.array([0.0, 0.8319432152802452]), np.array([0.0, 0.7938250928877602]), np.full(2, 1.1499077317546367)
+    assert x[1] ** 2 + y[1] ** 2 > r[0] ** 2
+    assert clusters._adjacency(x, y, r).all()
+
+
 def test_components_numbered_by_lowest_node() -> None:
     # 0-3-5, 1-4, 2 alone: numbered in the order of each component's lowest node.
     labels = clusters._components(6, np.array([[3, 5], [0, 3], [4, 1]]))

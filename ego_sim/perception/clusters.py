@@ -207,25 +207,49 @@ def _cell_components(x: FloatArray, y: FloatArray, radius: FloatArray) -> IntArr
     """Connected-component label of each of the cells at ``x``, ``y`` (m >= 1,) [m], two cells linked if
     closer than the larger of their two link ``radius`` [m]; numbered as :func:`_components`.
 
-    Few cells: the whole adjacency matrix, labelled by :func:`_dense_components` (a handful of
-    NumPy calls on it, no list of pairs). Many: a sweep along x (:func:`_near_pairs`) for the
-    pairs. The same links either way: a pair within the larger radius is within the largest in
-    x, and ``hypot`` is the same either way round.
+    Few cells: the whole adjacency matrix (:func:`_adjacency`), labelled by
+    :func:`_dense_components` (a handful of NumPy calls on it, no list of pairs). Many: a sweep
+    along x (:func:`_near_pairs`) for the pairs. The same links either way: a pair within the
+    larger radius is within the largest in x, and ``hypot`` is the same either way round.
     """
     m = len(x)
     if m <= _DENSE_CELLS:
-        dx = x[:, None] - x[None, :]
-        # hypot (the costly call) only where x alone is within reach: elsewhere the distance,
-        # at least |dx|, is beyond every radius (the infinity placed there).
-        near = np.abs(dx) <= radius.max()
-        d = np.hypot(dx, y[:, None] - y[None, :], out=np.full_like(dx, np.inf), where=near)
-        return _dense_components(d <= np.maximum.outer(radius, radius))
+        return _dense_components(_adjacency(x, y, radius))
     cells = np.column_stack((x, y))
     pairs = _near_pairs(cells, float(radius.max()))
     if len(pairs):
         d = np.hypot(*(cells[pairs[:, 0]] - cells[pairs[:, 1]]).T)
         pairs = pairs[d <= np.maximum(radius[pairs[:, 0]], radius[pairs[:, 1]])]
     return _components(m, pairs)
+
+
+_SURE = 1e-9
+"""Squared distances this far (relatively) from a squared radius are on the same side of it as the
+distances (``hypot``, within an ulp of the true one) are of the radius: squaring and summing
+round by a few ulps, some 1e-16 relatively."""
+
+
+def _adjacency(x: FloatArray, y: FloatArray, radius: FloatArray) -> npt.NDArray[np.bool_]:
+    """(m, m): whether ``hypot(dx, dy) <= max(radius_i, radius_j)`` for every pair of the points
+    at ``x``, ``y`` [m] (the diagonal true).
+
+    Compared squared (``hypot``, the costly call, is ~5x a product): where the squared distance
+    is clearly inside or outside the squared radius (:data:`_SURE`) that is the answer; the few
+    pairs near a tie are measured with ``hypot`` itself. So the same matrix as ``hypot``'s.
+    """
+    dx = x[:, None] - x[None, :]
+    dy = y[:, None] - y[None, :]
+    if not radius.min() >= 1e-100:  # (squares that could underflow against the radius)
+        return np.hypot(dx, dy) <= np.maximum.outer(radius, radius)
+    d2 = dx * dx + dy * dy
+    r2 = radius * radius  # max(a, b)^2 = max(a^2, b^2), also rounded
+    inner, outer = r2 * (1.0 - _SURE), r2 * (1.0 + _SURE)
+    adj = d2 <= np.maximum.outer(inner, inner)
+    unsure = (d2 <= np.maximum.outer(outer, outer)) != adj
+    if unsure.any():
+        i, j = np.nonzero(unsure)
+        adj[i, j] = np.hypot(dx[i, j], dy[i, j]) <= np.maximum(radius[i], radius[j])
+    return adj
 
 
 def _dense_components(adj: npt.NDArray[np.bool_]) -> IntArray:
