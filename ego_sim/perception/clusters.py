@@ -66,6 +66,7 @@ from ego_sim.perception.points import as_points
 from ego_sim.types import FloatArray
 
 IntArray = npt.NDArray[np.int64]
+Pair = tuple[float, float]
 
 _GRID_M = 0.25
 
@@ -90,9 +91,19 @@ def _seed_of(rng_or_seed: int | np.random.Generator) -> int:
     return int(rng_or_seed) & 0x7FFFFFFF
 
 
+def _span(xy: FloatArray) -> tuple[float, float]:
+    """The x and y extents of the (n >= 1, 2+) points ``xy`` [m].
+
+    Column by column: NumPy reduces a column several times faster than it reduces an (n, 2)
+    array along its rows (and a maximum is the same either way).
+    """
+    x, y = xy[:, 0], xy[:, 1]
+    return float(x.max() - x.min()), float(y.max() - y.min())
+
+
 def _fits(xy: FloatArray, length_m: float, width_m: float, slack_m: float) -> bool:
-    ext = xy.max(axis=0) - xy.min(axis=0)
-    return bool(ext[0] <= length_m + slack_m and ext[1] <= width_m + slack_m)
+    ex, ey = _span(xy)
+    return ex <= length_m + slack_m and ey <= width_m + slack_m
 
 
 def _one_car(xy: FloatArray, length_m: float, width_m: float, slack_m: float) -> bool:
@@ -152,9 +163,7 @@ def cluster_labels(
     starts = np.flatnonzero(first)
     edges = [*starts.tolist(), n]
     groups = [order[a:b] for a, b in itertools.pairwise(edges)]
-    by_group = xy[order]
-    lo = np.minimum.reduceat(by_group, starts, axis=0).tolist()
-    hi = np.maximum.reduceat(by_group, starts, axis=0).tolist()
+    lo, hi = _group_extents(xy, order, starts)
     max_x, max_y = car_length_m + slack_m, car_width_m + slack_m
     groups, lo, hi = _merge_fitting(groups, lo, hi, max_x, max_y)
     parts: list[IntArray] = []
@@ -421,20 +430,29 @@ def _single_thread() -> contextlib.AbstractContextManager[object]:
     return _thread_controller().limit(limits=1, user_api="openmp")
 
 
-def _extents(groups: list[IntArray], xy: FloatArray) -> tuple[list[list[float]], list[list[float]]]:
+def _extents(groups: list[IntArray], xy: FloatArray) -> tuple[list[Pair], list[Pair]]:
     """Each group's lowest and highest (x, y) [m]."""
     if not groups:
         return [], []
-    # Every group's extent at once: its points one group after the other.
     sizes = np.array([len(g) for g in groups], dtype=np.int64)
-    first = np.cumsum(sizes) - sizes
-    members = xy[np.concatenate(groups)]
-    return np.minimum.reduceat(members, first, axis=0).tolist(), np.maximum.reduceat(members, first, axis=0).tolist()
+    return _group_extents(xy, np.concatenate(groups), np.cumsum(sizes) - sizes)
+
+
+def _group_extents(xy: FloatArray, members: IntArray, starts: IntArray) -> tuple[list[Pair], list[Pair]]:
+    """The lowest and highest (x, y) [m] of each group of ``xy``'s points, the groups' point
+    indices one group after the other in ``members``, each group from its place in ``starts``.
+
+    Column by column (see :func:`_span`).
+    """
+    x, y = xy[members, 0], xy[members, 1]
+    lo = zip(np.minimum.reduceat(x, starts).tolist(), np.minimum.reduceat(y, starts).tolist(), strict=True)
+    hi = zip(np.maximum.reduceat(x, starts).tolist(), np.maximum.reduceat(y, starts).tolist(), strict=True)
+    return list(lo), list(hi)
 
 
 def _merge_fitting(
-    groups: list[IntArray], lo: list[list[float]], hi: list[list[float]], max_x: float, max_y: float
-) -> tuple[list[IntArray], list[list[float]], list[list[float]]]:
+    groups: list[IntArray], lo: list[Pair], hi: list[Pair], max_x: float, max_y: float
+) -> tuple[list[IntArray], list[Pair], list[Pair]]:
     """Merge, nearest pairs first, groups whose union fits one car's footprint (x extent at most
     ``max_x``, y at most ``max_y`` [m]); the groups with their extents ``lo``, ``hi`` (see
     :func:`_extents`), both updated.
@@ -459,8 +477,8 @@ def _merge_fitting(
             break
         i, j = pick
         groups[i] = np.concatenate([groups[i], groups[j]])
-        lo[i] = [min(lo[i][0], lo[j][0]), min(lo[i][1], lo[j][1])]
-        hi[i] = [max(hi[i][0], hi[j][0]), max(hi[i][1], hi[j][1])]
+        lo[i] = (min(lo[i][0], lo[j][0]), min(lo[i][1], lo[j][1]))
+        hi[i] = (max(hi[i][0], hi[j][0]), max(hi[i][1], hi[j][1]))
         del groups[j], lo[j], hi[j]
     return groups, lo, hi
 
@@ -474,10 +492,12 @@ def _split_oversize(
     interval of the group's points along x (or y for cars side by side closer
     than the link distance).
     """
-    if len(g) < 2 or max_parts <= 1 or _fits(xy[g], length_m, width_m, slack_m):
+    if len(g) < 2 or max_parts <= 1:
         return [g]
-    ext = xy[g].max(axis=0) - xy[g].min(axis=0)
-    axis = 0 if ext[0] - length_m >= ext[1] - width_m else 1
+    ex, ey = _span(xy[g])
+    if ex <= length_m + slack_m and ey <= width_m + slack_m:  # fits a car
+        return [g]
+    axis = 0 if ex - length_m >= ey - width_m else 1
     order = g[np.argsort(xy[g, axis], kind="stable")]
     gaps = np.diff(xy[order, axis])
     cut = int(np.argmax(gaps)) + 1
