@@ -64,6 +64,15 @@ def test_cluster_finds_every_car_centre(cars: list[tuple[float, float]], seed: i
     _match(centres, cars, tol_m=0.3)
 
 
+@pytest.mark.parametrize("cars", CONFIGS[1:])
+def test_cluster_centres_are_car_centre_of_each_label(cars: list[tuple[float, float]]) -> None:
+    """The centres read off one sort by label are, bit for bit, car_centre of each cluster's points."""
+    kept = filter_points(_scan(cars, 4))
+    labels = clusters.cluster_labels(kept, 4)
+    want = sorted(clusters.car_centre(kept[labels == c]) for c in range(labels.max() + 1) if (labels == c).sum() >= 3)
+    assert [tuple(c) for c in clusters.cluster(kept, 4).tolist()] == want
+
+
 def test_far_car_side_face_is_split_before_merging() -> None:
     """A far car's grazing side face has hits more than the link distance apart: the merge rule rejoins them."""
     kept = filter_points(_scan([(22.0, 3.2)]))
@@ -116,18 +125,38 @@ def test_near_pairs_holds_every_pair_within_reach() -> None:
     assert all(abs(xy[i, 0] - xy[j, 0]) <= 1.5 + 1e-9 for i, j in found)
 
 
-def test_links_dense_and_swept_find_the_same_pairs(monkeypatch: pytest.MonkeyPatch) -> None:
-    """The whole distance matrix (few cells) and the sweep along x (many) link the same cells."""
+def test_cell_components_dense_and_swept_agree(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The whole adjacency matrix (few cells) and the sweep along x (many) give the same components,
+    those of the pairs within the larger radius."""
     rng = np.random.default_rng(7)
-    cells = rng.normal(0.0, 6.0, size=(120, 2))
-    radius = np.maximum(1.0, 1.5 * np.hypot(cells[:, 0], cells[:, 1]) * np.radians(1.0))
-    dense = {tuple(p) for p in clusters._links(cells, radius).tolist()}
-    monkeypatch.setattr(clusters, "_DENSE_CELLS", 0)
-    swept = {tuple(sorted(p)) for p in clusters._links(cells, radius).tolist()}
-    d = np.hypot(cells[:, None, 0] - cells[None, :, 0], cells[:, None, 1] - cells[None, :, 1])
-    within = {(i, j) for i, j in zip(*np.nonzero(d <= np.maximum.outer(radius, radius)), strict=True) if i < j}
-    assert within
-    assert dense == swept == within
+    for scale_m in (3.0, 6.0, 12.0):  # from one big component to many small ones
+        cells = rng.normal(0.0, scale_m, size=(120, 2))
+        radius = np.maximum(1.0, 1.5 * np.hypot(cells[:, 0], cells[:, 1]) * np.radians(1.0))
+        dense = clusters._cell_components(cells[:, 0], cells[:, 1], radius)
+        with monkeypatch.context() as mp:
+            mp.setattr(clusters, "_DENSE_CELLS", 0)
+            swept = clusters._cell_components(cells[:, 0], cells[:, 1], radius)
+        d = np.hypot(cells[:, None, 0] - cells[None, :, 0], cells[:, None, 1] - cells[None, :, 1])
+        i, j = np.nonzero(d <= np.maximum.outer(radius, radius))
+        by_pairs = clusters._components(len(cells), np.column_stack((i[i < j], j[i < j])))
+        assert 1 < by_pairs.max() + 1 < len(cells)
+        assert dense.tolist() == swept.tolist() == by_pairs.tolist()
+
+
+def test_adjacency_is_hypots_at_ties() -> None:
+    """Cells exactly a radius apart (and 3-4-5 triangles, whose squares round apart from hypot):
+    linked as hypot decides."""
+    rng = np.random.default_rng(11)
+    base = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [0.6, 0.8], [1.2, 1.6], [3.0, 4.0], [3.6, 4.8], [5.0, 0.5]])
+    cells = np.vstack([base, base * 0.3 + 10.0, rng.normal(0.0, 2.0, size=(40, 2))])
+    for radius in (np.ones(len(cells)), np.full(len(cells), 0.3), rng.uniform(0.3, 1.2, len(cells))):
+        x, y = cells[:, 0], cells[:, 1]
+        want = np.hypot(x[:, None] - x[None, :], y[:, None] - y[None, :]) <= np.maximum.outer(radius, radius)
+        assert np.array_equal(clusters._adjacency(x, y, radius), want)
+    # hypot puts this pair exactly a radius apart; its squares alone would not link it.
+    x, y, r = np.array([0.0, 0.8319432152802452]), np.array([0.0, 0.7938250928877602]), np.full(2, 1.1499077317546367)
+    assert x[1] ** 2 + y[1] ** 2 > r[0] ** 2
+    assert clusters._adjacency(x, y, r).all()
 
 
 def test_components_numbered_by_lowest_node() -> None:
@@ -135,6 +164,11 @@ def test_components_numbered_by_lowest_node() -> None:
     labels = clusters._components(6, np.array([[3, 5], [0, 3], [4, 1]]))
     assert labels.tolist() == [0, 1, 2, 0, 1, 0]
     assert clusters._components(3, np.zeros((0, 2), dtype=np.int64)).tolist() == [0, 1, 2]
+    # The same graph as a matrix (a chain 5-3-0 whose pointers need jumping).
+    adj = np.eye(6, dtype=bool)
+    for p, q in ((3, 5), (0, 3), (4, 1)):
+        adj[p, q] = adj[q, p] = True
+    assert clusters._dense_components(adj).tolist() == [0, 1, 2, 0, 1, 0]
 
 
 def test_runs_of_equal_keys() -> None:

@@ -50,6 +50,7 @@ laterally (0.2 m at 0.1 rad).
 
 from __future__ import annotations
 
+import bisect
 import contextlib
 import functools
 import itertools
@@ -65,8 +66,12 @@ from ego_sim.perception.points import as_points
 from ego_sim.types import FloatArray
 
 IntArray = npt.NDArray[np.int64]
+Pair = tuple[float, float]
 
 _GRID_M = 0.25
+
+_CELL_KEY = np.array([1 << 21, 1], dtype=np.int64)
+"""A cell's (column, row) on the grid -> one integer, ordered by column then row (|row| < 2**20)."""
 
 
 def car_size_m(length_m: float | None = None, width_m: float | None = None) -> tuple[float, float]:
@@ -86,9 +91,19 @@ def _seed_of(rng_or_seed: int | np.random.Generator) -> int:
     return int(rng_or_seed) & 0x7FFFFFFF
 
 
+def _span(xy: FloatArray) -> tuple[float, float]:
+    """The x and y extents of the (n >= 1, 2+) points ``xy`` [m].
+
+    Column by column: NumPy reduces a column several times faster than it reduces an (n, 2)
+    array along its rows (and a maximum is the same either way).
+    """
+    x, y = xy[:, 0], xy[:, 1]
+    return float(x.max() - x.min()), float(y.max() - y.min())
+
+
 def _fits(xy: FloatArray, length_m: float, width_m: float, slack_m: float) -> bool:
-    ext = xy.max(axis=0) - xy.min(axis=0)
-    return bool(ext[0] <= length_m + slack_m and ext[1] <= width_m + slack_m)
+    ex, ey = _span(xy)
+    return ex <= length_m + slack_m and ey <= width_m + slack_m
 
 
 def _one_car(xy: FloatArray, length_m: float, width_m: float, slack_m: float) -> bool:
@@ -131,26 +146,24 @@ def cluster_labels(
     # Two points link if closer than the larger of their link radii.
     # Link on a 0.25 m grid (cell means) rather than point pairs: a near car's dense
     # side face has hundreds of points on a few dozen cells.
-    ij = np.floor(xy / _GRID_M).astype(np.int64)
-    # One integer per cell (cells within +-2**20 * 0.25 m of the ego).
-    key = (ij[:, 0] + (1 << 20)) * (1 << 21) + (ij[:, 1] + (1 << 20))
+    # One integer per cell, in the order of (column, row) (cells within +-2**20 * 0.25 m of the ego).
+    key = np.floor(xy / _GRID_M).astype(np.int64) @ _CELL_KEY
     order, first = _runs(key)
     rank = np.cumsum(first) - 1
     m = int(rank[-1]) + 1
     inverse = np.empty(n, dtype=np.int64)
     inverse[order] = rank
-    counts = np.bincount(inverse, minlength=m).astype(np.float64)
-    cells = np.column_stack([np.bincount(inverse, weights=xy[:, i], minlength=m) / counts for i in (0, 1)])
-    radius = np.maximum(link_m, 1.5 * np.hypot(cells[:, 0], cells[:, 1]) * math.radians(azimuth_step_deg))
-    comp = _components(m, _links(cells, radius))[inverse]
+    counts = np.bincount(inverse, minlength=m)
+    cx = np.bincount(inverse, weights=xy[:, 0], minlength=m) / counts
+    cy = np.bincount(inverse, weights=xy[:, 1], minlength=m) / counts
+    radius = np.maximum(link_m, 1.5 * np.hypot(cx, cy) * math.radians(azimuth_step_deg))
+    comp = _cell_components(cx, cy, radius)[inverse]
     # A stable sort keeps each component's points in ascending order.
     order, first = _runs(comp)
     starts = np.flatnonzero(first)
     edges = [*starts.tolist(), n]
     groups = [order[a:b] for a, b in itertools.pairwise(edges)]
-    by_group = xy[order]
-    lo = np.minimum.reduceat(by_group, starts, axis=0).tolist()
-    hi = np.maximum.reduceat(by_group, starts, axis=0).tolist()
+    lo, hi = _group_extents(xy, order, starts)
     max_x, max_y = car_length_m + slack_m, car_width_m + slack_m
     groups, lo, hi = _merge_fitting(groups, lo, hi, max_x, max_y)
     parts: list[IntArray] = []
@@ -159,7 +172,8 @@ def cluster_labels(
             parts.append(g)
         else:
             parts.extend(_split_oversize(g, xy, car_length_m, car_width_m, slack_m, max_k))
-    parts = _merge_fitting(parts, *_extents(parts, xy), max_x, max_y)[0]
+    if len(parts) > len(groups):  # something was split (else no two parts fit together: merged above)
+        parts = _merge_fitting(parts, *_extents(parts, xy), max_x, max_y)[0]
     parts.sort(key=lambda g: int(g.min()))
     labels = np.empty(n, dtype=np.int64)
     for c, g in enumerate(parts):
@@ -169,11 +183,11 @@ def cluster_labels(
         return labels
     # K-means over the whole cloud, started from the groups' means (so n_init = 1 and the
     # result is deterministic); kept only if every cluster still fits a car.
-    init = np.array([xy[g].mean(axis=0) for g in parts])
+    # (each the mean's own sum and division, without its wrapper's cost)
+    init = np.array([np.add.reduce(xy[g], axis=0) / len(g) for g in parts])
     # Lloyd's first assignment step from these means: if it reproduces the groups,
     # the means do not move and K-means has converged on the groups already.
-    d2 = ((xy[:, None, :] - init[None, :, :]) ** 2).sum(axis=2)
-    if np.array_equal(np.argmin(d2, axis=1), labels):
+    if np.array_equal(_sq_distances(xy, init).argmin(axis=1), labels):
         return labels
     km_labels = _lloyd_labels(xy, init)
     if km_labels is None:
@@ -185,7 +199,7 @@ def cluster_labels(
 
 
 _DENSE_CELLS = 160
-"""Up to this many cells, :func:`_links` measures all pairs at once (a scan has a few dozen)."""
+"""Up to this many cells, :func:`_cell_components` measures all pairs at once (a scan has a few dozen)."""
 
 
 def _runs(key: IntArray) -> tuple[IntArray, npt.NDArray[np.bool_]]:
@@ -198,25 +212,78 @@ def _runs(key: IntArray) -> tuple[IntArray, npt.NDArray[np.bool_]]:
     return order, first
 
 
-def _links(cells: FloatArray, radius: FloatArray) -> IntArray:
-    """Index pairs (k, 2) of the ``cells`` closer than the larger of their two link ``radius`` [m].
+def _cell_components(x: FloatArray, y: FloatArray, radius: FloatArray) -> IntArray:
+    """Connected-component label of each of the cells at ``x``, ``y`` (m >= 1,) [m], two cells linked if
+    closer than the larger of their two link ``radius`` [m]; numbered as :func:`_components`.
 
-    Few cells: the whole distance matrix, a handful of NumPy calls. Many: a sweep along x
-    (:func:`_near_pairs`) first. The same pairs either way (in another order): a pair within
-    the larger radius is within the largest in x, and ``hypot`` is the same either way round.
+    Few cells: the whole adjacency matrix (:func:`_adjacency`), labelled by
+    :func:`_dense_components` (a handful of NumPy calls on it, no list of pairs). Many: a sweep
+    along x (:func:`_near_pairs`) for the pairs. The same links either way: a pair within the
+    larger radius is within the largest in x, and ``hypot`` is the same either way round.
     """
-    m = len(cells)
+    m = len(x)
     if m <= _DENSE_CELLS:
-        x, y = cells[:, 0], cells[:, 1]
-        d = np.hypot(x[:, None] - x[None, :], y[:, None] - y[None, :])
-        i, j = np.nonzero(d <= np.maximum.outer(radius, radius))
-        upper = i < j
-        return np.column_stack((i[upper], j[upper]))
+        return _dense_components(_adjacency(x, y, radius))
+    cells = np.column_stack((x, y))
     pairs = _near_pairs(cells, float(radius.max()))
     if len(pairs):
         d = np.hypot(*(cells[pairs[:, 0]] - cells[pairs[:, 1]]).T)
         pairs = pairs[d <= np.maximum(radius[pairs[:, 0]], radius[pairs[:, 1]])]
-    return pairs
+    return _components(m, pairs)
+
+
+_SURE = 1e-9
+"""Squared distances this far (relatively) from a squared radius are on the same side of it as the
+distances (``hypot``, within an ulp of the true one) are of the radius: squaring and summing
+round by a few ulps, some 1e-16 relatively."""
+
+
+def _adjacency(x: FloatArray, y: FloatArray, radius: FloatArray) -> npt.NDArray[np.bool_]:
+    """(m, m): whether ``hypot(dx, dy) <= max(radius_i, radius_j)`` for every pair of the points
+    at ``x``, ``y`` [m] (the diagonal true).
+
+    Compared squared (``hypot``, the costly call, is ~5x a product): where the squared distance
+    is clearly inside or outside the squared radius (:data:`_SURE`) that is the answer; the few
+    pairs near a tie are measured with ``hypot`` itself. So the same matrix as ``hypot``'s.
+    """
+    dx = x[:, None] - x[None, :]
+    dy = y[:, None] - y[None, :]
+    if not radius.min() >= 1e-100:  # (squares that could underflow against the radius)
+        return np.hypot(dx, dy) <= np.maximum.outer(radius, radius)
+    d2 = dx * dx + dy * dy
+    r2 = radius * radius  # max(a, b)^2 = max(a^2, b^2), also rounded
+    inner, outer = r2 * (1.0 - _SURE), r2 * (1.0 + _SURE)
+    adj = d2 <= np.maximum.outer(inner, inner)
+    unsure = (d2 <= np.maximum.outer(outer, outer)) != adj
+    if unsure.any():
+        i, j = np.nonzero(unsure)
+        adj[i, j] = np.hypot(dx[i, j], dy[i, j]) <= np.maximum(radius[i], radius[j])
+    return adj
+
+
+def _dense_components(adj: npt.NDArray[np.bool_]) -> IntArray:
+    """:func:`_components` of the nodes linked by the symmetric (m, m) ``adj`` (its diagonal true).
+
+    Every node starts at its lowest neighbour, follows those pointers to their end (pointer
+    jumping), then takes the lowest value its neighbours hold, until nothing changes. A value
+    only ever falls and is always a node of the component, whose lowest node keeps its own: at
+    the end every node holds its component's lowest node.
+    """
+    m = len(adj)
+    nodes = np.arange(m)
+    # A pointer goes to a node no higher, so a chain has at most m - 1 steps: this many
+    # jumps (each doubling the steps followed) reach its end, with no test between them.
+    jumps = (m - 1).bit_length()
+    root = adj.argmax(axis=1)  # the first true: the lowest neighbour
+    while True:
+        for _ in range(jumps):
+            root = root[root]
+        low = np.where(adj, root, m).min(axis=1)
+        if not (low != root).any():
+            break
+        root = low
+    rank = np.cumsum(root == nodes) - 1
+    return rank[root]
 
 
 def _near_pairs(xy: FloatArray, reach_m: float) -> IntArray:
@@ -273,9 +340,18 @@ _CLEAR_M2 = 1e-6
 beyond the rounding of any way of computing the distances (~1e-12 m^2 at 60 m)."""
 
 
+def _sq_distances(xy: FloatArray, centres: FloatArray) -> FloatArray:
+    """Squared distances (n, k) [m^2] of the points ``xy`` (n, 2) to the ``centres`` (k, 2):
+    dx^2 + dy^2, one array per axis (fewer, cheaper calls than summing an (n, k, 2) array,
+    with the same values)."""
+    dx = xy[:, 0, None] - centres[:, 0]
+    dy = xy[:, 1, None] - centres[:, 1]
+    return dx * dx + dy * dy
+
+
 def _clear_nearest(xy: FloatArray, centres: FloatArray) -> IntArray | None:
     """Each point's nearest of ``centres`` (k >= 2), or None if a point is not clearly nearer one."""
-    d2 = ((xy[:, None, :] - centres[None, :, :]) ** 2).sum(axis=2)
+    d2 = _sq_distances(xy, centres)
     two = np.partition(d2, 1, axis=1)
     if (two[:, 1] - two[:, 0] <= _CLEAR_M2).any():
         return None
@@ -354,20 +430,29 @@ def _single_thread() -> contextlib.AbstractContextManager[object]:
     return _thread_controller().limit(limits=1, user_api="openmp")
 
 
-def _extents(groups: list[IntArray], xy: FloatArray) -> tuple[list[list[float]], list[list[float]]]:
+def _extents(groups: list[IntArray], xy: FloatArray) -> tuple[list[Pair], list[Pair]]:
     """Each group's lowest and highest (x, y) [m]."""
     if not groups:
         return [], []
-    # Every group's extent at once: its points one group after the other.
     sizes = np.array([len(g) for g in groups], dtype=np.int64)
-    first = np.cumsum(sizes) - sizes
-    members = xy[np.concatenate(groups)]
-    return np.minimum.reduceat(members, first, axis=0).tolist(), np.maximum.reduceat(members, first, axis=0).tolist()
+    return _group_extents(xy, np.concatenate(groups), np.cumsum(sizes) - sizes)
+
+
+def _group_extents(xy: FloatArray, members: IntArray, starts: IntArray) -> tuple[list[Pair], list[Pair]]:
+    """The lowest and highest (x, y) [m] of each group of ``xy``'s points, the groups' point
+    indices one group after the other in ``members``, each group from its place in ``starts``.
+
+    Column by column (see :func:`_span`).
+    """
+    x, y = xy[members, 0], xy[members, 1]
+    lo = zip(np.minimum.reduceat(x, starts).tolist(), np.minimum.reduceat(y, starts).tolist(), strict=True)
+    hi = zip(np.maximum.reduceat(x, starts).tolist(), np.maximum.reduceat(y, starts).tolist(), strict=True)
+    return list(lo), list(hi)
 
 
 def _merge_fitting(
-    groups: list[IntArray], lo: list[list[float]], hi: list[list[float]], max_x: float, max_y: float
-) -> tuple[list[IntArray], list[list[float]], list[list[float]]]:
+    groups: list[IntArray], lo: list[Pair], hi: list[Pair], max_x: float, max_y: float
+) -> tuple[list[IntArray], list[Pair], list[Pair]]:
     """Merge, nearest pairs first, groups whose union fits one car's footprint (x extent at most
     ``max_x``, y at most ``max_y`` [m]); the groups with their extents ``lo``, ``hi`` (see
     :func:`_extents`), both updated.
@@ -382,16 +467,18 @@ def _merge_fitting(
         for i in range(n - 1):
             (lx, ly), (hx, hy) = lo[i], hi[i]
             for j in range(i + 1, n):
-                ex = max(hx, hi[j][0]) - min(lx, lo[j][0])
-                ey = max(hy, hi[j][1]) - min(ly, lo[j][1])
+                # max and min written out (the same values, without a call each)
+                (lx2, ly2), (hx2, hy2) = lo[j], hi[j]
+                ex = (hx2 if hx2 > hx else hx) - (lx2 if lx2 < lx else lx)
+                ey = (hy2 if hy2 > hy else hy) - (ly2 if ly2 < ly else ly)
                 if ex <= max_x and ey <= max_y and ex + ey < best:
                     best, pick = ex + ey, (i, j)
         if pick is None:
             break
         i, j = pick
         groups[i] = np.concatenate([groups[i], groups[j]])
-        lo[i] = [min(lo[i][0], lo[j][0]), min(lo[i][1], lo[j][1])]
-        hi[i] = [max(hi[i][0], hi[j][0]), max(hi[i][1], hi[j][1])]
+        lo[i] = (min(lo[i][0], lo[j][0]), min(lo[i][1], lo[j][1]))
+        hi[i] = (max(hi[i][0], hi[j][0]), max(hi[i][1], hi[j][1]))
         del groups[j], lo[j], hi[j]
     return groups, lo, hi
 
@@ -405,10 +492,12 @@ def _split_oversize(
     interval of the group's points along x (or y for cars side by side closer
     than the link distance).
     """
-    if len(g) < 2 or max_parts <= 1 or _fits(xy[g], length_m, width_m, slack_m):
+    if len(g) < 2 or max_parts <= 1:
         return [g]
-    ext = xy[g].max(axis=0) - xy[g].min(axis=0)
-    axis = 0 if ext[0] - length_m >= ext[1] - width_m else 1
+    ex, ey = _span(xy[g])
+    if ex <= length_m + slack_m and ey <= width_m + slack_m:  # fits a car
+        return [g]
+    axis = 0 if ex - length_m >= ey - width_m else 1
     order = g[np.argsort(xy[g, axis], kind="stable")]
     gaps = np.diff(xy[order, axis])
     cut = int(np.argmax(gaps)) + 1
@@ -418,22 +507,22 @@ def _split_oversize(
     )
 
 
-def _face(vs: FloatArray, low: bool) -> float:
+def _face(vs: list[float], low: bool) -> float:
     """Coordinate of the face nearest the ego along one axis: robust extreme of sorted ``vs``."""
     n = len(vs)
     if low:
         q = vs[int(0.05 * (n - 1))]
-        return _sorted_median(vs[: int(np.searchsorted(vs, q + 0.25, side="right"))])
+        return _sorted_median(vs[: bisect.bisect_right(vs, q + 0.25)])
     q = vs[math.ceil(0.95 * (n - 1))]
-    return _sorted_median(vs[int(np.searchsorted(vs, q - 0.25, side="left")) :])
+    return _sorted_median(vs[bisect.bisect_left(vs, q - 0.25) :])
 
 
-def _sorted_median(vs: FloatArray) -> float:
-    """``np.median`` of a sorted array, read off its middle (the mean of the middle two, as NumPy's)."""
+def _sorted_median(vs: list[float]) -> float:
+    """``np.median`` of a sorted list, read off its middle (the mean of the middle two, as NumPy's)."""
     n = len(vs)
     if n % 2:
-        return float(vs[n // 2])
-    return (float(vs[n // 2 - 1]) + float(vs[n // 2])) / 2
+        return vs[n // 2]
+    return (vs[n // 2 - 1] + vs[n // 2]) / 2
 
 
 def car_centre(
@@ -449,18 +538,39 @@ def car_centre(
 
 def _centre(xy: FloatArray, car_length_m: float, car_width_m: float) -> tuple[float, float]:
     """:func:`car_centre` of (n >= 1, 2+) points, unchecked."""
-    n = len(xy)
+    x_m = _centre_sorted(np.sort(xy[:, 0]).tolist(), car_length_m)
+    return x_m, _centre_sorted(np.sort(xy[:, 1]).tolist(), car_width_m)
+
+
+def _centre_sorted(vs: list[float], size_m: float) -> float:
+    """The centre along one axis of a car of that ``size_m`` [m] whose points' coordinates on
+    that axis are ``vs``, sorted (n >= 1) [m]: the rule of the module docstring.
+
+    Plain floats: a cluster has tens of points, where sorting a list and bisecting it cost less
+    than NumPy's calls (the same values: sorting and indexing do no arithmetic).
+    """
+    n = len(vs)
+    if vs[int(0.02 * (n - 1))] > 0.0:
+        return _face(vs, low=True) + size_m / 2
+    if vs[math.ceil(0.98 * (n - 1))] < 0.0:
+        return _face(vs, low=False) - size_m / 2
+    return (vs[0] + vs[-1]) / 2
+
+
+def _sorted_coordinates(pts: FloatArray, labels: IntArray, min_points: int) -> list[tuple[list[float], list[float]]]:
+    """Each cluster's x and its y, each sorted, of the clusters of at least ``min_points`` points,
+    in the order of their labels (labels 0..k-1 of the (n >= 1, 2+) ``pts``)."""
+    counts = np.bincount(labels)
+    if len(counts) == 1:
+        return [(np.sort(pts[:, 0]).tolist(), np.sort(pts[:, 1]).tolist())] if counts[0] >= min_points else []
+    # The clusters' points one cluster after the other, x and y as rows: a slice per cluster.
+    by_cluster = pts[np.argsort(labels, kind="stable"), :2].T.copy()
     out = []
-    for axis, size in ((0, car_length_m), (1, car_width_m)):
-        vs = np.sort(xy[:, axis])
-        lo, hi = vs[int(0.02 * (n - 1))], vs[math.ceil(0.98 * (n - 1))]
-        if lo > 0.0:
-            out.append(_face(vs, low=True) + size / 2)
-        elif hi < 0.0:
-            out.append(_face(vs, low=False) - size / 2)
-        else:
-            out.append((float(vs[0]) + float(vs[-1])) / 2)
-    return out[0], out[1]
+    for a, b in itertools.pairwise([0, *np.cumsum(counts).tolist()]):
+        if b - a >= min_points:
+            xs, ys = np.sort(by_cluster[:, a:b], axis=1).tolist()
+            out.append((xs, ys))
+    return out
 
 
 def cluster(
@@ -488,11 +598,12 @@ def cluster(
         car_length_m=car_length_m,
         car_width_m=car_width_m,
     )
-    sizes = np.bincount(labels).tolist() if len(labels) else []
-    centres = [
-        _centre(pts[labels == c], car_length_m, car_width_m) for c, size in enumerate(sizes) if size >= min_points
-    ]
+    if not len(labels):
+        return np.zeros((0, 2))
+    centres = sorted(
+        (_centre_sorted(xs, car_length_m), _centre_sorted(ys, car_width_m))
+        for xs, ys in _sorted_coordinates(pts, labels, min_points)
+    )  # by x, then y
     if not centres:
         return np.zeros((0, 2))
-    arr = np.array(centres, dtype=np.float64)
-    return arr[np.lexsort((arr[:, 1], arr[:, 0]))]
+    return np.array(centres, dtype=np.float64)
