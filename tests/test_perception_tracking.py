@@ -28,6 +28,7 @@ def _run_tracker(
     ego_acc: float = 0.0,
     seed: int = 0,
     duration_s: float = 3.0,
+    azimuth_step_deg: float | None = None,
 ) -> tuple[np.ndarray, tracking.Tracker]:
     """Track one car whose ground velocity is the ego's initial velocity + ``vrel``; ego accelerates.
 
@@ -42,7 +43,7 @@ def _run_tracker(
     for k in range(round(duration_s * 10) + 1):
         t = k * 0.1
         pts = lidar_scan(SPEC, pos[None, :], rng)
-        tracks = tr.update(cluster(filter_points(pts), seed), t, ego_speed_mps=v_e)
+        tracks = tr.update(cluster(filter_points(pts), seed), t, ego_speed_mps=v_e, azimuth_step_deg=azimuth_step_deg)
         for trk in tracks:
             rows.append(
                 (trk.vx_mps - (v_car[0] - v_e), trk.vy_mps - v_car[1], trk.x_m - pos[0], trk.y_m - pos[1], trk.age_s)
@@ -78,6 +79,39 @@ def test_velocity_after_one_second_is_within_target(
     rms = math.sqrt(float(np.mean(e[:, 0] ** 2 + e[:, 1] ** 2)))
     assert rms < 0.3
     assert np.abs(e[:, 2:4]).max() < 0.35  # centre, not the visible face
+
+
+def test_measurement_noise_grows_across_the_line_of_sight_with_the_beam_spacing() -> None:
+    """A centre 30 m straight behind: along the line of sight (x) the range noise only; across
+    it (y) also the 1 deg beams' spacing there (0.52 m), uniform: variance spacing^2 / 12."""
+    tr = tracking.Tracker(0.1, meas_std_m=0.15)
+    xx, xy, yy = tr.measurement_cov(-30.0, 0.0, 1.0)
+    assert (xx, xy) == (0.15**2, 0.0)
+    assert yy == pytest.approx(0.15**2 + (30.0 * math.radians(1.0)) ** 2 / 12, rel=1e-12)
+    # The same car at a bearing of 90 deg: the roles swap; at 45 deg the axes correlate.
+    assert tr.measurement_cov(0.0, 30.0, 1.0) == pytest.approx((yy, 0.0, xx), rel=1e-12)
+    assert tr.measurement_cov(-30.0, 30.0, 1.0)[1] > 0
+    assert tr.measurement_cov(-30.0, 0.0, None) == (0.15**2, 0.0, 0.15**2)
+
+
+def test_far_car_seen_end_on_drifting_sideways_gets_a_steadier_lateral_velocity() -> None:
+    """A car 35 m behind, nearly on the ego's axis, drifting 0.2 m/s sideways: its face's ends
+    jump from beam to beam, 0.6 m apart. Weighting the lateral centre by that spacing (the
+    lidar's azimuth step given) cuts the lateral velocity error by over a tenth; the
+    longitudinal one stays as it was."""
+    rms = {}
+    for step in (None, 1.0):
+        e = np.vstack(
+            [
+                _run_tracker((-35.0, -0.3), (1.0, 0.2), ego_v0=15.0, seed=s, duration_s=4.0, azimuth_step_deg=step)[0]
+                for s in range(4)
+            ]
+        )
+        e = e[e[:, 4] >= 1.0 - 1e-9]
+        assert len(e) >= 4 * 29
+        rms[step] = (math.sqrt(float(np.mean(e[:, 0] ** 2))), math.sqrt(float(np.mean(e[:, 1] ** 2))))
+    assert rms[1.0][1] < 0.9 * rms[None][1]
+    assert rms[1.0][0] < 1.02 * rms[None][0]
 
 
 def test_yaw_compensation_keeps_a_parked_car_still() -> None:
@@ -153,17 +187,19 @@ def test_cv_filter_matches_filterpy(yaw_rate_radps: float) -> None:
     q_pos, q_cross, q_vel = dt**4 / 4 * q1, dt**3 / 2 * q1, dt**2 * q1
     q = np.block([[np.eye(2) * q_pos, np.eye(2) * q_cross], [np.eye(2) * q_cross, np.eye(2) * q_vel]])
     ux, uy = -(c * 1.5), -(s * 1.5)  # the ego's 15 m/s over 0.1 s
+    # A measurement covariance with unequal, correlated axes (a car at a bearing, far away).
+    rxx, rxy, ryy = r, 0.012, 2.0 * r
     ours = tracking.CVFilter(10.0, 1.5, 15.0, 0.0, r, 16.0)
     ref = Reference(dim_x=4, dim_z=2)
     ref.x, ref.P, ref.F, ref.Q = ours.x, ours.P, f, q
-    ref.H, ref.R = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]]), np.eye(2) * r
+    ref.H, ref.R = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]]), np.array([[rxx, rxy], [rxy, ryy]])
     for step in range(60):
         ours.predict(c, s, dt, q_pos, q_cross, q_vel, ux, uy)
         ref.predict()
         ref.x[:2] += (ux, uy)
         if step % 7 != 3:
             z = ref.x[:2] + rng.normal(0.0, 0.15, 2)
-            ours.update(float(z[0]), float(z[1]), r)
+            ours.update(float(z[0]), float(z[1]), rxx, rxy, ryy)
             ref.update(z)
         np.testing.assert_allclose(ours.x, ref.x, rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(ours.P, ref.P, rtol=1e-12, atol=1e-12)

@@ -65,11 +65,18 @@ def perceive_vehicles(
         rng_or_seed: K-means' seed (an int, or a Generator drawn once per scan).
         ego_speed_mps, ego_yaw_rate_radps: the ego's odometry [m/s], [rad/s].
         ego_box, ground_z_m: see :func:`~ego_sim.perception.points.filter_points`.
-        azimuth_step_deg: the lidar's horizontal resolution [deg].
+        azimuth_step_deg: the lidar's horizontal resolution [deg] (clustering's link distance, the
+            tracker's measurement noise across the line of sight).
         car_length_m, car_width_m: the other cars' footprint [m] (default: SUMO's ``car`` type).
     """
     kept = filter_points(points_m, ground_z_m=ground_z_m, ego_box=ego_box)
     centres = cluster(
         kept, rng_or_seed, car_length_m=car_length_m, car_width_m=car_width_m, azimuth_step_deg=azimuth_step_deg
     )
-    return tracker.update(centres, time_s, ego_speed_mps=ego_speed_mps, ego_yaw_rate_radps=ego_yaw_rate_radps)
+    return tracker.update(
+        centres,
+        time_s,
+        ego_speed_mps=ego_speed_mps,
+        ego_yaw_rate_radps=ego_yaw_rate_radps,
+        azimuth_step_deg=azimuth_step_deg,
+    )

@@ -25,6 +25,18 @@ ego's (relative velocity 0, std 4 m/s). A track is confirmed after
 ``confirm_hits`` (default 2) updates and deleted after ``max_misses``
 (default 3) scans in a row without a measurement (a tentative track at its
 first miss). ``update`` returns the confirmed tracks.
+
+Measurement noise (:meth:`Tracker.measurement_cov`). A centre's error is not the same
+in every direction. Along the line of sight it comes from ranges (0.1 m noise, a face's
+median over many points); across it, a face's ends are found only where a beam hits:
+neighbouring beams of a lidar with azimuth step ``a`` [rad] are ``range * a`` apart at
+that range (0.52 m at 30 m for 1 deg), so each end found lies inside the true one by
+an amount roughly uniform over that spacing, variance ``(range * a)^2 / 12``. A car
+seen end on (straight behind or ahead) has its lateral centre set by those ends and
+nothing else. Given the lidar's step, the measurement covariance is
+``meas_std^2 I + (range * a)^2 / 12 t t^T``, ``t`` the unit vector across the line of
+sight: ``[[s0^2 + k y^2, -k x y], [-k x y, s0^2 + k x^2]]`` with ``k = a^2 / 12``;
+without it, ``meas_std^2 I``.
 """
 
 from __future__ import annotations
@@ -110,9 +122,9 @@ class CVFilter:
         self.pvv = ss * puu + 2.0 * cs * puv + cc * pvv + q_vel
         self.puv = cs * (puu - pvv) + (cc - ss) * puv
 
-    def update(self, zx: float, zy: float, r: float) -> None:
-        """Correct with a measured position (zx, zy), noise variance ``r`` per axis."""
-        s11, s12, s22 = self.pxx + r, self.pxy, self.pyy + r
+    def update(self, zx: float, zy: float, rxx: float, rxy: float, ryy: float) -> None:
+        """Correct with a measured position (zx, zy), noise covariance ``[[rxx, rxy], [rxy, ryy]]``."""
+        s11, s12, s22 = self.pxx + rxx, self.pxy + rxy, self.pyy + ryy
         det = s11 * s22 - s12 * s12
         i11, i12, i22 = s22 / det, -s12 / det, s11 / det  # S^-1
         # G = P H^T: the first two columns of P, one row per state; K = G S^-1.
@@ -151,7 +163,8 @@ class Tracker:
 
     Args:
         dt_s: nominal scan period [s] (used when ``update`` is first called).
-        meas_std_m: std of a centre measurement per axis [m].
+        meas_std_m: std of a centre measurement per axis [m]; across the line of sight the
+            beam spacing's share is added when ``update`` is given the lidar's azimuth step.
         accel_std_mps2: std of the other cars' acceleration (white-noise model) [m/s^2].
         init_vel_std_mps: std of a new track's velocity around the ego's [m/s].
         gate_m: association gate on the predicted-to-measured distance [m].
@@ -187,6 +200,16 @@ class Tracker:
         self._last_ego_speed_mps = 0.0
         self._r = self.meas_std_m**2
 
+    def measurement_cov(self, x_m: float, y_m: float, azimuth_step_deg: float | None) -> tuple[float, float, float]:
+        """The covariance (xx, xy, yy) [m^2] of a centre measured at (x, y) [m] (the module docstring)."""
+        r = self._r
+        if azimuth_step_deg is None:
+            return r, 0.0, r
+        # Beam spacing = range * step; an end's error ~ uniform over it: variance spacing^2 / 12,
+        # across the line of sight (unit t = (-y, x) / range), so range^2 cancels.
+        k = math.radians(azimuth_step_deg) ** 2 / 12.0
+        return r + k * y_m * y_m, -k * x_m * y_m, r + k * x_m * x_m
+
     def _new_filter(self, x_m: float, y_m: float, ego_speed_mps: float) -> CVFilter:
         return CVFilter(x_m, y_m, ego_speed_mps, 0.0, self.meas_std_m**2, self.init_vel_std_mps**2)
 
@@ -207,6 +230,7 @@ class Tracker:
         time_s: float,
         ego_speed_mps: float = 0.0,
         ego_yaw_rate_radps: float = 0.0,
+        azimuth_step_deg: float | None = None,
     ) -> list[Track]:
         """Advance the tracks to ``time_s`` [s] and correct them with this scan's car centres.
 
@@ -215,6 +239,8 @@ class Tracker:
             time_s: the scan's time [s]; must not go backwards.
             ego_speed_mps: the ego's forward speed [m/s] (odometry).
             ego_yaw_rate_radps: the ego's yaw rate [rad/s] (odometry).
+            azimuth_step_deg: the lidar's horizontal resolution [deg], for the measurement
+                noise across the line of sight; None: ``meas_std_m`` in every direction.
 
         Returns:
             The confirmed tracks, velocities relative to the ego in ego axes.
@@ -242,7 +268,8 @@ class Tracker:
             for r, c in min_cost_matching(cost):
                 if cost[r][c] <= self.gate_m:
                     t = self._tracks[r]
-                    t.kf.update(zs[c][0], zs[c][1], self._r)
+                    zx, zy = zs[c]
+                    t.kf.update(zx, zy, *self.measurement_cov(zx, zy, azimuth_step_deg))
                     t.hits += 1
                     t.misses = 0
                     matched_t.add(r)
