@@ -64,7 +64,10 @@ def replay(scans: list[Scan], clock: Any) -> tuple[list[list[Track]], list[float
         )
         t2 = clock()
         speed, yaw_rate = kw["ego_speed_mps"], kw["ego_yaw_rate_radps"]
-        out.append(tracker.update(centres, time_s, ego_speed_mps=speed, ego_yaw_rate_radps=yaw_rate))
+        step = kw["azimuth_step_deg"]
+        out.append(
+            tracker.update(centres, time_s, ego_speed_mps=speed, ego_yaw_rate_radps=yaw_rate, azimuth_step_deg=step)
+        )
         t3 = clock()
         spent[0] += t1 - t0
         spent[1] += t2 - t1
