@@ -75,6 +75,6 @@ def test_perceive_vehicles_chains_the_steps() -> None:
         cars = np.array([[18.0 - 0.2 * k, 0.0]])
         a = perceive_vehicles(lidar_scan(SPEC, cars, rng_a), t1, k * 0.1, 5, ego_speed_mps=4.0)
         pts = lidar_scan(SPEC, cars, rng_b)
-        b = t2.update(cluster(filter_points(pts), 5), k * 0.1, ego_speed_mps=4.0)
+        b = t2.update(cluster(filter_points(pts), 5), k * 0.1, ego_speed_mps=4.0, azimuth_step_deg=1.0)
     assert a == b
     assert len(a) == 1
