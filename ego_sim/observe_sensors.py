@@ -1,10 +1,10 @@
 """The ego's own sensors and the paper's perception, at the sensors' rates.
 
 Camera (rendered by MuJoCo, 5 % pixel noise) -> Canny, triangular ROI, Hough
--> lane borders. Lidar (ray-cast by MuJoCo, 0.1 m range noise) -> ground and
-self filtering, K-means, Kalman tracks. Only the ego's odometry (its own speed
-and yaw rate) is read from the vehicle; nothing about the other cars or the
-lane is.
+-> lane borders (followed from frame to frame: ``lanes.LaneTracker``). Lidar
+(ray-cast by MuJoCo, 0.1 m range noise) -> ground and self filtering,
+K-means, Kalman tracks. Only the ego's odometry (its own speed and yaw rate)
+is read from the vehicle; nothing about the other cars or the lane is.
 
 For evaluation only, the observer also scores its tracks against the true
 cars it is handed (velocity error of tracks at least ``VELOCITY_AGE_S`` old);
@@ -75,6 +75,7 @@ class SensorObserver:
         self._tracker = Tracker(1.0 / self.lidar_spec.rate_hz)
         self._camera_rate = Rate(self.camera_spec.rate_hz)
         self._lidar_rate = Rate(self.lidar_spec.rate_hz)
+        self._lanes = lanes.LaneTracker(self.camera_spec)
         self._estimate = LaneEstimate(0.0, None, None)
         self._tracks: tuple[Track, ...] = ()
         self._vel_sq_sum = 0.0
@@ -91,7 +92,7 @@ class SensorObserver:
         if camera_due:
             self.last_frame = self.camera.capture(time_s)
             t0 = self._tick("render", t0)
-            self._estimate = lanes.detect_lanes(self.last_frame.image, self.camera_spec, time_s)
+            self._estimate = self._lanes.detect(self.last_frame.image, time_s)
             t0 = self._tick("lanes", t0)
         if lidar_due:
             self.last_scan = self._lidar.scan(time_s)

@@ -132,6 +132,54 @@ def test_detect_lanes_other_camera() -> None:
     assert_on_road(est.right, -W / 2 - 0.3, 0.0, spec)
 
 
+# --------------------------------------------------------------------------- following the previous frame
+
+
+def _drift(n: int, start_m: float, end_m: float, seed: int) -> list[tuple[float, np.ndarray]]:
+    """``n`` frames of an ego drifting from ``start_m`` to ``end_m`` left of its lane's centre (10 Hz, 10 m/s)."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for k in range(n):
+        offset = start_m + (end_m - start_m) * k / max(n - 1, 1)
+        out.append((offset, render_road(SPEC, rng, ego_offset_m=offset, dash_phase_m=1.0 * k)))
+    return out
+
+
+def test_tracker_follows_the_borders_without_the_hough_transform() -> None:
+    tracker = lanes.LaneTracker(SPEC, full_every=10)
+    for offset, img in _drift(12, -0.4, 0.6, seed=5):
+        est = tracker.detect(img, 0.0)
+        assert_on_road(est.left, W / 2 - offset, 0.0)
+        assert_on_road(est.right, -W / 2 - offset, 0.0)
+    assert tracker.full_frames == 2  # the first frame, then the tenth after it
+
+
+def test_tracker_hands_a_crossed_border_to_the_full_pipeline() -> None:
+    """Drifting over the dashed line: it turns from the left border into the right one."""
+    tracker = lanes.LaneTracker(SPEC, full_every=1000)
+    for offset, img in _drift(12, 0.6, 2.4, seed=6):
+        est = tracker.detect(img, 0.0)
+        if offset < 1.2:  # the camera is over the ego lane
+            assert_on_road(est.left, W / 2 - offset, 0.0)
+            assert_on_road(est.right, -W / 2 - offset, 0.0)
+        elif offset > 1.9:  # ... and over the left lane, whose borders these are now
+            assert_on_road(est.left, 1.5 * W - offset, 0.0)
+            assert_on_road(est.right, W / 2 - offset, 0.0)
+    assert 1 < tracker.full_frames < 12
+
+
+def test_tracker_with_full_every_one_is_detect_lanes() -> None:
+    tracker = lanes.LaneTracker(SPEC, full_every=1)
+    for _, img in _drift(4, -0.3, 0.3, seed=7):
+        assert tracker.detect(img, 0.5) == lanes.detect_lanes(img, SPEC, 0.5)
+    assert tracker.full_frames == 4
+
+
+def test_tracker_rejects_a_bad_refresh_period() -> None:
+    with pytest.raises(UserError, match="full_every"):
+        lanes.LaneTracker(SPEC, full_every=0)
+
+
 # --------------------------------------------------------------------------- the same numbers, computed faster
 
 

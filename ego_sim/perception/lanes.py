@@ -17,6 +17,10 @@ axis; a pair that is not about one lane wide loses its farther member (a car
 ahead hiding the dashed line must not let the road's far edge stand in for
 it); each chosen line is then refined on the brightness of its stripe, and
 the weaker of two is refitted through the stronger one's vanishing point.
+
+Frame to frame (:class:`LaneTracker`, what the episode's observer runs): the
+previous frame's two borders are refined on the new frame's stripes directly,
+and the whole pipeline runs only when that fails or every tenth frame.
 """
 
 from __future__ import annotations
@@ -644,3 +648,68 @@ def _through_one_vanishing_point(
     if math.isfinite(u_vp) and weak_line is not None:
         lines[weak] = _refit_through(weak_line, (u_vp, vh), blur, spec, vh, **kw)
     return lines
+
+
+class LaneTracker:
+    """:func:`detect_lanes` with the previous frame's borders as a prior.
+
+    When the last frame found both borders, each is refined on the new frame's stripe
+    around it (the same weighted fit as a Hough line's, ``refine_half_band_m`` either side),
+    and the pair is kept if both still have paint along them, stay on their sides of the
+    image's centre column and are about one lane apart; then the weaker is refitted through
+    the stronger's vanishing point, as :func:`detect_lanes` does. Otherwise, and every
+    ``full_every`` frames in any case, the frame goes through :func:`detect_lanes`' whole
+    pipeline (Canny, Hough, the nearest painted line on each side). The prior skips Canny,
+    the Hough transform and the choice among its lines.
+
+    Args:
+        spec: the camera.
+        params: detector tuning (:class:`LaneDetectorParams`).
+        full_every: run the whole pipeline at least every this many frames.
+    """
+
+    def __init__(self, spec: CameraSpec, params: LaneDetectorParams | None = None, *, full_every: int = 10) -> None:
+        if full_every < 1:
+            raise UserError(f"full_every must be at least 1, got {full_every}", where="LaneTracker")
+        self.spec = spec
+        self.params = params or LaneDetectorParams()
+        self.full_every = int(full_every)
+        self._prior: tuple[Line, Line] | None = None
+        self._since_full = 0
+        self.full_frames = 0
+        """Frames that went through the whole pipeline (the others followed the prior)."""
+
+    def detect(self, image: npt.NDArray[np.uint8], time_s: float) -> LaneEstimate:
+        """The borders of the ego's lane in ``image`` (see :func:`detect_lanes` for the returned lines)."""
+        p, spec = self.params, self.spec
+        top = _crop_row(spec, p.roi_half_width_m, p.blur_sigma_px)
+        blur = _blurred(image, spec, p, top)
+        estimate = None
+        if self._prior is not None and self._since_full < self.full_every - 1:
+            estimate = self._follow(blur, time_s, *self._prior)
+        if estimate is None:
+            estimate = _detect(_roi_edges(image, blur, spec, p, top), blur, spec, time_s, p)
+            self.full_frames += 1
+            self._since_full = 0
+        else:
+            self._since_full += 1
+        left, right = estimate.left, estimate.right
+        self._prior = (left, right) if left is not None and right is not None else None
+        return estimate
+
+    def _follow(self, blur: npt.NDArray[np.uint8], time_s: float, left: Line, right: Line) -> LaneEstimate | None:
+        spec, p = self.spec, self.params
+        vh = horizon_row(spec)
+        kw = {"half_band_m": p.refine_half_band_m, "px_per_m": _px_per_m_at_bottom(spec)}
+        fit_l = _refine(left, blur, spec, vh, first=None, **kw)
+        fit_r = _refine(right, blur, spec, vh, first=None, **kw)
+        if fit_l[1] == 0 or fit_r[1] == 0:  # no paint along one of them now
+            return None
+        cu, v_bot = (spec.width_px - 1) / 2.0, float(spec.height_px - 1)
+        if not u_at_row(fit_l[0], v_bot, spec) < cu < u_at_row(fit_r[0], v_bot, spec):  # a border crossed the axis
+            return None
+        kept = _check_width(fit_l[0], fit_r[0], spec, p.lane_width_m)
+        if kept[0] is None or kept[1] is None:
+            return None
+        lines = _through_one_vanishing_point(fit_l, fit_r, blur, spec, vh, kw)
+        return LaneEstimate(time_s=float(time_s), left=lines[0], right=lines[1])
