@@ -274,6 +274,22 @@ def test_row_gradient_is_sobels_under_both_border_rules() -> None:
             assert lanes._row_gradient(gray, dx, dy, i) == want
 
 
+@pytest.mark.parametrize("sigma_px", [1.6, 3.0])
+def test_a_followed_frame_blurs_the_rows_its_bands_read(sigma_px: float) -> None:
+    """:class:`lanes.LaneTracker` blurs a followed frame from ``_band_top`` down: every row a band reads is the
+    whole frame's blur."""
+    p = lanes.LaneDetectorParams(blur_sigma_px=sigma_px)
+    img = render_road(SPEC, np.random.default_rng(8), cars_xy_m=[(6.0, 0.0)])
+    whole = cv2.GaussianBlur(cv2.cvtColor(img, cv2.COLOR_RGB2GRAY), (0, 0), sigma_px)
+    rows, _, _ = lanes._band_rows(
+        SPEC.height_px, horizon_row(SPEC), p.refine_half_band_m, lanes._px_per_m_at_bottom(SPEC)
+    )
+    part = lanes._blurred(img, SPEC, p, lanes._band_top(SPEC, sigma_px))
+    first = int(rows[0])
+    np.testing.assert_array_equal(part[first:], whole[first:])
+    assert lanes._band_top(SPEC, sigma_px) > lanes._crop_row(SPEC, p.roi_half_width_m, sigma_px)
+
+
 def _dense_band_pixels(line: Line, blur: np.ndarray, vh: float, half_band_m: float, px_per_m: float) -> tuple:
     """:func:`lanes._band_pixels` written out over a rectangle of candidate pixels per row."""
     h, w = blur.shape

@@ -440,13 +440,23 @@ def _band_offsets(h: int, w: int, vh: float, half_band_m: float, px_per_m: float
     return band
 
 
+@functools.lru_cache(maxsize=16)
+def _band_top(spec: CameraSpec, blur_sigma_px: float) -> int:
+    """The first row to blur for :func:`_band_pixels` to read the whole frame's blur on every row it reads."""
+    return max(0, math.ceil(_band_v_first(spec.height_px, horizon_row(spec))) - _blur_reach_px(blur_sigma_px))
+
+
+def _band_v_first(h: int, vh: float) -> int:
+    """The first row a band spans (``_MIN_FRAC`` of the way from the horizon row ``vh`` to the bottom one)."""
+    return max(0, math.ceil(vh + _MIN_FRAC * (h - 1.0 - vh)))
+
+
 @functools.lru_cache(maxsize=64)
 def _band_rows(h: int, vh: float, half_band_m: float, px_per_m: float) -> tuple[FloatArray, FloatArray, FloatArray]:
     """The rows a band spans (from ``_MIN_FRAC`` below the horizon down), their fraction of the way
     from the horizon to the bottom row, and the band's half-width on each [px] (read-only)."""
     v_bot = float(h - 1)
-    v_first = max(0, math.ceil(vh + _MIN_FRAC * (v_bot - vh)))
-    rows = np.arange(v_first, h, dtype=np.float64)
+    rows = np.arange(_band_v_first(h, vh), h, dtype=np.float64)
     frac = (rows - vh) / (v_bot - vh)
     half = np.maximum(2.0, half_band_m * px_per_m * frac)
     for a in (rows, frac, half):
@@ -683,10 +693,16 @@ class LaneTracker:
         """The borders of the ego's lane in ``image`` (see :func:`detect_lanes` for the returned lines)."""
         p, spec = self.params, self.spec
         top = _crop_row(spec, p.roi_half_width_m, p.blur_sigma_px)
-        blur = _blurred(image, spec, p, top)
         estimate = None
         if self._prior is not None and self._since_full < self.full_every - 1:
+            # Following reads the stripes only: the blur of the rows they span.
+            band_top = _band_top(spec, p.blur_sigma_px)
+            blur = _blurred(image, spec, p, band_top)
             estimate = self._follow(blur, time_s, *self._prior)
+            if estimate is None and band_top > top:
+                blur = _blurred(image, spec, p, top)
+        else:
+            blur = _blurred(image, spec, p, top)
         if estimate is None:
             estimate = _detect(_roi_edges(image, blur, spec, p, top), blur, spec, time_s, p)
             self.full_frames += 1
