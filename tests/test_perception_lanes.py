@@ -175,6 +175,18 @@ def test_tracker_with_full_every_one_is_detect_lanes() -> None:
     assert tracker.full_frames == 4
 
 
+def test_tracker_is_reproducible() -> None:
+    """Two trackers on the same frames give the same borders bit for bit (the episode's observer makes a new
+    one every episode: an episode replayed with its seed sees the same lanes)."""
+    frames = _drift(14, 0.4, 1.9, seed=9)  # following, a refresh, and a crossed border handed over
+    runs = []
+    for _ in range(2):
+        tracker = lanes.LaneTracker(SPEC)
+        runs.append(([tracker.detect(img, 0.1 * k) for k, (_, img) in enumerate(frames)], tracker.full_frames))
+    assert runs[0] == runs[1]
+    assert 1 < runs[0][1] < len(frames)
+
+
 def test_tracker_rejects_a_bad_refresh_period() -> None:
     with pytest.raises(UserError, match="full_every"):
         lanes.LaneTracker(SPEC, full_every=0)

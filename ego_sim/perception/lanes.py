@@ -672,6 +672,12 @@ class LaneTracker:
     pipeline (Canny, Hough, the nearest painted line on each side). The prior skips Canny,
     the Hough transform and the choice among its lines.
 
+    Unlike the whole pipeline it keeps a dashed border whose dashes are too few for a Hough
+    line (a gap near the car, the line the car straddles in a lane change): through the
+    other border's vanishing point a dash far ahead still places it. The keeper then sees
+    both borders more often and settles in the new lane sooner (the paper campaign's slow
+    overtakes: one border only in 2-7 % of a lane change's frames instead of 12-20 %).
+
     Args:
         spec: the camera.
         params: detector tuning (:class:`LaneDetectorParams`).
