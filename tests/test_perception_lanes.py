@@ -132,6 +132,66 @@ def test_detect_lanes_other_camera() -> None:
     assert_on_road(est.right, -W / 2 - 0.3, 0.0, spec)
 
 
+# --------------------------------------------------------------------------- following the previous frame
+
+
+def _drift(n: int, start_m: float, end_m: float, seed: int) -> list[tuple[float, np.ndarray]]:
+    """``n`` frames of an ego drifting from ``start_m`` to ``end_m`` left of its lane's centre (10 Hz, 10 m/s)."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for k in range(n):
+        offset = start_m + (end_m - start_m) * k / max(n - 1, 1)
+        out.append((offset, render_road(SPEC, rng, ego_offset_m=offset, dash_phase_m=1.0 * k)))
+    return out
+
+
+def test_tracker_follows_the_borders_without_the_hough_transform() -> None:
+    tracker = lanes.LaneTracker(SPEC, full_every=10)
+    for offset, img in _drift(12, -0.4, 0.6, seed=5):
+        est = tracker.detect(img, 0.0)
+        assert_on_road(est.left, W / 2 - offset, 0.0)
+        assert_on_road(est.right, -W / 2 - offset, 0.0)
+    assert tracker.full_frames == 2  # the first frame, then the tenth after it
+
+
+def test_tracker_hands_a_crossed_border_to_the_full_pipeline() -> None:
+    """Drifting over the dashed line: it turns from the left border into the right one."""
+    tracker = lanes.LaneTracker(SPEC, full_every=1000)
+    for offset, img in _drift(12, 0.6, 2.4, seed=6):
+        est = tracker.detect(img, 0.0)
+        if offset < 1.2:  # the camera is over the ego lane
+            assert_on_road(est.left, W / 2 - offset, 0.0)
+            assert_on_road(est.right, -W / 2 - offset, 0.0)
+        elif offset > 1.9:  # ... and over the left lane, whose borders these are now
+            assert_on_road(est.left, 1.5 * W - offset, 0.0)
+            assert_on_road(est.right, W / 2 - offset, 0.0)
+    assert 1 < tracker.full_frames < 12
+
+
+def test_tracker_with_full_every_one_is_detect_lanes() -> None:
+    tracker = lanes.LaneTracker(SPEC, full_every=1)
+    for _, img in _drift(4, -0.3, 0.3, seed=7):
+        assert tracker.detect(img, 0.5) == lanes.detect_lanes(img, SPEC, 0.5)
+    assert tracker.full_frames == 4
+
+
+def test_tracker_is_reproducible() -> None:
+    """Two trackers on the same frames give the same borders bit for bit (the episode's observer makes a new
+    one every episode: an episode replayed with its seed sees the same lanes)."""
+    frames = _drift(14, 0.4, 1.9, seed=9)  # following, a refresh, and a crossed border handed over
+    runs = []
+    for _ in range(2):
+        tracker = lanes.LaneTracker(SPEC)
+        runs.append(([tracker.detect(img, 0.1 * k) for k, (_, img) in enumerate(frames)], tracker.full_frames))
+    assert runs[0] == runs[1]
+    assert 1 < runs[0][1] < len(frames)
+
+
+def test_tracker_rejects_a_bad_refresh_period() -> None:
+    with pytest.raises(UserError, match="full_every"):
+        lanes.LaneTracker(SPEC, full_every=0)
+
+
 # --------------------------------------------------------------------------- the same numbers, computed faster
 
 
@@ -224,6 +284,22 @@ def test_row_gradient_is_sobels_under_both_border_rules() -> None:
                 sy = cv2.Sobel(gray, cv2.CV_16S, 0, 1, ksize=3, borderType=border)[i].astype(np.int32)
                 want = max(want, int((np.abs(sx) + np.abs(sy)).max()))
             assert lanes._row_gradient(gray, dx, dy, i) == want
+
+
+@pytest.mark.parametrize("sigma_px", [1.6, 3.0])
+def test_a_followed_frame_blurs_the_rows_its_bands_read(sigma_px: float) -> None:
+    """:class:`lanes.LaneTracker` blurs a followed frame from ``_band_top`` down: every row a band reads is the
+    whole frame's blur."""
+    p = lanes.LaneDetectorParams(blur_sigma_px=sigma_px)
+    img = render_road(SPEC, np.random.default_rng(8), cars_xy_m=[(6.0, 0.0)])
+    whole = cv2.GaussianBlur(cv2.cvtColor(img, cv2.COLOR_RGB2GRAY), (0, 0), sigma_px)
+    rows, _, _ = lanes._band_rows(
+        SPEC.height_px, horizon_row(SPEC), p.refine_half_band_m, lanes._px_per_m_at_bottom(SPEC)
+    )
+    part = lanes._blurred(img, SPEC, p, lanes._band_top(SPEC, sigma_px))
+    first = int(rows[0])
+    np.testing.assert_array_equal(part[first:], whole[first:])
+    assert lanes._band_top(SPEC, sigma_px) > lanes._crop_row(SPEC, p.roi_half_width_m, sigma_px)
 
 
 def _dense_band_pixels(line: Line, blur: np.ndarray, vh: float, half_band_m: float, px_per_m: float) -> tuple:
