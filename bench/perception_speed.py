@@ -66,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
 
     def track_once() -> object:
         k = next(clock)
-        return tracker.update(centres[k % 10], 0.1 * k, ego_speed_mps=5.0)
+        return tracker.update(centres[k % 10], 0.1 * k, ego_speed_mps=5.0, azimuth_step_deg=lidar.azimuth_step_deg)
 
     track_ms = _per_call_ms(track_once, args.repeats)
 
@@ -76,7 +76,8 @@ def main(argv: list[str] | None = None) -> int:
     def chain_once() -> object:
         k = next(clock2)
         pts = scans[k % 10]
-        return tracker2.update(clusters.cluster(points.filter_points(pts), 0), 0.1 * k, ego_speed_mps=5.0)
+        found = clusters.cluster(points.filter_points(pts), 0)
+        return tracker2.update(found, 0.1 * k, ego_speed_mps=5.0, azimuth_step_deg=lidar.azimuth_step_deg)
 
     chain_ms = _per_call_ms(chain_once, args.repeats)
 
