@@ -53,10 +53,10 @@ def test_ttc_and_drac_of_an_approach_are_the_hand_worked_values(tmp_path: Path) 
     assert float(conflict.find("maxDRAC").get("value")) == s.max_drac_mps2  # type: ignore[union-attr]
 
 
-def test_without_an_output_dir_the_file_goes_to_a_temporary_dir_that_is_removed() -> None:
+def test_without_an_output_dir_the_file_is_a_temporary_one_that_is_removed() -> None:
     t = approach(None)
     assert t.ssm().conflicts == 1
-    assert not t._ssm_dir.exists()
+    assert not t._ssm_path.exists()
 
 
 def test_the_figures_are_there_only_after_close() -> None:
