@@ -10,7 +10,7 @@ from collections.abc import Sequence
 import pandas as pd
 
 from ego_sim.report.cells import esc
-from ego_sim.report.tables import Row, bands_in, frame, numbers
+from ego_sim.report.tables import Row, bands_in, columns_frame, numbers
 from ego_sim.types import CONFIG_REGIONS
 
 PERCEPTION_REGIONS: tuple[str, ...] = tuple(f"occupancy_accuracy_{r}" for r in CONFIG_REGIONS)
@@ -23,7 +23,7 @@ def perception_table(rows: Sequence[Row]) -> pd.DataFrame:
     Empty when no episode has perception figures (ground-truth campaigns).
     """
     columns = ["occupancy_accuracy", *PERCEPTION_REGIONS, "velocity_rmse_mps", "lane_offset_rms_m"]
-    df = frame(rows, ["status", "band", *columns])
+    df = columns_frame(rows, ["status", "band", *columns])
     df = df[df["status"] == "ok"]
     values = df[columns].apply(numbers).assign(band=df["band"])
     values = values[values[columns].notna().any(axis=1)]

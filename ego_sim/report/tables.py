@@ -142,6 +142,11 @@ def frame(rows: Iterable[Row], columns: Sequence[str] = ()) -> pd.DataFrame:
     return df.fillna("").astype(str)
 
 
+def columns_frame(rows: Iterable[Row], columns: Sequence[str]) -> pd.DataFrame:
+    """:func:`frame` of just ``columns`` (an episode row has about a hundred: a tenth of the cost)."""
+    return frame(({c: r.get(c, "") for c in columns} for r in rows), columns)
+
+
 def numbers(column: pd.Series) -> pd.Series:
     """A column of strings as floats; blanks, text and infinities become NaN (as :func:`as_float`)."""
     values = pd.to_numeric(column, errors="coerce")
@@ -180,9 +185,8 @@ _PAPER_COLUMNS = ("kind", "status", "band", "config", "ideal_action", "chosen_ac
 
 
 def _paper_frame(rows: Iterable[Row]) -> pd.DataFrame:
-    """:func:`frame` of just the :data:`_PAPER_COLUMNS` (a tenth of the cost of every column; the report
-    builds it nine times)."""
-    return frame(({c: r.get(c, "") for c in _PAPER_COLUMNS} for r in rows), _PAPER_COLUMNS)
+    """The :data:`_PAPER_COLUMNS` of the rows (the report builds this frame nine times)."""
+    return columns_frame(rows, _PAPER_COLUMNS)
 
 
 MIN_KM_FOR_RATE = 1.0

@@ -10,7 +10,7 @@ import pandas as pd
 
 from ego_sim.report import svg
 from ego_sim.report.cells import esc
-from ego_sim.report.tables import Row, as_float, frame, numbers
+from ego_sim.report.tables import Row, as_float, columns_frame, numbers
 
 OUTLIER_FACTOR = 5.0
 """An episode whose wall time exceeds this many times the median episode's is listed as an outlier."""
@@ -24,7 +24,7 @@ def timings(rows: Sequence[Row]) -> pd.DataFrame:
     """One row per episode: ``episode_id``, ``wall_time_s``, ``sim_time_s``, one column per stage of
     the ``timings_s`` column (``"stage=seconds;..."``; dotted names are parts of a stage) and
     :data:`UNTIMED`, the rest of the wall time [s]."""
-    df = frame(rows, ["episode_id", "wall_time_s", "sim_time_s", "timings_s"])
+    df = columns_frame(rows, ["episode_id", "wall_time_s", "sim_time_s", "timings_s"])
     stages = pd.DataFrame(
         [
             {name: as_float(value) for name, _, value in (item.partition("=") for item in text.split(";") if item)}
