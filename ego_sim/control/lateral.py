@@ -101,6 +101,7 @@ def error_jacobian(spec: CameraSpec, lane_width_m: float, *, step: float = 1e-3)
     return j
 
 
+@functools.lru_cache(maxsize=16)  # the same camera, road and car in every episode of a campaign: 0.35 ms each
 def lateral_gains(
     spec: CameraSpec,
     lane_width_m: float,
