@@ -23,6 +23,7 @@ from ego_sim.report.html import render
 from ego_sim.report.safety import safety_summary_text, write_safety_tables
 from ego_sim.report.tables import (
     is_table_file,
+    paper_figures,
     paper_summary_text,
     state_summary_text,
     write_paper_tables,
@@ -91,10 +92,11 @@ def build_report(out_dir: Path, *, export: bool = True) -> BuiltReport:
     rows = data.rows
     campaign = _record(data, "campaign.json", data.campaign) or {}
     policy = check_policy(_record(data, "policy.json", data.policy), data.where("policy.json"))
-    page = render(rows, campaign, policy, folder=out_dir)
+    paper = paper_figures(rows) if any(r.get("kind") == "paper" for r in rows) else None
+    page = render(rows, campaign, policy, folder=out_dir, paper=paper)
     texts = []
-    if any(r.get("kind") == "paper" for r in rows):
-        texts.append(paper_summary_text(rows))
+    if paper is not None:
+        texts.append(paper_summary_text(rows, paper))
     if any(r.get("kind") == "density" for r in rows):
         texts.append(density_summary_text(rows))
     texts.append(safety_summary_text(rows))
@@ -114,8 +116,8 @@ def build_report(out_dir: Path, *, export: bool = True) -> BuiltReport:
     if data.stored and export:
         export_folder(out_dir)
     tables: list[Path] = []
-    if any(r.get("kind") == "paper" for r in rows):
-        tables += write_paper_tables(out_dir, rows)
+    if paper is not None:
+        tables += write_paper_tables(out_dir, rows, paper)
     if any(r.get("kind") == "density" for r in rows):
         tables.append(write_density_table(out_dir, rows))
     if any(r.get("kind") == "state" for r in rows):

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ego_sim.provenance import KEYS as PROVENANCE_KEYS
 from ego_sim.report import compare, episodes, perception, safety, svg, sweep, timing
@@ -26,14 +26,17 @@ from ego_sim.report.tables import (
     OTHER,
     PAPER_CONFUSION,
     RATE_NOTE,
+    PaperFigures,
     Row,
     action_title,
-    band_summaries,
     bands_in,
     confusion,
-    scenario_table,
+    paper_figures,
 )
 from ego_sim.types import CONFIG_REGIONS
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 _CSS = """
 :root{--fg:#1b1f24;--muted:#5b6570;--line:#dde1e6;--bg:#fff;--accent:#2166ac}
@@ -103,13 +106,19 @@ _JS = """
 
 
 def render(
-    rows: Sequence[Row], campaign: dict[str, Any], policy: dict[str, Any] | None, *, folder: Path | None = None
+    rows: Sequence[Row],
+    campaign: dict[str, Any],
+    policy: dict[str, Any] | None,
+    *,
+    folder: Path | None = None,
+    paper: PaperFigures | None = None,
 ) -> str:
-    """The whole page. ``folder``: the campaign folder, where ``videos/<episode_id>.mp4`` are looked for."""
+    """The whole page. ``folder``: the campaign folder, where ``videos/<episode_id>.mp4`` are looked for;
+    ``paper``: the rows' :func:`~ego_sim.report.tables.paper_figures`, when the caller has them."""
     name = str(campaign.get("name") or (rows[0].get("campaign") if rows else "") or "campaign")
     body = [_header(rows, campaign, name)]
     if any(r.get("kind") == "paper" for r in rows):
-        body.append(_paper(rows))
+        body.append(_paper(rows, paper_figures(rows) if paper is None else paper))
     if any(r.get("kind") == "density" for r in rows):
         body.append(_density(rows))
     body.append(sweep.section(rows, campaign))
@@ -202,8 +211,8 @@ def _provenance(campaign: dict[str, Any]) -> str:
 # ----------------------------------------------------------------------------- paper campaign
 
 
-def _paper(rows: Sequence[Row]) -> str:
-    summaries = band_summaries(rows)
+def _paper(rows: Sequence[Row], figures: PaperFigures) -> str:
+    summaries = figures.bands
     head = (
         "<tr><th class=l>band</th><th>episodes</th><th>failed</th><th>correct</th>"
         f"<th>correct rate {CI}</th><th>paper rate</th><th>crashes</th>"
@@ -232,7 +241,7 @@ def _paper(rows: Sequence[Row]) -> str:
         "distance); with 0 failures in n episodes the upper bound is about 3/n.</p>",
         f'<div class="wide"><table id="bands"><thead>{head}</thead><tbody>{"".join(body)}</tbody></table></div>',
         f'<p class="muted">{_e(RATE_NOTE)}.</p>' if any(s.crashes_per_100km is None for s in summaries) else "",
-        _scenarios(rows),
+        _scenarios(figures.scenarios),
         "<h3>Confusion matrices (rows: ideal action, columns: chosen action)</h3>",
     ]
     for s in summaries:
@@ -272,9 +281,9 @@ def _paper(rows: Sequence[Row]) -> str:
     return "".join(out)
 
 
-def _scenarios(rows: Sequence[Row]) -> str:
-    """Correct and crashed episodes per configuration and band, as a small heat-map."""
-    table = scenario_table(rows)
+def _scenarios(table: pd.DataFrame) -> str:
+    """Correct and crashed episodes per configuration and band, as a small heat-map (``table``: their
+    :func:`~ego_sim.report.tables.scenario_table`)."""
     table = table[table["config"] != ""]
     if table.empty:
         return ""

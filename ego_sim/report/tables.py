@@ -355,8 +355,24 @@ def scenario_table(rows: Sequence[Row], kind: str = "paper") -> pd.DataFrame:
     return table
 
 
-def write_paper_tables(out_dir: Path, rows: Sequence[Row]) -> list[Path]:
-    """``confusion_<band>.csv``, ``bands.csv``, ``crashes.csv`` and ``scenarios.csv``."""
+@dataclass(frozen=True, slots=True)
+class PaperFigures:
+    """A paper campaign's figures per band and per scenario, which the page, the tables and the printed
+    summary each show: worked out once (pandas takes about 9 ms for them even on 32 episodes)."""
+
+    bands: list[BandSummary]
+    scenarios: pd.DataFrame
+
+
+def paper_figures(rows: Sequence[Row]) -> PaperFigures:
+    """:func:`band_summaries` and :func:`scenario_table` of the paper episodes among ``rows``."""
+    return PaperFigures(band_summaries(rows), scenario_table(rows))
+
+
+def write_paper_tables(out_dir: Path, rows: Sequence[Row], figures: PaperFigures | None = None) -> list[Path]:
+    """``confusion_<band>.csv``, ``bands.csv``, ``crashes.csv`` and ``scenarios.csv`` (``figures``: the
+    rows' :func:`paper_figures`, when the caller has them)."""
+    figures = paper_figures(rows) if figures is None else figures
     written = []
     for band in bands_in(r for r in rows if r.get("kind") == "paper"):
         m = confusion(rows, band)
@@ -367,7 +383,7 @@ def write_paper_tables(out_dir: Path, rows: Sequence[Row]) -> list[Path]:
                 [[action_title(a), *counts] for a, counts in zip(m.rows, m.counts, strict=True)],
             )
         )
-    summaries = band_summaries(rows)
+    summaries = figures.bands
     types = crash_types_in(r for r in rows if r.get("kind") == "paper")
     header = [
         "band",
@@ -418,7 +434,7 @@ def write_paper_tables(out_dir: Path, rows: Sequence[Row]) -> list[Path]:
             [[s.band, t, s.crashes[t]] for s in summaries for t in types],
         )
     )
-    written.append(write_frame(out_dir / "scenarios.csv", scenario_table(rows)))
+    written.append(write_frame(out_dir / "scenarios.csv", figures.scenarios))
     return written
 
 
@@ -427,12 +443,13 @@ def _rate_and_interval(share: Share) -> tuple[float | None, float | None, float 
     return rounded(share.rate), rounded(low), rounded(high)
 
 
-def paper_summary_text(rows: Sequence[Row]) -> str:
-    """The end-of-run comparison with the paper: correct rate, crashes, confusion matrices.
+def paper_summary_text(rows: Sequence[Row], figures: PaperFigures | None = None) -> str:
+    """The end-of-run comparison with the paper: correct rate, crashes, confusion matrices (``figures``:
+    the rows' :func:`paper_figures`, when the caller has them).
 
     Every rate carries its Wilson 95 % interval in brackets.
     """
-    summaries = band_summaries(rows)
+    summaries = band_summaries(rows) if figures is None else figures.bands
     if not summaries:
         return ""
     lines = [
