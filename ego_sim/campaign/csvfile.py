@@ -37,14 +37,15 @@ TextRow = dict[str, str]
 def atomic_file(path: Path) -> Iterator[IO[str]]:
     """Write ``path`` through a temporary file beside it, renamed over it once complete.
 
-    A reader sees the old file or the new one, never a part; a kill leaves the old one.
+    A reader sees the old file or the new one, never a part; a kill leaves the old one. The file is
+    not fsync'ed: every file written so is an export of the folder's store or a table built from it,
+    which ``ego-sim report`` writes again, and the store itself is synced at every commit (an fsync
+    per file cost 3-4 ms of wall time each on ext4, 14 files at the end of a campaign).
     """
     tmp = path.with_name(path.name + ".tmp")
     try:
         with tmp.open("w", newline="", encoding="utf-8") as f:
             yield f
-            f.flush()
-            os.fsync(f.fileno())
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
