@@ -419,8 +419,8 @@ def _same(value: object, default: object) -> bool:
             return float(str(value)) == float(default)
         except ValueError:
             return False
-    if isinstance(default, Path):
-        return Path(str(value)).resolve() == default.resolve()
+    if isinstance(default, Path):  # the same text names the same file, without the file system's answer
+        return str(value) == str(default) or Path(str(value)).resolve() == default.resolve()
     return str(value) == str(default)
 
 
