@@ -349,14 +349,19 @@ def test_bad_camera_spec_is_a_user_error(world: World, spec: CameraSpec) -> None
 # ------------------------------------------------------------------------------- reuse
 
 
-def _observe_run(world: World, observer: SensorObserver, x0_m: float, steps: int) -> list[bytes]:
-    """Mirror two cars, observe, step: every frame, scan, lane estimate and track list, as bytes."""
+def _observe_run(world: World, observer: SensorObserver, x0_m: float, steps: int, crowd: int = 0) -> list[bytes]:
+    """Mirror two cars (and ``crowd`` more arriving ahead in the left lane, one every 5 steps), observe,
+    step: every frame, scan, lane estimate and track list, as bytes."""
     out = []
     for k in range(steps):
         t = 0.05 * k
         cars = [
             VehicleState("lead", x0_m + 16.0 + 5.0 * t, -4.8, 0.0, 5.0, 4.5, 1.8, 0),
             VehicleState("left", x0_m - 6.0 + 9.0 * t, -1.6, 0.0, 9.0, 4.5, 1.8, 1),
+            *[
+                VehicleState(f"c{i}", x0_m + 25.0 + 9.0 * i + 7.0 * t, -1.6, 0.0, 7.0, 4.5, 1.8, 1)
+                for i in range(min(k // 5, crowd))
+            ],
         ]
         world.mirror(cars)
         obs = observer.observe(t, world.ego_pose(), cars)
@@ -391,3 +396,20 @@ def test_reset_world_and_restarted_observer_see_what_new_ones_see() -> None:
         observer.close()
     assert len(fresh) == 4 * 15
     assert reused == fresh
+
+
+def test_sensors_on_a_pool_that_grows_see_what_they_see_on_one_big_enough() -> None:
+    """Growing the pool recompiles the model under the camera's render context and the lidar's caches:
+    they rebuild on the new one and see what they would have seen, bit for bit."""
+    cam, lid = CameraSpec(), LidarSpec()
+    start = EgoPose(80.0, -4.8, 0.0, 8.0, 0.0, 4.5, 1.8)
+    seen = {}
+    for pool_size in (1, 8):
+        world = World(ROAD, ego_start=start, camera=cam, lidar=lid, pool_size=pool_size)
+        observer = SensorObserver(world, cam, lid, seed=3)
+        try:
+            seen[pool_size] = _observe_run(world, observer, 80.0, 30, crowd=5)
+        finally:
+            observer.close()
+        assert world.pool_size == 8  # a pool of 1 grew at steps 0, 5 and 15, between frames
+    assert seen[1] == seen[8]

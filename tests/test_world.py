@@ -329,14 +329,56 @@ def test_controls_held_across_a_reset_are_applied_again() -> None:
     assert fresh.ego_pose().speed_mps > 9.0  # it did speed up from 7.5 m/s toward 12
 
 
-def test_reset_after_the_pool_grew_compiles_the_first_size_again() -> None:
+def test_reset_keeps_a_grown_pool_and_is_a_fresh_world_of_its_size() -> None:
     world = World(ROAD, ego_start=start(), pool_size=2)
     world.mirror([car(f"c{i}", 40.0 + 10 * i) for i in range(3)])
     assert world.pool_size == 4
-    world.reset(start(x_m=200.0))
-    assert world.pool_size == 2
+    generation = world._mj().generation
+    again = start(x_m=200.0, heading_rad=0.02)
+    world.reset(again)
+    assert world.pool_size == 4
+    assert world._mj().generation == generation  # the sensors' GL context and caches stay valid
     assert world.pool_slots() == {}
-    assert _play(world, 215.0) == _play(World(ROAD, ego_start=start(x_m=200.0), pool_size=2), 215.0)
+    fresh = World(ROAD, ego_start=again, pool_size=4)
+    a, b = _model_arrays(world), _model_arrays(fresh)
+    assert [k for k in a if not np.array_equal(a[k], b[k])] == []
+    assert _play(world, 215.0) == _play(fresh, 215.0)
+
+
+def _arrivals(world: World, lead_x_m: float) -> list[bytes]:
+    """Cars arrive in the next lane one by one (up to 9 cars at once: a pool of 1 grows to 2, 4, 8, 16) and
+    the first of them leaves, while the ego weaves and runs into the lead car (touching it from the 35th
+    step to the 45th: the pool grows to 8 in between): every step's qpos, qvel and contacts, as bytes."""
+    out = []
+    for k in range(90):
+        t = k * STEP_S
+        others = [car(f"c{i}", lead_x_m - 30.0 + 12.0 * i + 11.0 * t, -1.6) for i in range(min(k // 9, 9))]
+        world.mirror([car("lead", lead_x_m + 6.0 * t), *others[k // 45 :]])
+        world.step(Controls(12.0, 0.04 * math.sin(k / 6)), STEP_S)
+        d = world._data
+        out += [d.qpos.tobytes(), d.qvel.tobytes(), repr(world.ego_contacts()).encode()]
+    return out
+
+
+@pytest.mark.parametrize("reused", [False, True])
+def test_a_pool_that_grows_drives_as_one_big_enough_from_the_start(reused: bool) -> None:
+    """Growing recompiles the scene; the ego's trajectory and contacts are those of a world whose pool
+    never had to grow, bit for bit, and so is the model (boxes, dashes, constants MuJoCo derives from
+    the start pose). Also on a reset world, whose start pose is not the one it was made at."""
+    begin = start(x_m=20.0, speed_mps=12.0, heading_rad=0.013)
+    if reused:
+        grown = World(ROAD, ego_start=start(x_m=300.0, heading_rad=-0.2), pool_size=1)
+        _play(grown, 315.0)  # two cars: the pool grows to 2 at the other start
+        grown.reset(begin)
+    else:
+        grown = World(ROAD, ego_start=begin, pool_size=1)
+    big = World(ROAD, ego_start=begin, pool_size=16)
+    a, b = _arrivals(grown, 35.0), _arrivals(big, 35.0)
+    assert grown.pool_size == 16
+    assert a == b
+    assert sum(contacts != b"[]" for contacts in a[2::3]) > 10  # the ego touched the lead car
+    ma, mb = _model_arrays(grown), _model_arrays(big)
+    assert [k for k in ma if not np.array_equal(ma[k], mb[k])] == []
 
 
 def test_steps_that_skip_the_contact_check_far_from_traffic_change_nothing(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -129,7 +129,7 @@ class World:
         road: RoadGeometry,
         *,
         ego_start: EgoPose,
-        pool_size: int = 24,
+        pool_size: int = 4,
         physics_dt_s: float = 0.005,
         camera: CameraSpec | None = None,
         lidar: LidarSpec | None = None,
@@ -154,8 +154,9 @@ class World:
         self._free: list[int] = []
         self._contacts: dict[str, Contact] = {}
         self._target_time_s = 0.0
-        self._first_pool_size = pool_size
+        self._start = ego_start
         self._build(pool_size, ego_start)
+        self._empty_pool(ego_start)
         self._set_initial_state(ego_start)
 
     def reset(self, ego_start: EgoPose) -> None:
@@ -168,14 +169,11 @@ class World:
         ``qpos0`` the solver scales by, in the last bits of a double): they are derived again
         here from the initial pose the compiler would have written, with ``mj_setConst`` and,
         for the mean inertia, the compiler's own sum.
-        A world whose pool grew past its first size compiles anew at that size.
+        A world whose pool grew keeps its size (a fresh world of that size is the same bit for bit:
+        the parked bodies change nothing in the ego's physics), so a later episode with as many cars
+        need not grow it again, and the sensors keep what they built on it.
         """
-        if self.pool_size != self._first_pool_size:
-            self._slot_of, self._id_of, self._contacts = {}, {}, {}
-            self._build(self._first_pool_size, ego_start)
-            self._generation += 1
-            self._set_initial_state(ego_start)
-            return
+        self._start = ego_start
         m, d = self._model, self._data
         pos, quat = _compiled_pose(ego_start)
         m.body_pos[self._ego_body] = pos
@@ -196,17 +194,7 @@ class World:
             total += float(d.M[m.M_rowadr[i] + m.M_rownnz[i] - 1])
         m.stat.meaninertia = total / m.nv
         mujoco.mj_resetData(m, d)
-        self._slot_of, self._id_of, self._contacts = {}, {}, {}
-        self._boxes_xyr.clear()
-        self._forget_mirrored()
-        self._size_lw_list = [(0.0, 0.0)] * self.pool_size
-        self._free = list(range(self.pool_size))
-        heapq.heapify(self._free)
-        for slot in range(self.pool_size):
-            self._park(slot)
-        self._dash_first = -1
-        self._place_dashes(ego_start.x_m)
-        self._dirty = True
+        self._empty_pool(ego_start)
         self._set_initial_state(ego_start)
 
     # ------------------------------------------------------------------ build
@@ -241,9 +229,6 @@ class World:
         if np.hypot(*m.geom_pos[self._chassis_geom, 0:2]) > 0:
             raise RuntimeError("the chassis geom must sit on the ego body's vertical axis")
         self._chassis_half = (chx, chy, math.hypot(chx, chy))
-        # Each mirrored box's centre x, y and half extents along x and y of its footprint [m].
-        self._boxes_xyr: list[tuple[float, float, float, float]] = []
-        self._forget_mirrored()
         self._ego_cam = int(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, "ego_cam"))
         self._topdown_cam = int(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, "topdown"))
         self._lidar_site = int(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "lidar"))
@@ -258,21 +243,29 @@ class World:
         self._qpos = d.qpos  # the free joint's qpos[0:7] and qvel[0:6] come first: the ego is the first body
         self._qvel = d.qvel
         self._mocap_quat = d.mocap_quat
-        self._size_lw_list = [(0.0, 0.0)] * pool_size  # each slot's box now [m]
         g = self._pool_geom
         self._pool_compiled: tuple[np.ndarray, np.ndarray, np.ndarray] = (
             m.geom_size[g].copy(),
             m.geom_aabb[g].copy(),
             m.geom_rbound[g].copy(),
         )
-        self._free = list(range(pool_size))
-        heapq.heapify(self._free)
-        for slot in range(pool_size):
-            self._park(slot)
         self._dash_geom = np.array(
             [[gid(f"dash_{k}_{i}") for i in range(scene.DASH_SLOTS)] for k in range(self.road.n_lanes - 1)],
             dtype=np.int64,
         ).reshape(-1, scene.DASH_SLOTS)
+        self._dirty = True
+
+    def _empty_pool(self, ego_start: EgoPose) -> None:
+        """No car mirrored, every pool body parked, the dashes around the ego at ``ego_start``."""
+        self._slot_of, self._id_of, self._contacts = {}, {}, {}
+        # Each mirrored box's centre x, y and half extents along x and y of its footprint [m].
+        self._boxes_xyr: list[tuple[float, float, float, float]] = []
+        self._forget_mirrored()
+        self._size_lw_list = [(0.0, 0.0)] * self.pool_size  # each slot's box now [m]
+        self._free = list(range(self.pool_size))
+        heapq.heapify(self._free)
+        for slot in range(self.pool_size):
+            self._park(slot)
         self._dash_first = -1
         self._place_dashes(ego_start.x_m)
         self._dirty = True
@@ -318,35 +311,33 @@ class World:
         self._target_time_s = float(d.time)
 
     def _grow(self, pool_size: int) -> None:
-        """Recompile with a bigger pool, carrying over the ego's state and the mirrored cars."""
+        """Recompile with a bigger pool and carry the state over: the world goes on as one that started
+        with ``pool_size`` bodies would, bit for bit.
+
+        The scene is compiled at the episode's start pose, so the constants MuJoCo derives from the
+        initial pose (see :meth:`reset`) are the first model's. The new bodies come after the old ones
+        (bodies, geoms and mocap bodies keep their ids) and wait parked; each car keeps its slot.
+        """
         old_m, old_d = self._model, self._data
-        old_slots = dict(self._slot_of)
-        rows = [
-            (
-                vid,
-                old_d.mocap_pos[self._pool_mocap[k]].copy(),
-                old_d.mocap_quat[self._pool_mocap[k]].copy(),
-                old_m.geom_size[self._pool_geom[k]].copy(),
-            )
-            for vid, k in old_slots.items()
-        ]
-        pose = self.ego_pose()
-        self._build(pool_size, pose)
+        old_size = self.pool_size
+        self._build(pool_size, self._start)
         m, d = self._model, self._data
+        # What the world (boxes resized and switched on, dashes moved) and the sensors (the ego
+        # camera mounted) changed in the model since it was compiled.
+        ng, nb = old_m.ngeom, old_m.nbody
+        for name in ("geom_pos", "geom_size", "geom_aabb", "geom_rbound", "geom_group", "geom_contype"):
+            getattr(m, name)[:ng] = getattr(old_m, name)
+        m.body_contype[:nb] = old_m.body_contype
+        m.cam_pos[:], m.cam_quat[:], m.cam_fovy[:] = old_m.cam_pos, old_m.cam_quat, old_m.cam_fovy
         d.time = old_d.time
-        d.qpos[:] = old_d.qpos
-        d.qvel[:] = old_d.qvel
-        d.act[:] = old_d.act
-        d.ctrl[:] = old_d.ctrl
-        d.qacc_warmstart[:] = old_d.qacc_warmstart
-        self._slot_of, self._id_of = {}, {}
-        for vid, pos, quat, size in rows:
-            k = heapq.heappop(self._free)
-            self._slot_of[vid], self._id_of[k] = k, vid
-            d.mocap_pos[self._pool_mocap[k]] = pos
-            d.mocap_quat[self._pool_mocap[k]] = quat
-            self._resize(np.array([k]), size[None, 0] * 2, size[None, 1] * 2)
-            self._set_active(np.array([k]), on=True)
+        for name in ("qpos", "qvel", "act", "ctrl", "qacc_warmstart"):
+            getattr(d, name)[:] = getattr(old_d, name)
+        d.mocap_pos[: old_m.nmocap] = old_d.mocap_pos
+        d.mocap_quat[: old_m.nmocap] = old_d.mocap_quat
+        self._size_lw_list = self._size_lw_list + [(0.0, 0.0)] * (pool_size - old_size)
+        for slot in range(old_size, pool_size):
+            self._park(slot)
+            heapq.heappush(self._free, slot)
         mujoco.mj_forward(m, d)
         self._generation += 1
 
