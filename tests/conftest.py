@@ -82,19 +82,22 @@ def episodes_of() -> Callable[[Path], list[dict[str, str]]]:
 
 
 def spawned_children(parent: int) -> list[int]:
-    """Pids of the campaign worker processes started by ``parent``."""
-    pids = []
+    """Pids of the campaign worker processes of ``parent``: started by it, or forked by its fork server."""
+    processes = {}  # pid -> (parent pid, command line)
     for entry in Path("/proc").iterdir():
         if not entry.name.isdigit():
             continue
         try:
             ppid = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
-            cmdline = (entry / "cmdline").read_bytes()
+            processes[int(entry.name)] = (ppid, (entry / "cmdline").read_bytes())
         except (OSError, IndexError, ValueError):
             continue
-        if ppid == parent and b"executors import serve" in cmdline:
-            pids.append(int(entry.name))
-    return pids
+    servers = {pid for pid, (ppid, cmdline) in processes.items() if ppid == parent and b"import fork_server" in cmdline}
+    return sorted(
+        pid
+        for pid, (ppid, cmdline) in processes.items()
+        if (ppid == parent and b"executors import serve" in cmdline) or ppid in servers
+    )
 
 
 @pytest.fixture

@@ -8,7 +8,10 @@ from __future__ import annotations
 
 import csv
 import os
+import signal
+import socket
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -114,3 +117,151 @@ def test_a_worker_killed_mid_episode_leaves_no_temporary_files(tmp_path: Path, m
     finally:
         executors._stop(slot)
     assert list(tmp_path.iterdir()) == []
+
+
+# ----------------------------------------------------------------------------- the fork server
+
+
+def _episode(name: str, duration_s: float = 3.0) -> EpisodeSpec:
+    return EpisodeSpec(
+        config="FTFT", band="slow", duration_s=duration_s, perception="ground_truth", rules=DEFAULT_RULES,
+        labels=(("episode_id", name),),
+    )  # fmt: skip
+
+
+def _ours_running() -> list[int]:
+    """Pids of this process's workers and fork servers still running or unreaped (their children included)."""
+    me = os.getpid()
+    found: dict[int, int] = {}  # pid -> parent pid
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                if b"ego_sim.campaign.executors" in (entry / "cmdline").read_bytes():
+                    found[int(entry.name)] = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, IndexError, ValueError):
+                continue
+    return sorted(pid for pid, ppid in found.items() if ppid == me or found.get(ppid) == me)
+
+
+def _run(executor: executors.LocalExecutor, episodes: list[EpisodeSpec]) -> list[dict[str, str]]:
+    rows = dict(executor.run(episodes))
+    return [{k: str(v) for k, v in rows[i].items() if k not in WALL_CLOCK_COLUMNS} for i in range(len(episodes))]
+
+
+@pytest.fixture
+def scratch(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """This test's TMPDIR, where the workers' scratch directories go."""
+    monkeypatch.setenv("TMPDIR", str(tmp_path))
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    return tmp_path
+
+
+@pytest.mark.slow
+def test_forked_workers_are_replaced_after_max_episodes_and_give_the_rows_of_fresh_ones(
+    scratch: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    episodes = [_episode("a"), _episode("b"), _episode("c")]
+    forked = executors.LocalExecutor(workers=1, max_episodes_per_worker=1)
+    rows = _run(forked, episodes)
+    assert [r["status"] for r in rows] == ["ok"] * 3
+    assert len(set(forked.worker_pids)) == 3
+    assert all(isinstance(p, executors._Forked) for p in forked._started)
+    monkeypatch.setattr(executors, "_FORKING", False)
+    fresh = executors.LocalExecutor(workers=2)
+    assert _run(fresh, episodes) == rows
+    assert not any(isinstance(p, executors._Forked) for p in fresh._started)
+    assert _ours_running() == []
+    assert list(scratch.iterdir()) == []
+
+
+@pytest.mark.slow
+def test_a_forked_worker_killed_mid_episode_gives_the_died_row_with_its_signal(scratch: Path) -> None:
+    executor = executors.LocalExecutor(workers=1)
+    executor.start_workers(2)
+    (pid,) = executor.worker_pids
+    assert int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[1]) != os.getpid()  # the server's
+
+    def kill_once_running() -> None:
+        deadline = time.monotonic() + 120.0
+        while not list(scratch.glob("**/ego_sim_ssm_*")) and time.monotonic() < deadline:
+            time.sleep(0.02)
+        os.kill(pid, signal.SIGKILL)
+
+    killer = threading.Thread(target=kill_once_running)
+    killer.start()
+    rows = _run(executor, [_episode("long", duration_s=3600.0), _episode("next")])
+    killer.join()
+    assert [r["error"] for r in rows] == ["worker process died (killed by SIGKILL)", ""]
+    assert len(executor.worker_pids) == 2  # a new worker for the next episode
+    assert _ours_running() == []
+    assert list(scratch.iterdir()) == []
+
+
+@pytest.mark.slow
+def test_a_forked_worker_past_its_timeout_is_killed(scratch: Path) -> None:
+    executor = executors.LocalExecutor(workers=1, episode_timeout_s=0.5)
+    rows = _run(executor, [_episode("long", duration_s=3600.0), _episode("next")])
+    assert [r["error"] for r in rows] == ["timed out after 0.5 s wall time", ""]
+    assert all(isinstance(p, executors._Forked) for p in executor._started)
+    assert _ours_running() == []
+    assert list(scratch.iterdir()) == []
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "server_code",
+    [
+        "import sys; sys.exit(3)",  # a server that cannot start
+        # A server with a thread at fork time, which it refuses.
+        "import threading, time; threading.Thread(target=time.sleep, args=(30,), daemon=True).start(); "
+        + executors._SERVER_CODE,
+    ],
+    ids=["exits", "threads"],
+)
+def test_workers_start_as_fresh_interpreters_when_the_fork_server_fails(
+    server_code: str, scratch: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(executors, "_SERVER_CODE", server_code)
+    executor = executors.LocalExecutor(workers=2)
+    executor.start_workers(3)
+    rows = _run(executor, [_episode("a"), _episode("b"), _episode("c")])
+    assert [r["status"] for r in rows] == ["ok"] * 3
+    assert not any(isinstance(p, executors._Forked) and p.pid is not None for p in executor._started)
+    assert len(executor.worker_pids) == 2
+    assert _ours_running() == []
+    assert list(scratch.iterdir()) == []
+
+
+@pytest.mark.slow
+def test_workers_go_on_when_the_fork_server_dies(scratch: Path) -> None:
+    executor = executors.LocalExecutor(workers=1, max_episodes_per_worker=1)
+    executor.start_workers(2)
+    (orphan,) = executor.worker_pids
+    assert executor._server is not None
+    executor._server.process.kill()
+    rows = _run(executor, [_episode("a"), _episode("b")])
+    assert [r["status"] for r in rows] == ["ok"] * 2  # the orphan's episode, then a fresh interpreter's
+    assert orphan in executor.worker_pids
+    assert not isinstance(executor._started[1], executors._Forked)
+    deadline = time.monotonic() + 10.0  # the orphan ends once told to; whoever adopted it reaps it
+    while Path(f"/proc/{orphan}").exists() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert _ours_running() == []
+    assert list(scratch.iterdir()) == []
+
+
+def test_the_fork_server_forks_with_no_thread_but_its_own() -> None:
+    server = executors._ForkServer({**os.environ, **executors.worker_env()})
+    ours, theirs = socket.socketpair()
+    try:
+        process = server.fork(theirs, Path(tempfile.gettempdir()))
+        theirs.close()
+        assert process is not None
+        assert process.pid is not None
+        assert os.listdir(f"/proc/{server.process.pid}/task") == [str(server.process.pid)]
+        assert os.listdir(f"/proc/{process.pid}/task") == [str(process.pid)]
+        ours.close()  # the worker's connection ends: it exits
+        assert process.wait(30) == 0
+    finally:
+        server.close()
+    assert server.process.returncode == 0

@@ -6,19 +6,32 @@ timeout, its worker process dies) it comes back as a row, with ``status = failed
 the reason in ``error``; the campaign goes on.
 
 libsumo allows one simulation per process, so every worker process runs its episodes
-one after another. Local workers are fresh interpreters (``python -c``) that import
-ego_sim and nothing of the caller's: forking a process that has already imported
-libsumo or MuJoCo's GL context is unsafe, and multiprocessing's ``spawn`` and
-``forkserver`` import the caller's main script again in each worker, where a
-script that calls ``run_campaign`` without an ``if __name__ == "__main__":``
-guard starts its campaign anew and the worker dies.
+one after another. Local workers import ego_sim and nothing of the caller's: forking the
+caller is unsafe (it may run threads, or hold a SUMO simulation or a GL context, besides
+ProbLog and pandas that a worker does not need), and multiprocessing's ``spawn`` and
+``forkserver`` import the caller's main script again in each worker, where a script that
+calls ``run_campaign`` without an ``if __name__ == "__main__":`` guard starts its campaign
+anew and the worker dies.
+
+So the executor starts a fork server (:func:`fork_server`), a fresh interpreter (``python -c``,
+the caller's ``sys.path``, :func:`worker_env`) that imports once what every episode needs
+(ego_sim.episode, ego_sim.traffic.sim, ego_sim.world.world: libsumo, MuJoCo with its GL
+library loaded, numpy) and then forks one worker per request. Forking it is safe: it has
+started no thread (it checks ``/proc/self/task`` before each fork and refuses otherwise), no
+SUMO simulation and no GL context; each worker opens its own after the fork. A worker is the
+server's child: the server reaps it and reports its exit status to the parent, which signals
+it through a pidfd. Without the server (not Linux, the server could not start, refused or
+died) each worker is a fresh interpreter of its own, importing everything itself, as the
+episode child of a Dask worker always is.
 """
 
 from __future__ import annotations
 
 import contextlib
+import logging
 import multiprocessing.connection
 import os
+import select
 import shutil
 import signal
 import socket
@@ -27,6 +40,7 @@ import sys
 import tempfile
 import threading
 import time
+import traceback
 from collections import deque
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -37,6 +51,8 @@ from ego_sim.campaign import worker
 from ego_sim.campaign.worker import Row, failed_row, run_one
 from ego_sim.errors import UserError
 from ego_sim.spec import EpisodeSpec
+
+_log = logging.getLogger(__name__)
 
 
 class Executor(Protocol):
@@ -83,19 +99,55 @@ _WORKER_CODE = (
     "import sys; sys.path[:] = sys.argv[2:]; from ego_sim.campaign.executors import serve; serve(int(sys.argv[1]))"
 )
 
+# The fork server's whole main program: the parent's import path, then fork workers on the
+# requests of the control socket whose descriptor is argv[1].
+_SERVER_CODE = (
+    "import sys; sys.path[:] = sys.argv[2:]; "
+    "from ego_sim.campaign.executors import fork_server; fork_server(int(sys.argv[1]))"
+)
 
 _SCRATCH_PREFIX = "ego_sim_worker_"
 
+# Linux >= 5.3 (Python's os.pidfd_open): a pidfd names one process for good, so the parent's
+# SIGKILL through it cannot reach a process that was given the same pid after the worker was reaped.
+_FORKING = hasattr(os, "pidfd_open")
+
+_FORK_WAIT_S = 60.0
+"""How long the parent waits for the fork server to fork a worker it asked for (the server's
+imports come first) before it gives up on the server and starts workers as fresh interpreters [s]."""
+
+
+class _Process(Protocol):
+    """What the executor uses of a worker process: these names of :class:`subprocess.Popen`'s."""
+
+    @property
+    def pid(self) -> int | None: ...
+
+    @property
+    def returncode(self) -> int | None: ...
+
+    def poll(self) -> int | None: ...
+
+    def kill(self) -> None: ...
+
+    def wait(self, timeout: float | None = None) -> int | None: ...
+
+
+def _scratch_and_sockets() -> tuple[Path, socket.socket, socket.socket]:
+    """A worker's scratch directory (see :func:`_start_worker`), the parent's and the worker's end of its socket."""
+    scratch = Path(tempfile.mkdtemp(prefix=_SCRATCH_PREFIX))
+    ours, theirs = socket.socketpair()
+    return scratch, ours, theirs
+
 
 def _start_worker(env: dict[str, str]) -> _Slot:
-    """A worker process, the parent's end of its connection and the worker's scratch directory.
+    """A worker process started as a fresh interpreter, the parent's end of its connection and its scratch directory.
 
     The worker's temporary files (SUMO's SSM output of each episode) go to a directory of the
     parent's (``TMPDIR``), removed when the worker is stopped: a worker killed mid-episode (its
     timeout, a crash, Ctrl-C) cannot clean up after itself.
     """
-    scratch = Path(tempfile.mkdtemp(prefix=_SCRATCH_PREFIX))
-    ours, theirs = socket.socketpair()
+    scratch, ours, theirs = _scratch_and_sockets()
     try:
         process = subprocess.Popen(
             [sys.executable, "-c", _WORKER_CODE, str(theirs.fileno()), *sys.path],
@@ -112,19 +164,254 @@ def _start_worker(env: dict[str, str]) -> _Slot:
     return _Slot(process=process, conn=multiprocessing.connection.Connection(ours.detach()), scratch=scratch)
 
 
-def serve(fd: int) -> None:
-    """A worker process's main: serve episodes on the connected socket ``fd`` (see :func:`_worker_main`)."""
-    os.set_inheritable(fd, False)  # a process the episode starts (netconvert) must not hold the socket open
+def _fork_worker(server: _ForkServer) -> _Slot | None:
+    """A worker the fork server is asked for, as :func:`_start_worker`'s; None if the server has ended."""
+    scratch, ours, theirs = _scratch_and_sockets()
+    try:
+        process = server.fork(theirs, scratch)
+    finally:
+        theirs.close()  # the server holds it now: once the worker is gone, the parent's end reads EOF
+    if process is None:
+        ours.close()
+        shutil.rmtree(scratch, ignore_errors=True)
+        return None
+    return _Slot(process=process, conn=multiprocessing.connection.Connection(ours.detach()), scratch=scratch)
+
+
+class _ForkServer:
+    """The parent's end of the fork server (:func:`fork_server`), a fresh interpreter started as a worker is.
+
+    The server's reports come over the control socket, read when a :class:`_Forked` needs one.
+    Once the server has ended (it could not start, refused to fork, died or was closed), :meth:`fork`
+    returns None and the workers it had not forked yet never start.
+    """
+
+    def __init__(self, env: dict[str, str]) -> None:
+        ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)  # one message, one report
+        try:
+            self.process = subprocess.Popen(
+                [sys.executable, "-c", _SERVER_CODE, str(theirs.fileno()), *sys.path],
+                pass_fds=(theirs.fileno(),),
+                stdin=subprocess.DEVNULL,
+                env=env,
+            )
+        except BaseException:
+            ours.close()
+            raise
+        finally:
+            theirs.close()
+        self.env = env
+        self.alive = True
+        self._control = ours
+        self._unforked: deque[_Forked] = deque()  # asked for, in the order asked: the server forks in that order
+        self._forked: dict[int, _Forked] = {}  # by pid, until the server reports its exit
+
+    def fork(self, theirs: socket.socket, scratch: Path) -> _Forked | None:
+        """Ask for a worker serving ``theirs``, ``scratch`` its ``TMPDIR``; forked once the server has imported."""
+        if not self.alive:
+            return None
+        try:
+            socket.send_fds(self._control, [os.fsencode(scratch)], [theirs.fileno()])
+        except OSError:
+            self._end("ended")
+            return None
+        process = _Forked(self)
+        self._unforked.append(process)
+        return process
+
+    def take_report(self, timeout_s: float) -> None:
+        """Take the server's next report, waiting up to ``timeout_s`` for it [s]."""
+        if not self.alive or not select.select([self._control], [], [], max(timeout_s, 0.0))[0]:
+            return
+        try:
+            data, fds, _, _ = socket.recv_fds(self._control, 256, 1)
+        except OSError:
+            data, fds = b"", []
+        kind, _, rest = data.decode().partition(" ")
+        if kind == "started":
+            process = self._unforked.popleft()
+            process.started(int(rest), fds[0])
+            self._forked[int(rest)] = process
+        elif kind == "exited":
+            pid, status = (int(x) for x in rest.split())
+            self._forked.pop(pid).exited(os.waitstatus_to_exitcode(status))
+        else:  # the end of the connection: the server has exited
+            self._end(f"refused to fork: {rest}" if kind == "refused" else "ended")
+
+    def close(self) -> None:
+        """End the server (at the end of its control connection it exits); its workers are stopped first."""
+        if self.alive:
+            self._end("")
+
+    def _end(self, reason: str) -> None:
+        self.alive = False
+        self._control.close()
+        _join(self.process, timeout_s=5)
+        if self.process.poll() is None:
+            self.process.kill()
+            _join(self.process, timeout_s=5)
+        if reason:
+            what = _exit_text(self.process.returncode)
+            _log.info("the fork server %s (%s); local workers start as fresh interpreters", reason, what)
+        while self._unforked:
+            self._unforked.popleft().never_started()
+
+
+class _Forked:
+    """A worker the fork server forked (or is to fork), with the names of :class:`subprocess.Popen`'s that
+    the executor uses.
+
+    The worker is the server's child: the server reaps it and reports its exit status. A worker
+    whose server died before it is an orphan, whose end is seen through its pidfd and whose exit
+    status is lost (``returncode`` stays None).
+    """
+
+    def __init__(self, server: _ForkServer) -> None:
+        self._server = server
+        self._asked_s = time.monotonic()
+        self._pid: int | None = None
+        self._pidfd: int | None = None
+        self._ended = False
+        self.returncode: int | None = None
+
+    @property
+    def pid(self) -> int | None:
+        """The worker's pid, once the server has forked it (waits for that); None if it never will."""
+        while self._pid is None and not self._ended:
+            left_s = self._asked_s + _FORK_WAIT_S - time.monotonic()
+            if left_s <= 0:
+                self._server._end(f"forked no worker in {_FORK_WAIT_S:g} s")
+            self._server.take_report(left_s)
+        return self._pid
+
+    def started(self, pid: int, pidfd: int) -> None:
+        self._pid, self._pidfd = pid, pidfd
+
+    def never_started(self) -> None:
+        self._ended = True
+
+    def exited(self, returncode: int | None) -> None:
+        self.returncode = returncode
+        self._ended = True
+        if self._pidfd is not None:
+            os.close(self._pidfd)
+            self._pidfd = None
+
+    def poll(self) -> int | None:
+        self.wait_s(0.0)
+        return self.returncode
+
+    def wait(self, timeout: float | None = None) -> int | None:
+        if not self.wait_s(timeout):
+            raise subprocess.TimeoutExpired(_SERVER_CODE, timeout or 0.0)
+        return self.returncode
+
+    def wait_s(self, timeout_s: float | None) -> bool:
+        """Whether the worker has ended, waiting up to ``timeout_s`` for it (None: as long as it takes) [s]."""
+        deadline_s = None if timeout_s is None else time.monotonic() + timeout_s
+        if self.pid is None:
+            return True
+        while not self._ended:
+            left_s = 5.0 if deadline_s is None else deadline_s - time.monotonic()
+            if self._server.alive:
+                self._server.take_report(left_s)
+            elif self._pidfd is None or select.select([self._pidfd], [], [], max(left_s, 0.0))[0]:
+                self.exited(None)  # an orphan: its exit status went to whoever reaped it
+            if deadline_s is not None and time.monotonic() >= deadline_s:
+                break
+        return self._ended
+
+    def kill(self) -> None:
+        if self.pid is not None and self._pidfd is not None:
+            with contextlib.suppress(ProcessLookupError):  # it has ended and been reaped
+                signal.pidfd_send_signal(self._pidfd, signal.SIGKILL)
+
+
+def fork_server(fd: int) -> None:
+    """The fork server's main: import what an episode needs, then fork a worker per request on ``fd``.
+
+    A request is a worker's scratch directory with the worker's socket attached. Reports:
+    ``started PID`` with a pidfd of the new worker attached, ``exited PID STATUS`` (``os.waitpid``'s)
+    once the server has reaped it, and ``refused WHY`` before the server exits. The server exits at the
+    end of its control connection, as a worker does at the end of its own.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole process group; the parent decides
+    os.set_inheritable(fd, False)
+    control = socket.socket(fileno=fd)
+    _preimport()
+    with contextlib.suppress(OSError):  # the parent went away
+        _fork_on_request(control)
+    # Skip the interpreter's teardown of libsumo, MuJoCo and numpy, as a worker does.
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
+
+
+def _fork_on_request(control: socket.socket) -> None:
+    children: dict[int, int] = {}  # pidfd -> pid of each worker not yet reaped
+    while True:
+        ready = select.select([control.fileno(), *children], [], [])[0]
+        for pidfd in ready:
+            if pidfd != control.fileno():
+                pid = children.pop(pidfd)
+                os.close(pidfd)
+                _, status = os.waitpid(pid, 0)
+                control.send(f"exited {pid} {status}".encode())
+        if control.fileno() not in ready:
+            continue
+        data, fds, _, _ = socket.recv_fds(control, 4096, 1)
+        if not data:
+            return
+        # fork() copies only the calling thread: a thread of a library that would hold a lock at that
+        # moment leaves the lock taken in the child for good. The server starts none; a native library
+        # left to start its own (a user's OPENBLAS_NUM_THREADS=4 wins over worker_env) is refused.
+        threads = len(os.listdir("/proc/self/task"))
+        if threads > 1 or threading.active_count() > 1:
+            control.send(f"refused {threads} threads in the fork server".encode())
+            return
+        pid = os.fork()
+        if pid == 0:
+            _forked_worker(control, children, fds[0], os.fsdecode(data))
+        os.close(fds[0])
+        pidfd = os.pidfd_open(pid)  # before the server can reap it: the pidfd is the worker's
+        children[pidfd] = pid
+        socket.send_fds(control, [f"started {pid}".encode()], [pidfd])
+
+
+def _forked_worker(control: socket.socket, children: dict[int, int], fd: int, scratch: str) -> None:
+    """A forked worker's main: what a fresh worker's environment holds, then :func:`serve` on ``fd``; never returns."""
+    try:
+        control.close()
+        for pidfd in children:
+            os.close(pidfd)
+        os.environ["TMPDIR"] = scratch
+        tempfile.tempdir = None  # tempfile keeps the directory it found first: look again, in TMPDIR
+        serve(fd)
+    except BaseException:
+        traceback.print_exc()
+    finally:
+        os._exit(1)  # serve() ends in os._exit(0); the server's own loop must not run on in a worker
+
+
+def _preimport() -> None:
+    """Import what every episode needs, and let SUMO's warnings follow the campaign's ``-v``."""
     from ego_sim.cli import sumo_warnings_follow
 
-    sumo_warnings_follow()  # the campaign's -v
-    # What every episode needs, imported while the parent is still solving or handing out the first episode.
+    sumo_warnings_follow()
     try:
         import ego_sim.episode
         import ego_sim.traffic.sim
         import ego_sim.world.world  # noqa: F401
     except Exception:  # a broken install: each episode's row says why (run_one), not a worker's death
         pass
+
+
+def serve(fd: int) -> None:
+    """A worker process's main: serve episodes on the connected socket ``fd`` (see :func:`_worker_main`)."""
+    os.set_inheritable(fd, False)  # a process the episode starts (netconvert) must not hold the socket open
+    # What every episode needs, imported while the parent is still solving or handing out the first episode
+    # (in a forked worker: imported by the fork server already).
+    _preimport()
     try:
         _worker_main(multiprocessing.connection.Connection(fd))
     finally:
@@ -170,7 +457,7 @@ def _worker_main(conn: multiprocessing.connection.Connection) -> None:
 
 @dataclass(slots=True)
 class _Slot:
-    process: subprocess.Popen[bytes]
+    process: _Process
     conn: multiprocessing.connection.Connection
     scratch: Path
     task: tuple[int, EpisodeSpec] | None = None
@@ -195,23 +482,42 @@ class LocalExecutor:
     episode_timeout_s: float = 900.0
     max_episodes_per_worker: int = 0
     name: str = "local"
-    worker_pids: list[int] = field(default_factory=list)
     _early: list[_Slot] = field(default_factory=list, repr=False)
+    _started: list[_Process] = field(default_factory=list, repr=False)
+    _server: _ForkServer | None = field(default=None, repr=False)
+
+    @property
+    def worker_pids(self) -> list[int]:
+        """The pids of the worker processes started so far (waits for the fork server to fork those asked for)."""
+        return [pid for pid in (process.pid for process in self._started) if pid is not None]
 
     def start_workers(self, episodes: int) -> None:
-        """Start the workers for ``episodes`` episodes now, before :meth:`run`: their start-up (imports,
-        about 0.5 s) overlaps with what the caller does meanwhile (a campaign's up-front solve). :meth:`run`
-        takes them; :meth:`stop_workers` stops those it did not take."""
+        """Start the workers for ``episodes`` episodes now, before :meth:`run`: their start-up (the fork
+        server's imports, about 0.4 s) overlaps with what the caller does meanwhile (a campaign's up-front
+        solve). :meth:`run` takes them; :meth:`stop_workers` stops those it did not take."""
         env = {**os.environ, **worker_env()}
         while len(self._early) < min(self.workers, episodes):
-            slot = _start_worker(env)
-            self.worker_pids.append(slot.process.pid)
-            self._early.append(slot)
+            self._early.append(self._start(env))
 
     def stop_workers(self) -> None:
-        """Stop the workers :meth:`start_workers` started that no :meth:`run` took."""
+        """Stop the workers :meth:`start_workers` started that no :meth:`run` took, then the fork server."""
         _stop_all(self._early)
         self._early.clear()
+        if self._server is not None:
+            self._server.close()
+            self._server = None
+
+    def _start(self, env: dict[str, str]) -> _Slot:
+        """A new worker: forked by the fork server (started with the first worker), else a fresh interpreter."""
+        if _FORKING and self._server is None:
+            self._server = _ForkServer(env)
+        slot = None
+        if self._server is not None and self._server.env == env:  # the environment the server imported in
+            slot = _fork_worker(self._server)
+        if slot is None:
+            slot = _start_worker(env)
+        self._started.append(slot.process)
+        return slot
 
     def run(self, episodes: Sequence[EpisodeSpec]) -> Iterator[tuple[int, Row]]:
         if not episodes:
@@ -224,11 +530,10 @@ class LocalExecutor:
         solved = worker.solved_rulebooks()  # what the campaign solved up front: the workers need not again
 
         def start() -> _Slot:
-            if self._early:
-                slot = self._early.pop(0)
-            else:
-                slot = _start_worker(env)
-                self.worker_pids.append(slot.process.pid)
+            slot = self._early.pop(0) if self._early else self._start(env)
+            if slot.process.pid is None:  # the fork server ended before it forked this one
+                _stop(slot)
+                slot = self._start(env)
             if solved:
                 with contextlib.suppress(BrokenPipeError, OSError):  # a dead worker is seen when it gets a task
                     slot.conn.send((_SOLVED, solved))
@@ -300,7 +605,7 @@ class LocalExecutor:
             self.stop_workers()  # those it started early for more episodes than it got
 
 
-def _died_row(spec: EpisodeSpec, process: subprocess.Popen[bytes], wall_time_s: float) -> Row:
+def _died_row(spec: EpisodeSpec, process: _Process, wall_time_s: float) -> Row:
     return failed_row(spec, f"worker process died ({_exit_text(process.returncode)})", wall_time_s)
 
 
@@ -317,7 +622,7 @@ def _poll_s(busy: list[_Slot], timeout_s: float) -> float:
     return max(0.05, min(5.0, oldest + timeout_s - time.monotonic() + 0.01))
 
 
-def _join(process: subprocess.Popen[bytes], timeout_s: float) -> None:
+def _join(process: _Process, timeout_s: float) -> None:
     with contextlib.suppress(subprocess.TimeoutExpired):
         process.wait(timeout=timeout_s)
 
