@@ -7,10 +7,11 @@
     python bench/campaign_scaling.py --paper --sample 16   # 16 of its episodes (every 20th), extrapolated
 
 The small spec is one repetition of every configuration in both bands, each episode as long as
-the paper campaign's (``duration_s`` of campaigns/paper.toml): the episodes users run. A worker
-process's start-up (importing scikit-learn, SciPy, MuJoCo and libsumo: about 1-2 s) is paid once
-per worker and in parallel, so it weighs less the longer the campaign; with short episodes it
-is a visible part of the 2-worker run. Each run goes into a fresh temporary folder.
+the paper campaign's (``duration_s`` of campaigns/paper.toml): the episodes users run. The workers'
+start-up is paid once per campaign: the fork server imports libsumo, MuJoCo and numpy (about
+0.45 s, most of it loading libsumo and the 135 shared libraries it links) and forks the workers,
+so the first episode starts about 0.5 s in; it weighs less the longer the campaign, and with
+ground truth it is about a third of the 2-worker run. Each run goes into a fresh temporary folder.
 
 Besides the wall time it prints where the time went: the episodes' own per-stage timings
 (``timings_s`` in episodes.csv, summed over episodes) and the rest (worker start-up, imports,
