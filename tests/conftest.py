@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import signal
 import subprocess
 import sys
 from collections.abc import Callable, Iterator, Sequence
@@ -115,11 +116,18 @@ def start_campaign() -> Iterator[StartCampaign]:
     started: list[subprocess.Popen[str]] = []
 
     def start(*args: str) -> subprocess.Popen[str]:
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "ego_sim", "campaign", *args],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-            env={**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")},
-        )  # fmt: skip
+        # A test suite run from a background job (``... &`` in a script) has SIGINT ignored, and an ignored
+        # signal stays ignored across exec: the campaign would not see the Ctrl-C these tests send it. A
+        # handled signal is reset to its default at exec, so the campaign starts as from a terminal.
+        previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+        try:
+            proc = subprocess.Popen(
+                [sys.executable, "-m", "ego_sim", "campaign", *args],
+                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                env={**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")},
+            )  # fmt: skip
+        finally:
+            signal.signal(signal.SIGINT, previous)
         started.append(proc)
         return proc
 
