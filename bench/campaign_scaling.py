@@ -133,6 +133,8 @@ def main() -> int:
         "--repeats", type=int, default=3, help="runs of the small spec per worker count; the best one's is the verdict"
     )
     args = parser.parse_args()
+    if args.repeats < 1:
+        parser.error(f"--repeats must be at least 1, got {args.repeats}")
     if args.duration is None:
         args.duration = load_spec(CAMPAIGNS_DIR / "paper.toml").template.duration_s
     print(f"cores: {os.cpu_count()}")
@@ -190,10 +192,9 @@ def small_spec(perception: str, duration_s: float, repeats: int) -> str:
             wall_s, rows = min(runs, key=lambda run: run[0])
             rates[workers] = len(rows) / wall_s * 60
             if repeats > 1:
-                walls = sorted(run[0] for run in runs)
                 print(
                     f"{workers} worker(s), best of {repeats}: {wall_s:.2f} s, {max(per_worker[-repeats:]):.1f}x real "
-                    f"time per worker (median {walls[len(walls) // 2]:.2f} s, "
+                    f"time per worker (median {statistics.median(run[0] for run in runs):.2f} s, "
                     f"{statistics.median(per_worker[-repeats:]):.1f}x); the best run's breakdown:"
                 )
             print(breakdown(wall_s, workers, rows))
