@@ -200,16 +200,21 @@ class Reuse:
         self._observer: SensorObserver | None = None
         self._observer_key: tuple[object, ...] = ()
 
-    def world(self, road: RoadGeometry, start: EgoPose, camera: CameraSpec, lidar: LidarSpec, car: CarParams) -> World:
-        """The world for an episode on ``road`` with the ego at ``start``: the last one reset, or a new one."""
+    def world(
+        self, road: RoadGeometry, start: EgoPose, camera: CameraSpec, lidar: LidarSpec, car: CarParams, visuals: bool
+    ) -> World:
+        """The world for an episode on ``road`` with the ego at ``start``: the last one reset, or a new one.
+        A world with its ``visuals`` also serves an episode that needs none (its physics is the same bits)."""
         from ego_sim.world import World
 
         key = (road, camera, lidar, car)
-        if self._world is not None and self._world_key == key:
-            self._world.reset(start)
-            return self._world
+        kept = self._world
+        if kept is not None and self._world_key == key and (kept.visuals or not visuals):
+            kept.reset(start)
+            return kept
         self.close()
-        self._world, self._world_key = World(road, ego_start=start, camera=camera, lidar=lidar, car=car), key
+        self._world = World(road, ego_start=start, camera=camera, lidar=lidar, car=car, visuals=visuals)
+        self._world_key = key
         return self._world
 
     def sensors(
@@ -339,10 +344,14 @@ class _Episode:
                 )
             start, scenario_ids = self._populate(traffic, road)
             car = CarParams(length_m=self.ego.length_m, width_m=self.ego.width_m)
+            # Ground truth renders nothing but a video: its world needs no paint.
+            visuals = spec.perception != "ground_truth" or spec.video_path is not None
             if self.reuse is None:
-                world = World(road, ego_start=start, camera=self.camera_spec, lidar=self.lidar_spec, car=car)
+                world = World(
+                    road, ego_start=start, camera=self.camera_spec, lidar=self.lidar_spec, car=car, visuals=visuals
+                )
             else:
-                world = self.reuse.world(road, start, self.camera_spec, self.lidar_spec, car)
+                world = self.reuse.world(road, start, self.camera_spec, self.lidar_spec, car, visuals)
             observer = self._observer(world, road)
             config = behavior.DriverConfig(
                 cruise_mps=spec.band.ego_cruise_mps, other_length_m=self.car.length_m, ego_length_m=self.ego.length_m

@@ -54,6 +54,26 @@ def test_episodes_on_a_kept_world_and_sensors_are_the_episodes_run_cold(tmp_path
         reuse.close()
 
 
+def test_ground_truth_on_a_world_without_visuals_then_sensors_on_one_with_them(tmp_path: Path) -> None:
+    """A ground-truth episode builds its world without the paint only the sensors see; the next sensor episode
+    gets a world with it, and a ground-truth episode after that keeps that one: each is the cold run."""
+    truth = _spec("FFTT", "fast", 5, "ground_truth", tmp_path / "c.csv")
+    first = _spec("FTFT", "slow", 3, "sensors", tmp_path / "a.csv")
+    cold = {s.seed: _run(s, None) for s in (truth, first)}
+    reuse = Reuse()
+    try:
+        assert _run(truth, reuse) == cold[5]
+        assert reuse._world is not None
+        assert not reuse._world.visuals
+        assert _run(first, reuse) == cold[3]
+        seen = reuse._world
+        assert seen.visuals
+        assert _run(truth, reuse) == cold[5]
+        assert reuse._world is seen  # kept: its physics is the same bits
+    finally:
+        reuse.close()
+
+
 def test_an_episode_that_failed_leaves_nothing_to_the_next(tmp_path: Path) -> None:
     spec = _spec("FTFT", "fast", 2, "sensors", tmp_path / "a.csv")
     cold = _run(spec, None)

@@ -401,3 +401,17 @@ def test_steps_that_skip_the_contact_check_far_from_traffic_change_nothing(monke
     assert fast == careful
     assert len(fast) > 60  # a contact was recorded beside the 60 poses
     assert 0 < sum(skipped) < len(skipped)  # some steps far from the cars, some near
+
+
+def test_a_world_without_visuals_drives_as_one_with_them_bit_for_bit() -> None:
+    """Without its grass and paint, which only the sensors see, the world's one static geom is the asphalt,
+    and each step's state and contacts are those of the full world, bit for bit, pool growth included.
+    A sensor on it is refused (it would see a road without paint)."""
+    plain = World(ROAD, ego_start=start(x_m=20.0, speed_mps=12.0), pool_size=1, visuals=False)
+    full = World(ROAD, ego_start=start(x_m=20.0, speed_mps=12.0), pool_size=1)
+    static = [int(n) for n in (plain._model.geom_bodyid == 0).nonzero()[0]]
+    assert [plain._model.geom(g).name for g in static] == ["road"]
+    assert (full._model.geom_bodyid == 0).sum() > 10  # grass, edge lines, dashes
+    assert _arrivals(plain, 35.0) == _arrivals(full, 35.0)
+    with pytest.raises(RuntimeError, match="without visuals"):
+        plain._mj()

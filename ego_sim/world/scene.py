@@ -153,8 +153,8 @@ def _box(name: str, x: float, y: float, z: float, hx: float, hy: float, hz: floa
     )
 
 
-def road_xml(road: RoadGeometry) -> list[str]:
-    """Asphalt (the one collision plane), grass strips and lane markings."""
+def road_xml(road: RoadGeometry, *, visuals: bool = True) -> list[str]:
+    """Asphalt (the one collision plane), and with ``visuals`` the grass strips and lane markings."""
     x0, x1 = road.x_start_m - ROAD_RUNOUT_M, road.x_end_m + ROAD_RUNOUT_M
     cx, hx = (x0 + x1) / 2, (x1 - x0) / 2
     y_lo, y_hi = road.right_edge_y_m - SHOULDER_M, road.left_edge_y_m + SHOULDER_M
@@ -166,6 +166,8 @@ def road_xml(road: RoadGeometry) -> list[str]:
         f' rgba="{ASPHALT_RGBA}" group="{GROUP_GROUND}" contype="{CONTYPE_GROUND}" conaffinity="0"'
         ' condim="3" friction="1 0.005 0.0001"/>',
     ]
+    if not visuals:
+        return out
     half_g = GRASS_M / 2
     for side, y in (("right", y_lo - half_g), ("left", y_hi + half_g)):
         out.append(
@@ -314,8 +316,9 @@ def scene_xml(
     physics_dt_s: float,
     camera: CameraSpec | None,
     lidar: LidarSpec | None,
+    visuals: bool = True,
 ) -> str:
-    """The whole scene as one MJCF document."""
+    """The whole scene as one MJCF document; without ``visuals`` the road is its asphalt only (:class:`World`)."""
     off_w = max(64, camera.width_px if camera else 64)
     off_h = max(64, camera.height_px if camera else 64)
     parts = [
@@ -340,7 +343,7 @@ def scene_xml(
         "<worldbody>",
         '<light name="sun" directional="true" pos="0 0 100" dir="0.3 0.2 -1" diffuse="0.6 0.6 0.6"'
         ' specular="0 0 0" castshadow="false"/>',
-        *road_xml(road),
+        *road_xml(road, visuals=visuals),
         *ego_xml(car, ego_x_m, ego_y_m, ego_heading_rad, camera, lidar),
         '<camera name="topdown" mode="fixed" pos="0 0 60" xyaxes="1 0 0 0 1 0" projection="orthographic" fovy="40"/>',
         *traffic_xml(pool_size),

@@ -122,6 +122,11 @@ class World:
             re-mounts it from its own spec anyway).
         lidar: mounts the lidar site at ``lidar.z_m``.
         car: the ego car's physical parameters.
+        visuals: build the grass and the lane paint, which only the sensors see (a camera, the lidar).
+            Without them the road is its asphalt plane and the world carries no sensor: the same
+            physics bit for bit (the paint and grass are static and touch nothing), about 0.5 us
+            (5 %) cheaper per physics step, which computes the pose of every geom of the scene and
+            looks at every static one in the broad phase.
     """
 
     def __init__(
@@ -134,6 +139,7 @@ class World:
         camera: CameraSpec | None = None,
         lidar: LidarSpec | None = None,
         car: CarParams | None = None,
+        visuals: bool = True,
     ) -> None:
         if not _MIN_DT_S <= physics_dt_s <= _MAX_DT_S:
             raise UserError(
@@ -148,6 +154,7 @@ class World:
         self.physics_dt_s = float(physics_dt_s)
         self._camera_spec = camera
         self._lidar_spec = lidar
+        self.visuals = visuals
         self._generation = 0
         self._slot_of: dict[str, int] = {}
         self._id_of: dict[int, str] = {}
@@ -210,6 +217,7 @@ class World:
             physics_dt_s=self.physics_dt_s,
             camera=self._camera_spec,
             lidar=self._lidar_spec,
+            visuals=self.visuals,
         )
         m = mujoco.MjModel.from_xml_string(xml)
         d = mujoco.MjData(m)
@@ -249,9 +257,9 @@ class World:
             m.geom_aabb[g].copy(),
             m.geom_rbound[g].copy(),
         )
+        dashed = self.road.n_lanes - 1 if self.visuals else 0
         self._dash_geom = np.array(
-            [[gid(f"dash_{k}_{i}") for i in range(scene.DASH_SLOTS)] for k in range(self.road.n_lanes - 1)],
-            dtype=np.int64,
+            [[gid(f"dash_{k}_{i}") for i in range(scene.DASH_SLOTS)] for k in range(dashed)], dtype=np.int64
         ).reshape(-1, scene.DASH_SLOTS)
         self._dirty = True
 
@@ -599,6 +607,8 @@ class World:
 
     def _mj(self) -> MjHandles:
         """MuJoCo handles with kinematics up to date with the last step and mirror (sensor modules only)."""
+        if not self.visuals:
+            raise RuntimeError("a sensor on a World built without visuals (World(visuals=False)) would see no paint")
         if self._dirty:
             m, d = self._model, self._data
             self._place_dashes(float(self._qpos[0]))
