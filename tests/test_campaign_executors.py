@@ -10,6 +10,8 @@ import csv
 import os
 import signal
 import socket
+import subprocess
+import sys
 import tempfile
 import threading
 import time
@@ -265,3 +267,32 @@ def test_the_fork_server_forks_with_no_thread_but_its_own() -> None:
     finally:
         server.close()
     assert server.process.returncode == 0
+
+
+def test_a_worker_imports_mujoco_without_a_gl_backend_and_keeps_mujoco_gl() -> None:
+    """MuJoCo's own renderer (and PyOpenGL with it) is not loaded in a worker; the MUJOCO_GL the user set is
+    still what the camera's context is made with (the sensor campaigns above render in such workers)."""
+    code = (
+        "import os, sys; from ego_sim.campaign.executors import _preimport; _preimport(); "
+        "from ego_sim.sensors.camera import _gl_context_class; "
+        "print(os.environ['MUJOCO_GL'], 'OpenGL' in sys.modules, _gl_context_class().__module__)"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], env={**os.environ, "MUJOCO_GL": "egl"}, capture_output=True, text=True, check=True
+    )
+    assert out.stdout.split() == ["egl", "False", "mujoco.egl"]
+
+
+def test_a_stopped_process_is_reaped_as_it_exits() -> None:
+    """_join sees the exit through a pidfd (Popen.wait(timeout) would poll in growing sleeps)."""
+    process = subprocess.Popen([sys.executable, "-c", "pass"])
+    executors._join(process, timeout_s=30)
+    assert process.returncode == 0
+    sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    try:
+        executors._join(sleeper, timeout_s=0.05)  # gives up after its timeout, the process still running
+        assert sleeper.returncode is None
+    finally:
+        sleeper.kill()
+        executors._join(sleeper, timeout_s=30)
+    assert sleeper.returncode == -signal.SIGKILL

@@ -398,6 +398,19 @@ def _preimport() -> None:
     from ego_sim.cli import sumo_warnings_follow
 
     sumo_warnings_follow()
+    # ``import mujoco`` loads the GL backend MUJOCO_GL names (PyOpenGL and EGL: about 25 ms) for mujoco.Renderer,
+    # which a worker never uses: its camera makes a context of its own, of the backend MUJOCO_GL names then.
+    gl = os.environ.get("MUJOCO_GL")
+    os.environ["MUJOCO_GL"] = "disable"
+    try:
+        import mujoco  # noqa: F401
+    except Exception:  # ego_sim.world says why, in each episode's row
+        pass
+    finally:
+        if gl is None:
+            del os.environ["MUJOCO_GL"]
+        else:
+            os.environ["MUJOCO_GL"] = gl
     try:
         import ego_sim.episode
         import ego_sim.traffic.sim
@@ -623,6 +636,19 @@ def _poll_s(busy: list[_Slot], timeout_s: float) -> float:
 
 
 def _join(process: _Process, timeout_s: float) -> None:
+    """Wait up to ``timeout_s`` for ``process`` to exit (and reap it) [s]."""
+    if _FORKING and isinstance(process, subprocess.Popen) and process.returncode is None:
+        # Popen.wait(timeout) polls, sleeping 0.5 ms, 1, 2, ... up to 50 ms in between: an exit 1 ms in is
+        # seen 15.5 ms in (the fork server's, at the end of every campaign). A pidfd turns readable at the exit.
+        # Not yet reaped (returncode None), the pid is still the process's, a zombie at worst.
+        with contextlib.suppress(OSError):
+            pidfd = os.pidfd_open(process.pid)
+            try:
+                select.select([pidfd], [], [], timeout_s)
+            finally:
+                os.close(pidfd)
+        process.poll()
+        return
     with contextlib.suppress(subprocess.TimeoutExpired):
         process.wait(timeout=timeout_s)
 
