@@ -10,9 +10,11 @@
 The small spec is one repetition of every configuration in both bands, each episode as long as
 the paper campaign's (``duration_s`` of campaigns/paper.toml): the episodes users run. The workers'
 start-up is paid once per campaign: the fork server imports libsumo, MuJoCo and numpy (about
-0.45 s, most of it loading libsumo and the 135 shared libraries it links) and forks the workers,
-so the first episode starts about 0.5 s in; it weighs less the longer the campaign, and with
-ground truth it is about a third of the 2-worker run. Each run goes into a fresh temporary folder.
+0.4 s on one core, while the other waits: 0.15 s of it is loading libsumo and the 135 shared
+libraries it links, and with PYTHONDONTWRITEBYTECODE set ego_sim is compiled each time) and forks
+the workers, so the first episode starts about 0.4 s in; it weighs less the longer the campaign,
+and with ground truth it is about a quarter of the 2-worker run. Each run goes into a fresh
+temporary folder.
 
 Besides the wall time it prints where the time went: the episodes' own per-stage timings
 (``timings_s`` in episodes.csv, summed over episodes) and the rest (worker start-up, imports,
@@ -27,6 +29,7 @@ slow a run down); the median is printed beside it.
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import os
 import resource
 import statistics
@@ -36,6 +39,7 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
+import ego_sim
 from ego_sim.campaign.csvfile import read_episodes_csv
 from ego_sim.campaign.executors import LocalExecutor
 from ego_sim.campaign.runner import run_campaign, run_episodes
@@ -138,6 +142,13 @@ def main() -> int:
     if args.duration is None:
         args.duration = load_spec(CAMPAIGNS_DIR / "paper.toml").template.duration_s
     print(f"cores: {os.cpu_count()}")
+    episode_py = Path(ego_sim.__file__).with_name("episode.py")
+    if sys.dont_write_bytecode and not Path(importlib.util.cache_from_source(str(episode_py))).exists():
+        print(
+            "note: PYTHONDONTWRITEBYTECODE is set and ego_sim has no bytecode, so the fork server compiles "
+            "ego_sim's modules at every campaign's start (about 65 ms of its 0.4 s here); where Python writes "
+            "bytecode (its default) it does so once. `python -m compileall -q ego_sim` writes it here."
+        )
     if args.paper:
         spec = CAMPAIGNS_DIR / "paper.toml"
         total = load_spec(spec).n_episodes
