@@ -215,3 +215,26 @@ def test_an_episode_past_its_timeout_is_killed_and_recorded(tmp_path: Path) -> N
     assert stats.failed == 2
     assert len(executor.worker_pids) == 2  # the killed worker was replaced for the second episode
     assert not any(Path(f"/proc/{pid}").exists() for pid in executor.worker_pids)
+
+
+def test_the_workers_start_before_the_campaign_imports_its_report(tmp_path: Path) -> None:
+    """The fork server's start-up (its imports, about 0.4 s) is the first thing a campaign does: pandas, which
+    the report needs (about 0.3 s to import), is imported while the workers run, not before they start."""
+    spec = tmp_path / "c.toml"
+    spec.write_text(
+        f'name = "c"\nkind = "paper"\nrules = "{DEFAULT_RULES}"\nduration_s = 2\nconfigs = ["TTTT"]\n'
+        'bands = ["fast"]\nvideo = "all"\nsumo_output = "failures"\n'
+    )
+    code = (
+        "import sys; from pathlib import Path; import ego_sim.campaign.executors as ex\n"
+        "from ego_sim.campaign.runner import run_campaign; from ego_sim.campaign.spec import load_spec\n"
+        "class Started(Exception): pass\n"
+        "def started(self, env): raise Started('pandas' in sys.modules)\n"
+        "ex._ForkServer.__init__ = started\n"
+        "try: run_campaign(load_spec(Path(sys.argv[1])), Path(sys.argv[2]), ex.LocalExecutor(workers=2))\n"
+        "except Started as s: print('pandas imported before the workers started:', s.args[0])\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code, str(spec), str(tmp_path / "out")], capture_output=True, text=True, check=True
+    )
+    assert out.stdout.strip() == "pandas imported before the workers started: False"

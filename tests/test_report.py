@@ -24,13 +24,12 @@ from ego_sim import cli
 from ego_sim.campaign.csvfile import read_episodes_csv
 from ego_sim.campaign.fingerprint import fingerprint
 from ego_sim.campaign.runner import policy_json
-from ego_sim.campaign.store import CampaignStore
+from ego_sim.campaign.store import VIDEOS_DIR, CampaignStore
 from ego_sim.campaign.worker import Row, failed_row, result_row
 from ego_sim.paths import DEFAULT_RULES
 from ego_sim.provenance import provenance
 from ego_sim.report.build import build_report
 from ego_sim.report.density import DENSITY_METRICS, density_pooled, density_rows, density_summary_text
-from ego_sim.report.episodes import VIDEOS_DIR
 from ego_sim.report.html import render
 from ego_sim.report.perception import perception_table
 from ego_sim.report.stats import Share, poisson_score, wilson

@@ -27,6 +27,7 @@ from pathlib import Path
 
 from ego_sim.campaign.csvfile import text_row
 from ego_sim.campaign.executors import TIMED_OUT, Executor
+from ego_sim.campaign.store import VIDEOS_DIR
 from ego_sim.campaign.worker import Row
 from ego_sim.spec import EpisodeSpec
 
@@ -93,8 +94,6 @@ def with_video(episodes: Sequence[EpisodeSpec], root: Path) -> list[EpisodeSpec]
 
 def videos_up_front(episodes: Sequence[EpisodeSpec], choice: str, out_dir: Path) -> Sequence[EpisodeSpec]:
     """The episodes of a campaign whose spec says ``video = choice``: ``"all"`` films them as they run."""
-    from ego_sim.report.episodes import VIDEOS_DIR  # the report's layout of the campaign folder
-
     return with_video(episodes, out_dir / VIDEOS_DIR) if choice == "all" else episodes
 
 
@@ -106,8 +105,6 @@ def film_failures(
     again, and a killed encoder leaves no playable file); returns the videos written. A second play that
     does not reproduce its row is logged as a warning (its video is kept: it shows what happened the
     second time)."""
-    from ego_sim.report.episodes import VIDEOS_DIR
-
     root = out_dir / VIDEOS_DIR
     todo = [
         e

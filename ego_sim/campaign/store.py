@@ -63,6 +63,8 @@ EPISODES_CSV = "episodes.csv"
 SPEC_TOML = "spec.toml"
 CAMPAIGN_JSON = "campaign.json"
 POLICY_JSON = "policy.json"
+VIDEOS_DIR = "videos"
+"""A campaign folder's videos: ``videos/<episode_id>.mp4``, shown beside the episode's row in the report."""
 
 # The exports and the meta key each is written from.
 EXPORTS: tuple[tuple[str, str], ...] = ((SPEC_TOML, "spec_toml"), (CAMPAIGN_JSON, "campaign"), (POLICY_JSON, "policy"))

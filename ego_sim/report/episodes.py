@@ -9,13 +9,10 @@ from collections.abc import Collection, Sequence
 from pathlib import Path
 from urllib.parse import quote
 
+from ego_sim.campaign.store import VIDEOS_DIR
 from ego_sim.report.cells import esc, short
 from ego_sim.report.tables import Row, action_title
 from ego_sim.spec import replay_command
-
-VIDEOS_DIR = "videos"
-"""A campaign folder's videos: ``videos/<episode_id>.mp4``, shown beside the episode's row."""
-
 
 EPISODE_COLUMNS: tuple[str, ...] = (
     "episode_id",
