@@ -123,10 +123,10 @@ class World:
         lidar: mounts the lidar site at ``lidar.z_m``.
         car: the ego car's physical parameters.
         visuals: build the grass and the lane paint, which only the sensors see (a camera, the lidar).
-            Without them the road is its asphalt plane and the world carries no sensor: the same
-            physics bit for bit (the paint and grass are static and touch nothing), about 0.5 us
-            (5 %) cheaper per physics step, which computes the pose of every geom of the scene and
-            looks at every static one in the broad phase.
+            Without them the road is its asphalt plane and a sensor on the world is refused; the
+            physics is the same bits (the paint and grass are static and touch nothing) at about
+            0.5 us (5 %) less per physics step, which computes the pose of every geom of the scene
+            and looks at every static one in its broad phase.
     """
 
     def __init__(
