@@ -15,8 +15,8 @@ anew and the worker dies.
 
 So the executor starts a fork server (:func:`fork_server`), a fresh interpreter (``python -c``,
 the caller's ``sys.path``, :func:`worker_env`) that imports once what every episode needs
-(ego_sim.episode, ego_sim.traffic.sim, ego_sim.world.world: libsumo, MuJoCo with its GL
-library loaded, numpy) and then forks one worker per request. Forking it is safe: it has
+(ego_sim.episode, ego_sim.traffic.sim, ego_sim.world.world: libsumo, MuJoCo without its GL
+backend, numpy) and then forks one worker per request. Forking it is safe: it has
 started no thread (it checks ``/proc/self/task`` before each fork and refuses otherwise), no
 SUMO simulation and no GL context; each worker opens its own after the fork. A worker is the
 server's child: the server reaps it and reports its exit status to the parent, which signals
@@ -398,7 +398,7 @@ def _preimport() -> None:
     from ego_sim.cli import sumo_warnings_follow
 
     sumo_warnings_follow()
-    # ``import mujoco`` loads the GL backend MUJOCO_GL names (PyOpenGL and EGL: about 25 ms) for mujoco.Renderer,
+    # ``import mujoco`` loads the GL backend MUJOCO_GL names (PyOpenGL, EGL: 60 modules, 10-30 ms) for mujoco.Renderer,
     # which a worker never uses: its camera makes a context of its own, of the backend MUJOCO_GL names then.
     gl = os.environ.get("MUJOCO_GL")
     os.environ["MUJOCO_GL"] = "disable"
