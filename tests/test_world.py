@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -415,3 +416,26 @@ def test_a_world_without_visuals_drives_as_one_with_them_bit_for_bit() -> None:
     assert _arrivals(plain, 35.0) == _arrivals(full, 35.0)
     with pytest.raises(RuntimeError, match="without visuals"):
         plain._mj()
+
+
+def test_mujoco_stage_timers_are_off_and_the_physics_is_the_same_with_them_on() -> None:
+    """Importing the world turns MuJoCo's per-stage timers off (the bindings' clock callback): a step
+    then leaves their durations at zero and counts on; with the timers on the same drive gives the
+    same states and contacts, bit for bit."""
+    from ego_sim.world.world import stage_timers
+
+    step_timer = mujoco.mjtTimer.mjTIMER_STEP
+    assert stage_timers(False)
+    try:
+        untimed_world = World(ROAD, ego_start=start(x_m=20.0, speed_mps=12.0), pool_size=1)
+        untimed = _arrivals(untimed_world, 35.0)
+        timer = untimed_world._data.timer[step_timer]
+        assert timer.number > 0
+        assert timer.duration == 0.0
+        assert stage_timers(True)
+        timed_world = World(ROAD, ego_start=start(x_m=20.0, speed_mps=12.0), pool_size=1)
+        timed = _arrivals(timed_world, 35.0)
+        assert timed_world._data.timer[step_timer].duration > 0.0
+    finally:
+        stage_timers(False)
+    assert timed == untimed

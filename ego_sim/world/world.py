@@ -56,6 +56,40 @@ from ego_sim.types import CameraSpec, Contact, Controls, EgoPose, LidarSpec, Roa
 from ego_sim.world import scene
 from ego_sim.world.scene import CarParams
 
+
+def stage_timers(on: bool) -> bool:
+    """Switch MuJoCo's per-stage timers (``MjData.timer[...].duration``) on or off, for every model in the process.
+
+    MuJoCo times each stage of ``mj_step`` through the global callback ``mjcb_time`` and skips
+    the timing when it is NULL, the C library's default. The Python bindings install a timer of
+    their own there (clock_gettime, 38 calls per physics step here) when ``mujoco.set_mjcb_time``
+    has set no other: on this car's world they cost 1.0-1.4 us of a 6.6-7.8 us physics step
+    (``bench/world_step.py``). Nothing here reads those durations, so importing this module turns
+    them off; the counts (``.number``) go on. ``stage_timers(True)`` gives the bindings' timer back
+    (``bench/world_step.py`` prints MuJoCo's stages from it). A timer of the user's own
+    (``mujoco.set_mjcb_time(f)``) is left alone. Returns whether the switch took: False for such a
+    timer, or where the library's global cannot be reached (then the bindings' timer stays on).
+    """
+    if mujoco.get_mjcb_time() is not None:
+        return False
+    if on:
+        mujoco.set_mjcb_time(None)
+        return True
+    import ctypes
+
+    try:
+        # mujoco's extensions link the library beside them; RTLD_NOLOAD: that copy or none.
+        here = os.path.dirname(mujoco.__file__)
+        (name,) = (n for n in os.listdir(here) if n.startswith("libmujoco.so."))
+        lib = ctypes.CDLL(os.path.join(here, name), mode=os.RTLD_NOLOAD)
+        ctypes.c_void_p.in_dll(lib, "mjcb_time").value = None
+    except (ValueError, OSError, AttributeError):
+        return False
+    return True
+
+
+stage_timers(False)
+
 _MIN_DT_S = 1e-4
 _MAX_DT_S = 0.01  # MuJoCo's default contact time constant is 0.02 s; stability needs dt <= half of it
 _REACH_ACCEL_MPS2 = 50.0
