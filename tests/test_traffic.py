@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from ego_sim.errors import EpisodeError, UserError
+from ego_sim.traffic import sim
 from ego_sim.traffic.conventions import (
     EGO_ID,
     SHADOW_ID,
@@ -366,6 +367,21 @@ def test_one_simulation_per_process() -> None:
         assert again.time_s == pytest.approx(DT_S)
     with pytest.raises(EpisodeError, match="closed"):
         again.step()
+
+
+def test_the_xml_parser_stays_set_up_from_the_first_run_on() -> None:
+    """The process's first SUMO run holds Xerces-C set up (libsumo's close would tear it down), found
+    in the library libsumo loaded; the runs after it start, read the net and insert cars as before."""
+    net = ensure_net()
+
+    def run() -> list[VehicleState]:
+        with Traffic(net, seed=5) as t:
+            t.add_car("a", lane=0, x_m=50.0, speed_mps=5.0)
+            return [s for _ in range(20) for s in t.step()]
+
+    first = run()
+    assert sim._xerces_held == [True]
+    assert run() == first
 
 
 def test_twin_off_the_road_is_still_where_it_was_moved(traffic: Traffic) -> None:

@@ -75,6 +75,42 @@ _TURNS_KEPT = 4096
 # The one Traffic open in this process (libsumo allows one simulation per process).
 _open: list[Traffic] = []
 
+_XERCES_INITIALIZE = "16XMLPlatformUtils10InitializeEPKcS2_PNS_12PanicHandlerEPNS_13MemoryManagerE"
+"""``xercesc_3_N::XMLPlatformUtils::Initialize(const char*, const char*, PanicHandler*, MemoryManager*)``, mangled
+without its namespace (``_ZN11xercesc_3_2`` before it for Xerces-C 3.2)."""
+_xerces_held: list[bool] = []  # [whether the hold took], once SUMO has run in this process
+
+
+def _hold_xerces() -> bool:
+    """Keep SUMO's XML parser, Xerces-C, set up from this SUMO run to the end of the process.
+
+    Each ``libsumo.start`` sets Xerces up (``XMLPlatformUtils::Initialize``) and each ``close``
+    tears it down (``Terminate``): its static tables (Unicode character ranges, transcoders) were
+    built and freed again in every episode, about 3 ms of the 7.6 ms a start and close of the
+    road's SUMO took here. Xerces counts its ``Initialize`` calls and tears down at the last
+    ``Terminate`` only, so one more ``Initialize``, made once while SUMO runs (then it only counts:
+    SUMO's own call set Xerces up), keeps it set up. Returns whether that took: False where the
+    library or its entry point is not found (a SUMO linked otherwise), which changes only the time.
+    """
+    import ctypes
+
+    try:
+        with open("/proc/self/maps", encoding="utf-8") as maps:
+            paths = {line.split(maxsplit=5)[-1].strip() for line in maps if "libxerces-c" in line}
+        (path,) = paths
+        lib = ctypes.CDLL(path, mode=os.RTLD_NOLOAD)
+    except (OSError, ValueError, AttributeError):
+        return False
+    for minor in range(1, 10):
+        namespace = f"xercesc_3_{minor}"
+        initialize = getattr(lib, f"_ZN{len(namespace)}{namespace}{_XERCES_INITIALIZE}", None)
+        if initialize is not None:
+            initialize.argtypes = [ctypes.c_char_p, ctypes.c_char_p, ctypes.c_void_p, ctypes.c_void_p]
+            initialize.restype = None
+            initialize(b"en_US", None, None, None)  # Xerces' defaults (XMLUni::fgXercescDefaultLocale)
+            return True
+    return False
+
 
 def _sumo_command(net_path: Path, vtypes: Path, *, seed: int, step_length_s: float, lc_duration_s: float) -> list[str]:
     options = {
@@ -195,6 +231,8 @@ class Traffic:
             raise UserError(f"SUMO did not start: {exc}", where=net_path) from exc
         _open.append(self)
         self._closed = False
+        if not _xerces_held:
+            _xerces_held.append(_hold_xerces())
         try:
             self._cars = Cars(self._road, self._dt, libsumo.lane.getMaxSpeed(lane_id(self._road.edge_id, 0)))
             libsumo.simulation.subscribe(_SIM_VARS)
