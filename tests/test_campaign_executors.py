@@ -269,6 +269,37 @@ def test_the_fork_server_forks_with_no_thread_but_its_own() -> None:
     assert server.process.returncode == 0
 
 
+def test_a_forked_worker_collects_its_garbage_but_never_walks_the_servers_imports(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The server imports with its cyclic collector off and freezes what it imported (tens of thousands of
+    objects); the worker it forks has the collector on. Its serve() here reports both and exits."""
+    imports = "from ego_sim.campaign.executors import fork_server; "
+    assert imports in executors._SERVER_CODE
+    probe = (
+        "\nfrom ego_sim.campaign import executors\n"
+        "def serve(fd):\n"
+        "    import gc, os\n"
+        "    os.write(fd, f'{gc.isenabled()} {gc.get_freeze_count()}'.encode())\n"
+        "    os._exit(0)\n"
+        "executors.serve = serve\n"
+    )
+    monkeypatch.setattr(executors, "_SERVER_CODE", executors._SERVER_CODE.replace(imports, probe + imports))
+    server = executors._ForkServer({**os.environ, **executors.worker_env()})
+    ours, theirs = socket.socketpair()
+    try:
+        process = server.fork(theirs, Path(tempfile.gettempdir()))
+        theirs.close()
+        assert process is not None
+        enabled, frozen = ours.recv(100).decode().split()
+        assert process.wait(30) == 0
+    finally:
+        ours.close()
+        server.close()
+    assert enabled == "True"
+    assert int(frozen) > 10_000
+
+
 def test_a_worker_imports_mujoco_without_a_gl_backend_and_keeps_mujoco_gl() -> None:
     """MuJoCo's own renderer (and PyOpenGL with it) is not loaded in a worker; the MUJOCO_GL the user set is
     still what the camera's context is made with (the sensor campaigns above render in such workers)."""

@@ -28,6 +28,7 @@ episode child of a Dask worker always is.
 from __future__ import annotations
 
 import contextlib
+import gc
 import logging
 import multiprocessing.connection
 import os
@@ -100,9 +101,14 @@ _WORKER_CODE = (
 )
 
 # The fork server's whole main program: the parent's import path, then fork workers on the
-# requests of the control socket whose descriptor is argv[1].
+# requests of the control socket whose descriptor is argv[1]. Its cyclic garbage collector is off
+# from the start: it ran 136 times while the server imported (11 of them on older generations, one
+# full), 66 M of the imports' 2,222 M instructions by valgrind's count. fork_server freezes what it
+# imported and each worker turns the collector back on: the recipe of the gc module's documentation
+# for a fork without exec (the workers' collections never walk the server's objects, nor write to
+# the pages they share with it).
 _SERVER_CODE = (
-    "import sys; sys.path[:] = sys.argv[2:]; "
+    "import gc, sys; gc.disable(); sys.path[:] = sys.argv[2:]; "
     "from ego_sim.campaign.executors import fork_server; fork_server(int(sys.argv[1]))"
 )
 
@@ -339,6 +345,7 @@ def fork_server(fd: int) -> None:
     os.set_inheritable(fd, False)
     control = socket.socket(fileno=fd)
     _preimport()
+    gc.freeze()  # everything imported: never collected, in the server nor in a worker
     with contextlib.suppress(OSError):  # the parent went away
         _fork_on_request(control)
     # Skip the interpreter's teardown of libsumo, MuJoCo and numpy, as a worker does.
@@ -381,6 +388,7 @@ def _fork_on_request(control: socket.socket) -> None:
 def _forked_worker(control: socket.socket, children: dict[int, int], fd: int, scratch: str) -> None:
     """A forked worker's main: what a fresh worker's environment holds, then :func:`serve` on ``fd``; never returns."""
     try:
+        gc.enable()  # the server runs without it (_SERVER_CODE)
         control.close()
         for pidfd in children:
             os.close(pidfd)
