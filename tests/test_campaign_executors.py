@@ -6,6 +6,7 @@ started by hand (``dask worker``, no single-thread settings) runs its episodes l
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import os
 import signal
@@ -15,6 +16,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -252,20 +254,28 @@ def test_workers_go_on_when_the_fork_server_dies(scratch: Path) -> None:
     assert list(scratch.iterdir()) == []
 
 
-def test_the_fork_server_forks_with_no_thread_but_its_own() -> None:
+@contextlib.contextmanager
+def _one_forked_worker() -> Iterator[tuple[executors._ForkServer, executors._Forked, socket.socket]]:
+    """A fork server, the worker it forked and the test's end of that worker's connection; all closed after."""
     server = executors._ForkServer({**os.environ, **executors.worker_env()})
     ours, theirs = socket.socketpair()
     try:
         process = server.fork(theirs, Path(tempfile.gettempdir()))
         theirs.close()
         assert process is not None
+        yield server, process, ours
+    finally:
+        ours.close()
+        server.close()
+
+
+def test_the_fork_server_forks_with_no_thread_but_its_own() -> None:
+    with _one_forked_worker() as (server, process, ours):
         assert process.pid is not None
         assert os.listdir(f"/proc/{server.process.pid}/task") == [str(server.process.pid)]
         assert os.listdir(f"/proc/{process.pid}/task") == [str(process.pid)]
         ours.close()  # the worker's connection ends: it exits
         assert process.wait(30) == 0
-    finally:
-        server.close()
     assert server.process.returncode == 0
 
 
@@ -285,17 +295,9 @@ def test_a_forked_worker_collects_its_garbage_but_never_walks_the_servers_import
         "executors.serve = serve\n"
     )
     monkeypatch.setattr(executors, "_SERVER_CODE", executors._SERVER_CODE.replace(imports, probe + imports))
-    server = executors._ForkServer({**os.environ, **executors.worker_env()})
-    ours, theirs = socket.socketpair()
-    try:
-        process = server.fork(theirs, Path(tempfile.gettempdir()))
-        theirs.close()
-        assert process is not None
+    with _one_forked_worker() as (_, process, ours):
         enabled, frozen = ours.recv(100).decode().split()
         assert process.wait(30) == 0
-    finally:
-        ours.close()
-        server.close()
     assert enabled == "True"
     assert int(frozen) > 10_000
 
